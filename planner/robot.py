@@ -1,0 +1,194 @@
+"""Robot parameter set (MATH.md "Default robot"; the paper's Table I is unreadable).
+
+A :class:`RobotParams` is read from a TOML file (``planner/robots/burger.toml`` is the
+default) and validated: every value finite, positive where it is physical, with an error
+that names the field.  It is the one source of truth for the planner, the simulator's URDF
+and the monitor.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import asdict, dataclass, field, fields
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from .errors import RobotParamsError
+
+DEFAULT_ROBOT_FILE = "burger.toml"
+
+
+@dataclass(frozen=True)
+class Geometry:
+    """Shapes for the simulator and the plots; they do not enter the dynamic model."""
+
+    chassis_length: float = 0.138
+    chassis_width: float = 0.178
+    chassis_height: float = 0.12
+    com_height: float = -0.02
+    caster_offset: float = -0.081
+    wheel_width: float = 0.018
+
+
+@dataclass(frozen=True)
+class RobotParams:
+    """Physical parameters of a differential-drive robot (SI units).
+
+    Wheel index 0 is the right wheel (paper's wheel 1), index 1 the left wheel.
+    """
+
+    name: str = "burger"
+    wheel_radius: float = 0.033  # R
+    half_track: float = 0.080  # L, half the track width
+    com_offset: float = -0.010  # d, may be negative (COM behind the axle)
+    chassis_mass: float = 1.0  # m_c
+    wheel_mass: float = 0.1  # m_w
+    chassis_inertia: float = 0.0085  # I_c
+    wheel_inertia: float = 4.0e-4  # I_w
+    wheel_diameter_inertia: float = 2.7e-5  # I_m
+    viscous_friction: tuple[float, float] = (0.0025, 0.0025)  # fv
+    wheel_speed_max: tuple[float, float] = (6.67, 6.67)  # qd_max
+    wheel_torque_max: tuple[float, float] = (0.022, 0.022)  # tau_max
+    geometry: Geometry = field(default_factory=Geometry)
+
+    def __post_init__(self) -> None:
+        self.validate()
+
+    # ------------------------------------------------------------------ validation
+    def validate(self) -> None:
+        """Raise :class:`RobotParamsError` naming the first invalid field."""
+        positive = (
+            "wheel_radius",
+            "half_track",
+            "chassis_mass",
+            "chassis_inertia",
+            "wheel_inertia",
+        )
+        non_negative = ("wheel_mass", "wheel_diameter_inertia")
+        if not isinstance(self.name, str) or not self.name:
+            raise RobotParamsError("robot name must be a non-empty string", field="name")
+        for name in positive + non_negative + ("com_offset",):
+            value = getattr(self, name)
+            _check_number(name, value)
+            if name in positive and value <= 0.0:
+                raise RobotParamsError(f"{name} must be > 0, got {value!r}", field=name)
+            if name in non_negative and value < 0.0:
+                raise RobotParamsError(f"{name} must be >= 0, got {value!r}", field=name)
+        for name, strict in (
+            ("viscous_friction", False),
+            ("wheel_speed_max", True),
+            ("wheel_torque_max", True),
+        ):
+            pair = getattr(self, name)
+            if not isinstance(pair, tuple) or len(pair) != 2:
+                raise RobotParamsError(
+                    f"{name} must be a pair [right, left], got {pair!r}", field=name
+                )
+            for i, value in enumerate(pair):
+                wheel = "right" if i == 0 else "left"
+                _check_number(f"{name}[{i}] ({wheel} wheel)", value, field=name)
+                if strict and value <= 0.0:
+                    raise RobotParamsError(
+                        f"{name}[{i}] ({wheel} wheel) must be > 0, got {value!r}", field=name
+                    )
+                if not strict and value < 0.0:
+                    raise RobotParamsError(
+                        f"{name}[{i}] ({wheel} wheel) must be >= 0, got {value!r}", field=name
+                    )
+        for f in fields(Geometry):
+            _check_number(f"geometry.{f.name}", getattr(self.geometry, f.name))
+
+    # ------------------------------------------------------------------ derived
+    @property
+    def total_mass(self) -> float:
+        """m = m_c + 2 m_w (eq. 3)."""
+        return self.chassis_mass + 2.0 * self.wheel_mass
+
+    @property
+    def total_inertia(self) -> float:
+        """I = m_c d^2 + 2 m_w L^2 + I_c + 2 I_m (eq. 3)."""
+        return (
+            self.chassis_mass * self.com_offset**2
+            + 2.0 * self.wheel_mass * self.half_track**2
+            + self.chassis_inertia
+            + 2.0 * self.wheel_diameter_inertia
+        )
+
+    @property
+    def linear_speed_max(self) -> float:
+        """Top straight-line speed R min(qd_max) [m/s]."""
+        return self.wheel_radius * min(self.wheel_speed_max)
+
+    # ------------------------------------------------------------------ I/O helpers
+    def to_dict(self) -> dict[str, Any]:
+        """Plain-data form (lists, floats) used by the trajectory schema."""
+        data = asdict(self)
+        for key in ("viscous_friction", "wheel_speed_max", "wheel_torque_max"):
+            data[key] = list(data[key])
+        return data
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> RobotParams:
+        """Inverse of :meth:`to_dict`; also accepts the sectioned TOML layout."""
+        if not isinstance(data, dict):
+            raise RobotParamsError(f"robot parameters must be a table, got {type(data).__name__}")
+        flat: dict[str, Any] = {}
+        for key, value in data.items():
+            if key in ("kinematics", "dynamics", "limits") and isinstance(value, dict):
+                flat.update(value)
+            else:
+                flat[key] = value
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(flat) - known)
+        if unknown:
+            raise RobotParamsError(
+                f"unknown robot parameter(s): {', '.join(unknown)}", field=unknown[0]
+            )
+        geometry = flat.pop("geometry", {})
+        if isinstance(geometry, Geometry):
+            geo = geometry
+        else:
+            if not isinstance(geometry, dict):
+                raise RobotParamsError("geometry must be a table", field="geometry")
+            gknown = {f.name for f in fields(Geometry)}
+            gunknown = sorted(set(geometry) - gknown)
+            if gunknown:
+                raise RobotParamsError(
+                    f"unknown geometry parameter(s): {', '.join(gunknown)}",
+                    field=f"geometry.{gunknown[0]}",
+                )
+            geo = Geometry(**geometry)
+        for key in ("viscous_friction", "wheel_speed_max", "wheel_torque_max"):
+            if key in flat and isinstance(flat[key], list | tuple):
+                flat[key] = tuple(flat[key])
+        return cls(**flat, geometry=geo)
+
+
+def _check_number(name: str, value: Any, field: str | None = None) -> None:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise RobotParamsError(
+            f"{name} must be a number, got {type(value).__name__}", field=field or name
+        )
+    if not math.isfinite(value):
+        raise RobotParamsError(f"{name} must be finite, got {value!r}", field=field or name)
+
+
+def default_robot_path() -> Path:
+    """Path of the shipped default robot file."""
+    return Path(str(resources.files("planner") / "robots" / DEFAULT_ROBOT_FILE))
+
+
+def load_robot(path: str | Path | None = None) -> RobotParams:
+    """Read and validate a robot TOML file (the default robot when ``path`` is None)."""
+    file = Path(path) if path is not None else default_robot_path()
+    try:
+        text = file.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise RobotParamsError(f"cannot read robot file {file}: {exc.strerror}") from exc
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise RobotParamsError(f"robot file {file} is not valid TOML: {exc}") from exc
+    return RobotParams.from_dict(data)
