@@ -1,0 +1,249 @@
+"""Algorithm 1 of the paper ("TOTP"), applied way-point by way-point ("paper" mode).
+
+The robot moves along a line towards p_n when p_{n+1} becomes known (Fig. 2).  For the
+corner at p_n:
+  1. plan s_{n+1}(t) on f_{n+1} with zero boundary velocities (TVP, Section IV-A);
+  2. given r, the junctions f_n(s_i) = p_n - r u_n and f_{n+1}(s_j) = p_n + r u_{n+1};
+  3. the Bezier curve f_c of eq. 8 between them;
+  4. junction pseudovelocities from the two line plans:
+       sd_c0 = |f_n'(s_i)| / |f_c'(0)| sd_i,   sd_cf = |f_{n+1}'(s_j)| / |f_c'(1)| sd_j;
+  5. sd_c = min(sd_c0, sd_cf);  6. sd_c = min(sd_c, sd_kin);  7. sd_c = min(sd_c, sd_dyn);
+  8. sd_i, sd_j back from sd_c (the same linear speed on both sides);
+  9. replan s_n(t) (current state -> junction speed) and s_{n+1}(t); if s_n(t) is infeasible
+     (too close to decelerate), decrease r and go back to 2 (converges as r -> 0).
+A chain of way-points known at once is folded through the same steps, one corner at a time,
+exactly as if each next way-point arrived while the robot was on the line before it.
+Two cases the paper leaves open:
+  - a turn sharper than ``pivot_angle`` (a near-reversal) stops at the way-point and rotates
+    in place (eq. 17) instead of a curve whose curvature would be hundreds of 1/m;
+  - a rest start whose heading does not face the first way-point rotates in place first.
+Speeds on lines are handled as linear speeds v = |f'| sd (the lines' own s-scaling is
+immaterial); each line segment is parametrised from its start junction to its end junction.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from .curve_speed import curve_speed
+from .errors import InfeasibleError, PathParameterError
+from .model import DiffDriveModel
+from .options import DEFAULT_R, PlanOptions
+from .path import Bezier5, Line, Rotation, wrap_angle
+from .profile import PhaseProfile
+from .segment_limits import LineLimits, segment_limits
+from .trajectory import TimedSegment
+from .tvp import AccelLimits, TVPInfeasibleError, constant_speed, plan_tvp
+from .waypoints import turn_angle
+
+V_EPS = 1e-9  # [m/s] below this the robot is at rest
+ANGLE_EPS = 1e-9  # [rad] headings closer than this need no rotation
+
+
+@dataclass
+class FoldState:
+    """The open line of the fold: from A (speed v_a along the line) towards the next target."""
+
+    a: np.ndarray
+    v_a: float
+
+
+def _line_profile(lim: LineLimits, line: Line, v0: float, v1: float) -> PhaseProfile:
+    """TVP on a line in its own parameter (sd = v / length)."""
+    length = line.length
+    if length <= 0.0:
+        if abs(v0 - v1) > 1e-9:
+            raise TVPInfeasibleError(
+                "zero-length line with different end speeds", needs_decel=v0 > v1
+            )
+        return PhaseProfile.from_phases(0.0, 0.0, [])
+    acc = AccelLimits(lim.accel / length, lim.decel(v1) / length, lim.v_max / length)
+    return plan_tvp(1.0, v0 / length, v1 / length, acc)
+
+
+def tvp_speed_at(lim: LineLimits, v0: float, v1: float, length: float, x: float) -> float:
+    """Speed of the TVP from v0 to v1 over ``length`` at distance x from its start."""
+    up = math.sqrt(max(v0 * v0 + 2.0 * lim.accel * x, 0.0))
+    down = math.sqrt(max(v1 * v1 + 2.0 * lim.decel(v1) * (length - x), 0.0))
+    return min(up, down, lim.v_max)
+
+
+def rotation_segment(
+    model: DiffDriveModel, position: np.ndarray, yaw0: float, angle: float, target: int
+) -> TimedSegment:
+    rot = Rotation((float(position[0]), float(position[1])), float(yaw0), float(angle))
+    prof = plan_tvp(1.0, 0.0, 0.0, segment_limits(model, rot, 0.0))
+    return TimedSegment(rot, prof, 0.0, target)
+
+
+def fold(
+    model: DiffDriveModel,
+    start: np.ndarray,
+    heading: float | None,
+    speed: float,
+    targets: np.ndarray,
+    options: PlanOptions,
+    lim: LineLimits,
+) -> tuple[list[TimedSegment], dict[str, Any]]:
+    """Segments (not yet re-timed) from the start through every target, and diagnostics.
+
+    ``targets`` are the way-points after the start, collinear points already merged; a
+    moving start must face targets[0] (the caller inserts a corner ahead otherwise).
+    """
+    segs: list[TimedSegment] = []
+    corners: list[dict[str, Any]] = []
+    state = FoldState(np.asarray(start, dtype=float), float(speed))
+    first_dir = targets[0] - state.a
+    first_yaw = math.atan2(first_dir[1], first_dir[0])
+    if state.v_a <= V_EPS:
+        state.v_a = 0.0
+        if heading is not None:
+            turn = float(wrap_angle(first_yaw - heading))
+            if abs(turn) > ANGLE_EPS:
+                segs.append(rotation_segment(model, state.a, heading, turn, 0))
+    n = len(targets)
+    for k in range(n - 1):
+        p, q = targets[k], targets[k + 1]
+        last = k + 1 == n - 1
+        v_next_end = options.v_final if last else 0.0
+        turn = turn_angle(state.a, p, q)
+        if abs(turn) > options.pivot_angle:
+            segs.extend(_pivot(model, lim, state, p, turn, k))
+            corners.append({"index": k, "type": "pivot", "turn": turn})
+            continue
+        seg_line, seg_curve, info = _corner(
+            model, lim, state, p, q, v_next_end, last, options, k == 0 and speed > V_EPS, k
+        )
+        segs.extend((seg_line, seg_curve))
+        corners.append(info)
+    final = Line(tuple(state.a), tuple(targets[-1]))
+    try:
+        prof = _line_profile(lim, final, state.v_a, options.v_final)
+    except TVPInfeasibleError as exc:
+        if exc.needs_decel:
+            raise InfeasibleError(
+                f"cannot stop at the goal from {state.v_a:.3f} m/s within {final.length:.3f} m",
+                field="points",
+            ) from exc
+        reach = math.sqrt(state.v_a**2 + 2.0 * lim.accel * final.length)
+        raise InfeasibleError(
+            f"v_final = {options.v_final:.3f} m/s cannot be reached on the last "
+            f"{final.length:.3f} m (at most {min(reach, lim.v_max):.3f} m/s)",
+            field="v_final",
+        ) from exc
+    segs.append(TimedSegment(final, prof, 0.0, n - 1))
+    return segs, {"corners": corners}
+
+
+def _pivot(
+    model: DiffDriveModel, lim: LineLimits, state: FoldState, p: np.ndarray, turn: float, k: int
+) -> list[TimedSegment]:
+    line = Line(tuple(state.a), tuple(p))
+    try:
+        prof = _line_profile(lim, line, state.v_a, 0.0)
+    except TVPInfeasibleError as exc:
+        raise InfeasibleError(
+            f"cannot stop at way-point {k} to turn in place ({turn:.3f} rad)", field="points"
+        ) from exc
+    out = [TimedSegment(line, prof, 0.0, k)]
+    out.append(rotation_segment(model, p, line.yaw, turn, k + 1))
+    state.a = np.asarray(p, dtype=float)
+    state.v_a = 0.0
+    return out
+
+
+def _corner(
+    model: DiffDriveModel,
+    lim: LineLimits,
+    state: FoldState,
+    p: np.ndarray,
+    q: np.ndarray,
+    v_next_end: float,
+    last: bool,
+    options: PlanOptions,
+    moving_first: bool,
+    k: int,
+) -> tuple[TimedSegment, TimedSegment, dict[str, Any]]:
+    """Steps 1-9 of Algorithm 1 for the corner at p (the robot on the line state.a -> p)."""
+    l_in = float(np.hypot(*(p - state.a)))
+    l_out = float(np.hypot(*(q - p)))
+    u_in = (p - state.a) / l_in
+    u_out = (q - p) / l_out
+    room = min(l_in, l_out if last else 0.5 * l_out)
+    if options.r is not None and options.r > room * (1.0 + 1e-12) and not moving_first:
+        # While moving, the room on the current line shrinks with time: clip, don't fail.
+        raise PathParameterError(
+            f"r = {options.r:g} m is too large for the corner at way-point {k} "
+            f"({p[0]:.3f}, {p[1]:.3f}): at most {room:.4g} m fits between the neighbouring "
+            "way-points and corners",
+            field="r",
+        )
+    r = min(options.r if options.r is not None else DEFAULT_R, room)
+    backoffs = 0
+    # Step 1 needs the TVP from rest on f_{n+1}; its feasibility to v_final is checked once.
+    if v_next_end > 0.0 and v_next_end * v_next_end > 2.0 * lim.accel * l_out + 1e-12:
+        raise InfeasibleError(
+            f"v_final = {v_next_end:.3f} m/s cannot be reached on the last {l_out:.3f} m",
+            field="v_final",
+        )
+    while True:
+        ji = p - r * u_in  # step 2
+        jj = p + r * u_out
+        curve = Bezier5.corner(ji, p, jj, options.m)  # step 3
+        d0 = 5.0 / options.m * r  # |f_c'(0)| = |f_c'(1)| = (5/m) r, eq. 9
+        v_i = tvp_speed_at(lim, state.v_a, 0.0, l_in, l_in - r)  # step 4
+        v_j = tvp_speed_at(lim, 0.0, v_next_end, l_out, r)
+        cs = curve_speed(model, curve, options.knots)  # steps 6-7
+        sd_c = min(v_i / d0, v_j / d0, cs.sd)  # step 5-7
+        v_c = sd_c * d0  # step 8
+        line = Line(tuple(state.a), tuple(ji))
+        try:
+            prof = _line_profile(lim, line, state.v_a, v_c)  # step 9
+        except TVPInfeasibleError as exc:
+            if not exc.needs_decel:
+                raise InfeasibleError(str(exc)) from exc
+            r *= options.r_backoff
+            backoffs += 1
+            if r < options.r_min:
+                raise InfeasibleError(
+                    f"cannot slow down for the corner at way-point {k} "
+                    f"({p[0]:.3f}, {p[1]:.3f}) from {state.v_a:.3f} m/s, even with r = "
+                    f"{options.r_min:g} m",
+                    field="points",
+                ) from exc
+            continue
+        break
+    curve_seg = TimedSegment(curve, constant_speed(1.0, sd_c), 0.0, k + 1, corner_r=r)
+    state.a = jj
+    state.v_a = v_c
+    info = {
+        "index": k,
+        "type": "curve",
+        "r": r,
+        "backoffs": backoffs,
+        "v_junction": v_c,
+        "sd_c": sd_c,
+        "sd_kin": cs.sd_kin,
+        "sd_boundary": cs.sd_boundary,
+        "sd_dyn": cs.sd_dyn,
+        "sd_paper": cs.sd_paper,
+        "spline_correction": cs.spline_correction,
+        "limited_by": _limiter(sd_c, v_i / d0, v_j / d0, cs),
+    }
+    return TimedSegment(line, prof, 0.0, k), curve_seg, info
+
+
+def _limiter(sd_c: float, sd_i: float, sd_j: float, cs: Any) -> str:
+    for name, value in (
+        ("incoming line", sd_i),
+        ("outgoing line", sd_j),
+        ("kinematic", cs.sd_kin),
+        ("dynamic", min(cs.sd_boundary, cs.sd_dyn)),
+    ):
+        if math.isclose(sd_c, value, rel_tol=1e-12):
+            return name
+    return "spline check"

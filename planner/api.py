@@ -1,0 +1,222 @@
+"""The planner's entry points: :class:`Planner` (reuse it: it precomputes the robot's
+constants) and the functions :func:`plan`, :func:`replan`, :func:`stop`."""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Sequence
+
+import numpy as np
+
+from .algorithm1 import V_EPS, fold
+from .braking import brake
+from .errors import WaypointError
+from .model import DiffDriveModel
+from .options import DEFAULT_R, PlanOptions, StartState
+from .path import Bezier5, Rotation
+from .profile import PhaseProfile
+from .robot import RobotParams
+from .segment_limits import line_limits
+from .trajectory import TimedSegment, Trajectory, chain_segments
+from .waypoints import MERGE_DISTANCE, merge_repeated, turn_angle, validate_points
+
+COLLINEAR_EPS = 1e-9  # [rad] turns smaller than this need no curve
+AHEAD_EPS = 1e-6  # [rad] a moving robot "faces" a point within this angle
+
+
+class Planner:
+    """Plans for one robot; construct once, call many times (thread-safe, immutable)."""
+
+    def __init__(self, robot: RobotParams) -> None:
+        self.robot = robot
+        self.model = DiffDriveModel(robot)
+        self.line_limits = line_limits(self.model)
+
+    # ------------------------------------------------------------------ plan
+    def plan(
+        self,
+        start: StartState,
+        points: Sequence[Sequence[float]] | np.ndarray,
+        options: PlanOptions | None = None,
+    ) -> Trajectory:
+        """Trajectory from ``start`` through ``points`` (the last is the goal)."""
+        t0 = time.perf_counter()
+        options = options or PlanOptions()
+        options.validate()
+        start.validate()
+        pts = validate_points(points)
+        route = self._route(np.asarray(start.position, dtype=float), start, pts, options)
+        segs, info = fold(
+            self.model,
+            route[0],
+            start.heading,
+            start.speed,
+            route[1:],
+            options,
+            self.line_limits,
+        )
+        info["route"] = route.tolist()
+        return Trajectory(
+            self.robot,
+            chain_segments(segs),
+            pts,
+            options.mode,
+            time.perf_counter() - t0,
+            info,
+        )
+
+    def _route(
+        self, p0: np.ndarray, start: StartState, pts: np.ndarray, options: PlanOptions
+    ) -> np.ndarray:
+        """Start + targets: repeats merged, final-heading and moving-start corners inserted,
+        collinear pass-through points dropped."""
+        route = merge_repeated(np.vstack((p0, pts)))
+        if len(route) < 2:
+            raise WaypointError(
+                "fewer than two distinct points: the goal is where the robot already is",
+                field="points",
+            )
+        if options.final_heading is not None:
+            route = self._insert_approach(route, options)
+        if start.speed > V_EPS:
+            route = self._insert_moving_corner(route, start, options)
+        return _drop_collinear(route)
+
+    def _insert_approach(self, route: np.ndarray, options: PlanOptions) -> np.ndarray:
+        """Fig. 4(b)'s p3: a way-point behind the goal along the final heading."""
+        h = float(options.final_heading)
+        goal = route[-1]
+        last = goal - route[-2]
+        if abs(math.remainder(math.atan2(last[1], last[0]) - h, 2 * math.pi)) <= COLLINEAR_EPS:
+            return route
+        dist = options.approach_distance or 2.0 * (options.r or DEFAULT_R)
+        p3 = goal - dist * np.array([math.cos(h), math.sin(h)])
+        return merge_repeated(np.vstack((route[:-1], p3, goal)))
+
+    def _insert_moving_corner(
+        self, route: np.ndarray, start: StartState, options: PlanOptions
+    ) -> np.ndarray:
+        """A moving robot cannot turn on the spot: unless it already faces the first target,
+        the first corner goes on its current line, far enough ahead to slow down for it."""
+        h = float(start.heading)
+        d = route[1] - route[0]
+        if abs(math.remainder(math.atan2(d[1], d[0]) - h, 2 * math.pi)) <= AHEAD_EPS:
+            return route
+        ahead = self.line_limits.stopping_distance(start.speed) + (options.r or DEFAULT_R)
+        corner = route[0] + ahead * np.array([math.cos(h), math.sin(h)])
+        return np.vstack((route[0], corner, route[1:]))
+
+    # ------------------------------------------------------------------ replan
+    def replan(
+        self,
+        current: Trajectory,
+        t: float,
+        points: Sequence[Sequence[float]] | np.ndarray,
+        options: PlanOptions | None = None,
+        append: bool = False,
+    ) -> Trajectory:
+        """New plan from ``current``'s state at its time ``t``; time 0 of the result is t.
+
+        Rule for a way-point that arrives mid-curve (or mid-rotation): the committed curve is
+        finished at its constant pseudovelocity and the new plan starts where it ends, on the
+        line that follows it; the result begins with the rest of that curve, so it is
+        curvature continuous and feasible from the current state.  With ``append`` the new
+        points come after the way-points ``current`` still had to pass.
+        """
+        t0 = time.perf_counter()
+        options = options or PlanOptions()
+        options.validate()
+        t = float(np.clip(t, 0.0, current.duration))
+        pts = validate_points(points)
+        k = int(current.locate(np.array([t]))[0])
+        seg = current.segments[k]
+        prefix: list[TimedSegment] = []
+        tau = t - seg.t_start
+        if isinstance(seg.geometry, Bezier5 | Rotation) and tau < seg.duration - 1e-12:
+            prefix.append(
+                TimedSegment(
+                    seg.geometry, seg.profile.truncated(tau), 0.0, seg.target, seg.corner_r
+                )
+            )
+            t_branch = seg.t_end
+        else:
+            t_branch = t
+        pos, heading, speed = current.state_at(t_branch)
+        if append:
+            route = np.asarray(current.info.get("route", current.waypoints), dtype=float)
+            target = current.segments[int(current.locate(np.array([t_branch]))[0])].target
+            remaining = route[max(target, 0) + 1 :] if target >= 0 else route[1:]
+            if prefix:
+                remaining = route[max(seg.target, 0) + 1 :]
+            pts = np.vstack((remaining, pts)) if len(remaining) else pts
+        start = StartState((float(pos[0]), float(pos[1])), heading, max(speed, 0.0))
+        if speed <= V_EPS and not prefix:
+            start = StartState((float(pos[0]), float(pos[1])), heading, 0.0)
+        new = self.plan(start, pts, options)
+        segs = prefix + list(new.segments)
+        return Trajectory(
+            self.robot,
+            chain_segments(segs),
+            new.waypoints,
+            options.mode,
+            time.perf_counter() - t0,
+            {**new.info, "replanned_at": t, "branch_at": t_branch},
+        )
+
+    # ------------------------------------------------------------------ stop
+    def stop(self, current: Trajectory, t: float) -> Trajectory:
+        """Stop along ``current``'s path from its time ``t`` (time 0 of the result)."""
+        t0 = time.perf_counter()
+        out = brake(current, t)
+        return Trajectory(
+            out.robot,
+            out.segments,
+            out.waypoints,
+            current.mode,
+            time.perf_counter() - t0,
+            out.info,
+        )
+
+
+def _drop_collinear(route: np.ndarray) -> np.ndarray:
+    """Remove interior points where the path goes straight on."""
+    keep = [route[0]]
+    for i in range(1, len(route) - 1):
+        if abs(turn_angle(keep[-1], route[i], route[i + 1])) > COLLINEAR_EPS:
+            keep.append(route[i])
+    keep.append(route[-1])
+    out = np.array(keep)
+    if len(out) < 2 or np.hypot(*(out[-1] - out[0])) <= MERGE_DISTANCE:
+        raise WaypointError("fewer than two distinct points", field="points")
+    return out
+
+
+# ---------------------------------------------------------------------- functions
+def plan(
+    robot: RobotParams,
+    start: StartState,
+    points: Sequence[Sequence[float]] | np.ndarray,
+    options: PlanOptions | None = None,
+) -> Trajectory:
+    """See :meth:`Planner.plan`."""
+    return Planner(robot).plan(start, points, options)
+
+
+def replan(
+    current: Trajectory,
+    t: float,
+    points: Sequence[Sequence[float]] | np.ndarray,
+    options: PlanOptions | None = None,
+    append: bool = False,
+) -> Trajectory:
+    """See :meth:`Planner.replan`."""
+    return Planner(current.robot).replan(current, t, points, options, append)
+
+
+def stop(current: Trajectory, t: float) -> Trajectory:
+    """See :meth:`Planner.stop`."""
+    return Planner(current.robot).stop(current, t)
+
+
+__all__ = ["Planner", "PhaseProfile", "plan", "replan", "stop"]

@@ -1,0 +1,103 @@
+"""Parameter sets of a planning request."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from .errors import ModeError, PathParameterError, WaypointError
+from .spline import KnotRule
+
+MODES = ("paper",)
+DEFAULT_R = 0.1  # [m] corner distance when none is given (clipped to the room available)
+
+
+@dataclass(frozen=True)
+class StartState:
+    """Where the robot is: position [m], heading [rad] and speed along the heading [m/s].
+
+    ``heading=None`` at rest means "facing the first way-point" (no rotation in place).
+    """
+
+    position: tuple[float, float] = (0.0, 0.0)
+    heading: float | None = 0.0
+    speed: float = 0.0
+
+    def validate(self) -> None:
+        if len(self.position) != 2 or not all(
+            isinstance(v, int | float) and math.isfinite(v) for v in self.position
+        ):
+            raise WaypointError(
+                f"start position must be two finite numbers, got {self.position!r}",
+                field="start.position",
+            )
+        if self.heading is not None and not math.isfinite(self.heading):
+            raise PathParameterError(
+                f"start heading must be finite, got {self.heading!r}", field="start.heading"
+            )
+        if not math.isfinite(self.speed) or self.speed < 0.0:
+            raise PathParameterError(
+                f"start speed must be finite and >= 0, got {self.speed!r}", field="start.speed"
+            )
+        if self.speed > 0.0 and self.heading is None:
+            raise PathParameterError("a moving start needs a heading", field="start.heading")
+
+
+@dataclass(frozen=True)
+class PlanOptions:
+    """Options of the timing law and of the concatenated Bezier path.
+
+    r: corner distance (junctions lie r before and after each way-point); None: DEFAULT_R,
+       clipped to the room available.  An explicit r that does not fit is an error.
+    m: Bezier control-point parameter of eq. 8, an integer > 2 (the paper uses 3).
+    final_heading: yaw at the goal; a way-point is inserted before the goal (Fig. 4b).
+    v_final: speed at the goal [m/s].
+    pivot_angle: turns sharper than this stop at the way-point and rotate in place.
+    """
+
+    mode: str = "paper"
+    r: float | None = None
+    m: int = 3
+    final_heading: float | None = None
+    v_final: float = 0.0
+    pivot_angle: float = math.radians(170.0)
+    approach_distance: float | None = None
+    r_backoff: float = 0.7
+    r_min: float = 1e-4
+    knots: KnotRule = field(default_factory=KnotRule)
+
+    def validate(self) -> None:
+        if not isinstance(self.mode, str) or self.mode not in MODES:
+            raise ModeError(
+                f"unknown mode {self.mode!r}; expected one of {', '.join(MODES)}", field="mode"
+            )
+        if self.r is not None and (
+            isinstance(self.r, bool)
+            or not isinstance(self.r, int | float)
+            or not math.isfinite(self.r)
+            or self.r <= 0.0
+        ):
+            raise PathParameterError(f"r must be a finite number > 0, got {self.r!r}", field="r")
+        if isinstance(self.m, bool) or not isinstance(self.m, int) or self.m <= 2:
+            raise PathParameterError(f"m must be an integer > 2, got {self.m!r}", field="m")
+        if self.final_heading is not None and (
+            not isinstance(self.final_heading, int | float) or not math.isfinite(self.final_heading)
+        ):
+            raise PathParameterError(
+                f"final_heading must be finite, got {self.final_heading!r}", field="final_heading"
+            )
+        if (
+            isinstance(self.v_final, bool)
+            or not isinstance(self.v_final, int | float)
+            or not math.isfinite(self.v_final)
+            or self.v_final < 0.0
+        ):
+            raise PathParameterError(
+                f"v_final must be a finite number >= 0, got {self.v_final!r}", field="v_final"
+            )
+        if not 0.0 < self.pivot_angle <= math.pi:
+            raise PathParameterError("pivot_angle must be in (0, pi]", field="pivot_angle")
+        if not 0.0 < self.r_backoff < 1.0:
+            raise PathParameterError("r_backoff must be in (0, 1)", field="r_backoff")
+        if self.approach_distance is not None and not self.approach_distance > 0.0:
+            raise PathParameterError("approach_distance must be > 0", field="approach_distance")

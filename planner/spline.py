@@ -1,0 +1,123 @@
+"""Cubic splines on curvature-spaced knots (Section IV-B, Fig. 7-8).
+
+The paper approximates sd_max(s), b(s) and c(s) along a curve by cubic splines whose knots
+are spaced by curvature: the step ds shrinks as |kappa| grows, by a quadratic law between
+(kappa_min, ds_max) and (kappa_max, ds_min).  The splines are then searched in closed form
+for their global minimum (sd_kin) and their local maxima (the ADLC torque peaks).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class KnotRule:
+    """Quadratic step-size law of Fig. 8 (s is the curve parameter in [0, 1])."""
+
+    ds_max: float = 0.1
+    ds_min: float = 0.02
+    kappa_min: float = 0.0
+    kappa_max: float = 20.0  # [1/m]
+
+    def step(self, kappa: float) -> float:
+        """ds = ds_min + (ds_max - ds_min) (1 - u)^2, u = (|k| - k_min)/(k_max - k_min), clipped."""
+        u = (abs(kappa) - self.kappa_min) / (self.kappa_max - self.kappa_min)
+        u = min(max(u, 0.0), 1.0)
+        return self.ds_min + (self.ds_max - self.ds_min) * (1.0 - u) ** 2
+
+
+def curvature_knots(kappa_grid: np.ndarray, rule: KnotRule) -> np.ndarray:
+    """March s_h = s_{h-1} + ds(kappa(s_{h-1})) from 0 to 1 (Fig. 7); kappa is read off a
+    uniform grid over [0, 1] by linear interpolation."""
+    n = len(kappa_grid) - 1
+    kap = kappa_grid.tolist()
+    knots = [0.0]
+    s = 0.0
+    while True:
+        x = s * n
+        i = min(int(x), n - 1)
+        k = kap[i] + (kap[i + 1] - kap[i]) * (x - i)
+        s += rule.step(k)
+        if s >= 1.0 - 0.5 * rule.ds_min:
+            break
+        knots.append(s)
+    knots.append(1.0)
+    return np.array(knots)
+
+
+@dataclass(frozen=True, eq=False)
+class CubicSpline:
+    """Natural cubic spline through (x_j, y_j), several value columns at once.
+
+    On [x_j, x_{j+1}], with t = x - x_j: S(t) = y_j + B_j t + C_j t^2 + D_j t^3.
+    """
+
+    x: np.ndarray  # (n,)
+    y: np.ndarray  # (n, k)
+    B: np.ndarray  # (n-1, k)
+    C: np.ndarray
+    D: np.ndarray
+
+    @classmethod
+    def fit(cls, x: np.ndarray, y: np.ndarray) -> CubicSpline:
+        x = np.asarray(x, dtype=float)
+        y = np.asarray(y, dtype=float)
+        if y.ndim == 1:
+            y = y[:, None]
+        n = len(x)
+        h = np.diff(x)
+        dy = np.diff(y, axis=0) / h[:, None]
+        moments = np.zeros_like(y)
+        if n > 2:
+            # Tridiagonal system of the natural spline for the interior second derivatives.
+            A = np.zeros((n - 2, n - 2))
+            idx = np.arange(n - 2)
+            A[idx, idx] = 2.0 * (h[:-1] + h[1:])
+            A[idx[1:], idx[:-1]] = h[1:-1]
+            A[idx[:-1], idx[1:]] = h[1:-1]
+            rhs = 6.0 * (dy[1:] - dy[:-1])
+            moments[1:-1] = np.linalg.solve(A, rhs)
+        m0, m1 = moments[:-1], moments[1:]
+        hh = h[:, None]
+        B = dy - hh * (2.0 * m0 + m1) / 6.0
+        C = 0.5 * m0
+        D = (m1 - m0) / (6.0 * hh)
+        return cls(x, y, B, C, D)
+
+    def __call__(self, s: np.ndarray) -> np.ndarray:
+        s = np.asarray(s, dtype=float)
+        j = np.clip(np.searchsorted(self.x, s, side="right") - 1, 0, len(self.x) - 2)
+        t = (s - self.x[j])[..., None]
+        return self.y[j] + t * (self.B[j] + t * (self.C[j] + t * self.D[j]))
+
+    def combine(self, weights: np.ndarray) -> CubicSpline:
+        """The spline of a fixed linear combination of the columns: y @ weights."""
+        w = np.asarray(weights, dtype=float)
+        return CubicSpline(self.x, self.y @ w, self.B @ w, self.C @ w, self.D @ w)
+
+    def critical_points(self) -> tuple[np.ndarray, np.ndarray]:
+        """Knots and interior stationary points of every column: (s (p, k), value (p, k))."""
+        h = np.diff(self.x)[:, None]
+        a, b, c = 3.0 * self.D, 2.0 * self.C, self.B  # S'(t) = a t^2 + b t + c
+        disc = b * b - 4.0 * a * c
+        sq = np.sqrt(np.maximum(disc, 0.0))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            quad = -0.5 * (b + np.where(b >= 0.0, sq, -sq))
+            r1 = np.where(a != 0.0, quad / a, np.where(b != 0.0, -c / b, np.nan))
+            r2 = np.where(quad != 0.0, c / quad, np.nan)
+        roots = []
+        for r in (r1, r2):
+            ok = (disc >= 0.0) & np.isfinite(r) & (r > 0.0) & (r < h)
+            roots.append(np.where(ok, r, 0.0))  # t = 0 duplicates the knot: harmless
+        x0 = self.x[:-1, None]
+        s_pts = np.concatenate(
+            [np.broadcast_to(self.x[:, None], self.y.shape)] + [x0 + r for r in roots]
+        )
+        values = np.concatenate([self.y] + [self._eval_local(r) for r in roots])
+        return s_pts, values
+
+    def _eval_local(self, t: np.ndarray) -> np.ndarray:
+        return self.y[:-1] + t * (self.B + t * (self.C + t * self.D))

@@ -1,0 +1,290 @@
+"""The trajectory object: a chain of segments, each with its timing law, sampled at any time.
+
+Sampling (vectorised over t) gives, per time, the pose, v, omega, s, sd, sdd, the wheel
+speeds qd = J^-1 zeta' sd (eq. 18-1), accelerations qdd = J^-1 (zeta' sdd + zeta'' sd^2)
+(eq. 18-2), the torques tau = M qdd + Coriolis(qd) + fv qd (eq. 3-4), and the ratios of
+eq. 25: R_v = max_i |qd_i/qd_max_i|, R_tau = max_i |tau_i/tau_max_i|, R_p = max(R_v, R_tau).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .model import DiffDriveModel
+from .path import Bezier5, Line, Rotation, Segment
+from .profile import PhaseProfile
+from .robot import RobotParams
+
+
+@dataclass(frozen=True, eq=False)
+class TimedSegment:
+    """One path segment and its timing law; ``t_start`` is relative to the trajectory."""
+
+    geometry: Segment
+    profile: PhaseProfile
+    t_start: float
+    target: int = -1  # index of the way-point this segment heads to (-1: unknown)
+    corner_r: float | None = None  # the corner distance r used for a curve
+
+    @property
+    def duration(self) -> float:
+        return self.profile.duration
+
+    @property
+    def t_end(self) -> float:
+        return self.t_start + self.profile.duration
+
+    def shifted(self, t_start: float) -> TimedSegment:
+        return TimedSegment(self.geometry, self.profile, t_start, self.target, self.corner_r)
+
+
+@dataclass(frozen=True, eq=False)
+class Samples:
+    """Sampled trajectory; wheel arrays are (N, 2) with index 0 the right wheel."""
+
+    t: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    yaw: np.ndarray
+    v: np.ndarray
+    omega: np.ndarray
+    s: np.ndarray
+    sd: np.ndarray
+    sdd: np.ndarray
+    qd: np.ndarray
+    qdd: np.ndarray
+    tau: np.ndarray
+    segment: np.ndarray
+    R_v: np.ndarray
+    R_tau: np.ndarray
+    R_p: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {name: getattr(self, name).tolist() for name in self.__dataclass_fields__}
+
+
+@dataclass(frozen=True)
+class Metrics:
+    """Saturation metrics of eq. 25 (time averages over the whole trajectory)."""
+
+    duration: float
+    rbar_p: float
+    rbar_v: float
+    rbar_tau: float
+    R_v_max: float
+    R_tau_max: float
+
+    def to_dict(self) -> dict[str, float]:
+        return dict(self.__dict__)
+
+
+@dataclass(frozen=True, eq=False)
+class Trajectory:
+    """Time-parametrised path; its own time runs from 0 to :attr:`duration`."""
+
+    robot: RobotParams
+    segments: tuple[TimedSegment, ...]
+    waypoints: np.ndarray  # (N, 2): the points passed, the last is the goal
+    mode: str = "paper"
+    planning_time: float = 0.0
+    info: dict[str, Any] = field(default_factory=dict)
+    model: DiffDriveModel = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "model", DiffDriveModel(self.robot))
+        wp = np.array(self.waypoints, dtype=float).reshape(-1, 2)
+        wp.setflags(write=False)
+        object.__setattr__(self, "waypoints", wp)
+        starts = np.array([seg.t_start for seg in self.segments] + [self.duration])
+        object.__setattr__(self, "_starts", starts)
+
+    @property
+    def duration(self) -> float:
+        return self.segments[-1].t_end if self.segments else 0.0
+
+    @property
+    def segment_start_times(self) -> np.ndarray:
+        return self._starts[:-1].copy()
+
+    # ------------------------------------------------------------------ sampling
+    def locate(self, t: np.ndarray) -> np.ndarray:
+        """Index of the segment that is active at each time (the last one after the end)."""
+        t = np.asarray(t, dtype=float)
+        idx = np.searchsorted(self._starts[1:-1], t, side="right")
+        return np.clip(idx, 0, len(self.segments) - 1)
+
+    def sample(self, t: float | np.ndarray) -> Samples:
+        """All quantities at times ``t`` (clipped to [0, duration])."""
+        t = np.clip(np.atleast_1d(np.asarray(t, dtype=float)), 0.0, self.duration)
+        n = len(t)
+        idx = self.locate(t)
+        pos = np.empty((n, 2))
+        yaw = np.empty(n)
+        s = np.empty(n)
+        sd = np.empty(n)
+        sdd = np.empty(n)
+        z1 = np.empty((n, 2))
+        z2 = np.empty((n, 2))
+        for k in np.unique(idx):
+            seg = self.segments[int(k)]
+            sel = idx == k
+            sk, sdk, sddk = seg.profile.evaluate(t[sel] - seg.t_start)
+            s[sel], sd[sel], sdd[sel] = sk, sdk, sddk
+            pos[sel] = seg.geometry.position(sk)
+            yaw[sel] = seg.geometry.heading(sk)
+            z1[sel], z2[sel] = seg.geometry.zeta(sk)
+        model = self.model
+        twist = z1 * sd[:, None]
+        qd = twist @ model.J_inv.T
+        qdd = (z1 * sdd[:, None] + z2 * (sd * sd)[:, None]) @ model.J_inv.T
+        tau = model.inverse_dynamics(qd, qdd)
+        R_v = np.max(np.abs(qd) / model.qd_max, axis=1)
+        R_tau = np.max(np.abs(tau) / model.tau_max, axis=1)
+        return Samples(
+            t=t,
+            x=pos[:, 0],
+            y=pos[:, 1],
+            yaw=yaw,
+            v=twist[:, 0],
+            omega=twist[:, 1],
+            s=s,
+            sd=sd,
+            sdd=sdd,
+            qd=qd,
+            qdd=qdd,
+            tau=tau,
+            segment=idx,
+            R_v=R_v,
+            R_tau=R_tau,
+            R_p=np.maximum(R_v, R_tau),
+        )
+
+    def sample_uniform(self, rate: float) -> Samples:
+        """Samples at ``rate`` Hz from 0 to the end, the end included."""
+        if not rate > 0.0:
+            raise ValueError("rate must be > 0")
+        n = int(np.floor(self.duration * rate + 1e-9)) + 1
+        t = np.arange(n) / rate
+        if t[-1] < self.duration - 1e-12:
+            t = np.append(t, self.duration)
+        return self.sample(t)
+
+    def state_at(self, t: float) -> tuple[np.ndarray, float, float]:
+        """(position, heading, speed v) at time t."""
+        smp = self.sample(t)
+        return np.array([smp.x[0], smp.y[0]]), float(smp.yaw[0]), float(smp.v[0])
+
+    @property
+    def end_pose(self) -> tuple[float, float, float]:
+        smp = self.sample(self.duration)
+        return float(smp.x[0]), float(smp.y[0]), float(smp.yaw[0])
+
+    # ------------------------------------------------------------------ metrics
+    def metrics(self, rate: float = 2000.0) -> Metrics:
+        """eq. 25 averages by the trapezoid rule on a uniform grid at ``rate`` Hz."""
+        smp = self.sample_uniform(rate)
+        T = self.duration
+        if T <= 0.0:
+            return Metrics(0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+        def mean(x: np.ndarray) -> float:
+            return float(np.trapezoid(x, smp.t) / T)
+
+        return Metrics(
+            duration=T,
+            rbar_p=mean(smp.R_p),
+            rbar_v=mean(smp.R_v),
+            rbar_tau=mean(smp.R_tau),
+            R_v_max=float(np.max(smp.R_v)),
+            R_tau_max=float(np.max(smp.R_tau)),
+        )
+
+    # ------------------------------------------------------------------ editing
+    def truncated_at(self, t: float) -> tuple[TimedSegment, ...]:
+        """The segments executed up to time t (the active one cut at t)."""
+        t = float(np.clip(t, 0.0, self.duration))
+        out: list[TimedSegment] = []
+        for seg in self.segments:
+            if seg.t_start >= t and out:
+                break
+            if seg.t_end <= t:
+                out.append(seg)
+                continue
+            cut = t - seg.t_start
+            phases = []
+            for k in range(len(seg.profile.s)):
+                hi = min(seg.profile.t[k + 1], cut)
+                if hi > seg.profile.t[k]:
+                    phases.append((hi - seg.profile.t[k], float(seg.profile.sdd[k])))
+            prof = PhaseProfile.from_phases(
+                float(seg.profile.s[0]), float(seg.profile.sd[0]), phases
+            )
+            out.append(TimedSegment(seg.geometry, prof, seg.t_start, seg.target, seg.corner_r))
+            break
+        return tuple(out)
+
+    def segment_kinds(self) -> list[str]:
+        return [seg.geometry.kind for seg in self.segments]
+
+    # ------------------------------------------------------------------ export
+    def to_dict(self, sample_rate: float | None = 100.0) -> dict[str, Any]:
+        """The trajectory document (see :mod:`planner.schema`)."""
+        from .schema import to_dict
+
+        return to_dict(self, sample_rate)
+
+    def to_json(self, sample_rate: float | None = 100.0) -> str:
+        from .schema import to_json
+
+        return to_json(self, sample_rate)
+
+    def to_msgpack(self, sample_rate: float | None = 100.0) -> bytes:
+        from .schema import to_msgpack
+
+        return to_msgpack(self, sample_rate)
+
+    @classmethod
+    def from_dict(cls, doc: dict[str, Any]) -> Trajectory:
+        from .schema import from_dict
+
+        return from_dict(doc)
+
+    @classmethod
+    def from_json(cls, text: str | bytes) -> Trajectory:
+        from .schema import from_json
+
+        return from_json(text)
+
+    @classmethod
+    def from_msgpack(cls, data: bytes) -> Trajectory:
+        from .schema import from_msgpack
+
+        return from_msgpack(data)
+
+
+def chain_segments(parts: list[TimedSegment]) -> tuple[TimedSegment, ...]:
+    """Re-time consecutive segments so that each starts where the previous one ends."""
+    out = []
+    t = 0.0
+    for seg in parts:
+        out.append(seg.shifted(t))
+        t += seg.duration
+    return tuple(out)
+
+
+__all__ = [
+    "Bezier5",
+    "Line",
+    "Rotation",
+    "Samples",
+    "Metrics",
+    "TimedSegment",
+    "Trajectory",
+    "chain_segments",
+]

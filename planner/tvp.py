@@ -1,0 +1,125 @@
+"""Trapezoidal velocity profile on a segment with constant coefficients (eq. 21-23).
+
+On a straight line zeta' is constant and zeta'' = 0, so tau = m sdd + c sd (eq. 21) with
+constant m, c.  The TVP ramps up at sdd_max, cruises at sd_max and ramps down at sdd_min:
+    sdd_max = min_i ( |tau_max_i| - c_i sd_max ) / m_i            (eq. 23-1, top speed)
+    sdd_min = max_i ( -|tau_max_i| - c_i sd_f ) / m_i             (eq. 23-2, final speed)
+A rotation in place (eq. 17) also has constant coefficients, but a non-zero Coriolis term
+b sd^2 and one wheel with m_i < 0; :func:`accel_limits` takes the worst case of the same
+bounds over the speed range, which reduces exactly to eq. 23 when b = 0 and m > 0.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .profile import PhaseProfile
+
+
+@dataclass(frozen=True)
+class AccelLimits:
+    """Constant pseudo-acceleration bounds of a TVP: accel > 0, decel > 0 (magnitude)."""
+
+    accel: float
+    decel: float
+    sd_max: float
+
+
+def _sdd_bounds(m: np.ndarray, q: np.ndarray, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-wheel (lo, hi) of sdd from |m sdd + q| <= tau, m != 0."""
+    a = (-tau - q) / m
+    b = (tau - q) / m
+    return np.minimum(a, b), np.maximum(a, b)
+
+
+def _quad_extremes(b: np.ndarray, c: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    """Candidate speeds where q = b sd^2 + c sd is extremal on [lo, hi], per wheel: (3, 2)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        vertex = np.where(b != 0.0, -c / (2.0 * b), lo)
+    vertex = np.clip(vertex, lo, hi)
+    return np.stack((np.full_like(b, lo), np.full_like(b, hi), vertex))
+
+
+def accel_limits(
+    m: np.ndarray,
+    b: np.ndarray,
+    c: np.ndarray,
+    tau_max: np.ndarray,
+    sd_max: float,
+    sd_final: float,
+) -> AccelLimits:
+    """eq. 23 generalised: worst-case constant bounds for the ramp-up on [0, sd_max] and the
+    ramp-down on [sd_final, sd_max]; sd_max is lowered where friction leaves no acceleration."""
+    sd_cap = sd_max
+    for _ in range(60):
+        cand = _quad_extremes(b, c, 0.0, sd_cap)
+        q = b * cand * cand + c * cand
+        _, hi = _sdd_bounds(m, q, tau_max)
+        accel = float(np.min(hi))
+        if accel > 1e-9 * max(1.0, sd_cap):
+            break
+        sd_cap *= 0.9  # friction eats the torque near the top speed
+    else:
+        raise ValueError("no positive acceleration is possible on this segment")
+    lo_sd = min(sd_final, sd_cap)
+    cand = _quad_extremes(b, c, lo_sd, sd_cap)
+    q = b * cand * cand + c * cand
+    lo, _ = _sdd_bounds(m, q, tau_max)
+    decel = -float(np.max(lo))
+    if decel <= 0.0:
+        raise ValueError("no deceleration is possible on this segment")
+    return AccelLimits(accel, decel, sd_cap)
+
+
+class TVPInfeasibleError(Exception):
+    """The boundary speeds cannot be joined on this length with these limits."""
+
+    def __init__(self, message: str, *, needs_decel: bool) -> None:
+        super().__init__(message)
+        self.needs_decel = needs_decel
+
+
+def plan_tvp(
+    length: float, sd0: float, sdf: float, limits: AccelLimits, s0: float = 0.0
+) -> PhaseProfile:
+    """TVP of sd over s in [s0, s0 + length] from sd0 to sdf (eq. 21-23).
+
+    Peak speed of the triangle: sd_p^2 = (2 a d L + d sd0^2 + a sdf^2) / (a + d); if it is
+    above sd_max the profile cruises.  Raises :class:`TVPInfeasibleError` when the end speed can
+    be neither reached nor braked to.
+    """
+    a, d, top = limits.accel, limits.decel, limits.sd_max
+    tol = 1e-9 * max(1.0, sd0 * sd0, sdf * sdf)
+    if sd0 * sd0 - sdf * sdf > 2.0 * d * length + tol:
+        raise TVPInfeasibleError(
+            f"cannot decelerate from {sd0:.6g} to {sdf:.6g} within {length:.6g}", needs_decel=True
+        )
+    if sdf * sdf - sd0 * sd0 > 2.0 * a * length + tol:
+        raise TVPInfeasibleError(
+            f"cannot accelerate from {sd0:.6g} to {sdf:.6g} within {length:.6g}",
+            needs_decel=False,
+        )
+    sd0 = min(sd0, top)
+    sdf = min(sdf, top)
+    peak2 = (2.0 * a * d * length + d * sd0 * sd0 + a * sdf * sdf) / (a + d)
+    peak = math.sqrt(max(peak2, max(sd0, sdf) ** 2))
+    if peak >= top:
+        t_up = (top - sd0) / a
+        t_down = (top - sdf) / d
+        dist_up = (top * top - sd0 * sd0) / (2.0 * a)
+        dist_down = (top * top - sdf * sdf) / (2.0 * d)
+        cruise = max(length - dist_up - dist_down, 0.0) / top
+        phases = [(t_up, a), (cruise, 0.0), (t_down, -d)]
+    else:
+        phases = [(max(peak - sd0, 0.0) / a, a), (max(peak - sdf, 0.0) / d, -d)]
+    return PhaseProfile.from_phases(s0, sd0, phases)
+
+
+def constant_speed(length: float, sd: float, s0: float = 0.0) -> PhaseProfile:
+    """Constant pseudovelocity over [s0, s0 + length] (eq. 24's sdd = 0)."""
+    if sd <= 0.0:
+        raise ValueError("constant pseudovelocity must be positive")
+    return PhaseProfile.from_phases(s0, sd, [(length / sd, 0.0)])

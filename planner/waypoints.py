@@ -1,0 +1,122 @@
+"""Way-point handling: validation, merging of repeats, and the insertion helpers of Fig. 4.
+
+- :func:`validate_points` turns user input into an (N, 2) float array, naming the first bad
+  entry, and merges consecutive repeated points.
+- :func:`lane_change` inserts the two way-points of Fig. 4(a);
+- :func:`point_to_point` inserts up to three way-points for a final heading, Fig. 4(b):
+  p1 fixes the start heading, p3 the final heading, p2 avoids a high curvature.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+from .errors import WaypointError
+
+MERGE_DISTANCE = 1e-9  # [m] consecutive points closer than this are one point
+MAX_COORDINATE = 1e6  # [m] beyond this a way-point is treated as garbage
+
+
+def validate_points(points: object, *, name: str = "points") -> np.ndarray:
+    """An (N, 2) array of finite coordinates with consecutive repeats merged (N >= 1)."""
+    if isinstance(points, np.ndarray):
+        arr = points
+    else:
+        if not isinstance(points, Sequence) or isinstance(points, str | bytes):
+            raise WaypointError(f"{name} must be a list of [x, y] pairs", field=name)
+        for i, p in enumerate(points):
+            if (
+                not isinstance(p, Sequence | np.ndarray)
+                or isinstance(p, str | bytes)
+                or len(p) != 2
+            ):
+                raise WaypointError(f"{name}[{i}] must be a pair [x, y], got {p!r}", field=name)
+            for j, v in enumerate(p):
+                if isinstance(v, bool) or not isinstance(v, int | float | np.floating | np.integer):
+                    raise WaypointError(
+                        f"{name}[{i}][{j}] must be a number, got {type(v).__name__}", field=name
+                    )
+        arr = np.asarray(points, dtype=float) if len(points) else np.zeros((0, 2))
+    if arr.ndim != 2 or arr.shape[1] != 2:
+        raise WaypointError(f"{name} must have shape (N, 2), got {arr.shape}", field=name)
+    if arr.shape[0] == 0:
+        raise WaypointError(f"{name} is empty: at least one way-point is needed", field=name)
+    bad = ~np.isfinite(arr)
+    if bad.any():
+        i, j = map(int, np.argwhere(bad)[0])
+        raise WaypointError(f"{name}[{i}][{j}] must be finite, got {arr[i, j]!r}", field=name)
+    big = np.abs(arr) > MAX_COORDINATE
+    if big.any():
+        i, j = map(int, np.argwhere(big)[0])
+        raise WaypointError(
+            f"{name}[{i}][{j}] = {arr[i, j]:.6g} m is beyond the workspace limit of "
+            f"{MAX_COORDINATE:.0e} m",
+            field=name,
+        )
+    return merge_repeated(arr)
+
+
+def merge_repeated(arr: np.ndarray) -> np.ndarray:
+    """Drop points that repeat their predecessor (within MERGE_DISTANCE)."""
+    if len(arr) < 2:
+        return arr.copy()
+    step = np.hypot(*np.diff(arr, axis=0).T)
+    keep = np.concatenate(([True], step > MERGE_DISTANCE))
+    return arr[keep]
+
+
+def turn_angle(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> float:
+    """Signed heading change at b going a -> b -> c, in (-pi, pi]."""
+    u = np.subtract(b, a)
+    v = np.subtract(c, b)
+    return math.atan2(u[0] * v[1] - u[1] * v[0], u[0] * v[0] + u[1] * v[1])
+
+
+def _unit(yaw: float) -> np.ndarray:
+    return np.array([math.cos(yaw), math.sin(yaw)])
+
+
+def lane_change(start: Sequence[float], heading: float, offset: float, length: float) -> np.ndarray:
+    """Fig. 4(a): from ``start`` along ``heading``, shift sideways by ``offset`` (left > 0)
+    over ``length``; returns [p1, p2, goal] (the start is not included)."""
+    if not (math.isfinite(offset) and math.isfinite(length)) or length <= 0.0:
+        raise WaypointError("lane change needs a finite offset and a length > 0", field="length")
+    u, n = _unit(heading), _unit(heading + math.pi / 2.0)
+    p0 = np.asarray(start, dtype=float)
+    p1 = p0 + 0.25 * length * u
+    p2 = p1 + 0.5 * length * u + offset * n
+    goal = p2 + 0.25 * length * u
+    return np.vstack((p1, p2, goal))
+
+
+def point_to_point(
+    start: Sequence[float],
+    start_heading: float,
+    goal: Sequence[float],
+    goal_heading: float,
+    distance: float,
+) -> np.ndarray:
+    """Fig. 4(b): way-points [p1, (p2), p3, goal] that leave ``start`` along its heading and
+    reach ``goal`` along ``goal_heading``; ``distance`` is how far p1 and p3 lie from the
+    ends.  p2 (the midpoint of p1 and p3, pushed away from the chord) is added when a turn at
+    p1 or p3 would exceed 120 degrees."""
+    if not math.isfinite(distance) or distance <= 0.0:
+        raise WaypointError("distance must be > 0", field="distance")
+    p0 = np.asarray(start, dtype=float)
+    g = np.asarray(goal, dtype=float)
+    p1 = p0 + distance * _unit(start_heading)
+    p3 = g - distance * _unit(goal_heading)
+    pts = [p1]
+    if np.hypot(*(p3 - p1)) > MERGE_DISTANCE:
+        t1 = abs(turn_angle(p0, p1, p3))
+        t3 = abs(turn_angle(p1, p3, g))
+        if max(t1, t3) > math.radians(120.0):
+            chord = p3 - p1
+            normal = np.array([-chord[1], chord[0]]) / max(np.hypot(*chord), 1e-12)
+            side = math.copysign(1.0, float(np.dot(_unit(start_heading), normal)) or 1.0)
+            pts.append(0.5 * (p1 + p3) + side * distance * normal)
+    pts += [p3, g]
+    return merge_repeated(np.vstack(pts))
