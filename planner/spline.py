@@ -30,17 +30,19 @@ class KnotRule:
 
 
 def curvature_knots(kappa_grid: np.ndarray, rule: KnotRule) -> np.ndarray:
-    """March s_h = s_{h-1} + ds(kappa(s_{h-1})) from 0 to 1 (Fig. 7); kappa is read off a
-    uniform grid over [0, 1] by linear interpolation."""
+    """March s_h = s_{h-1} + ds from 0 to 1 (Fig. 7), ds from the curvature at s_{h-1} and,
+    so that a step does not jump over a curvature peak, no larger than the step that the
+    largest |kappa| inside the step would ask for.  kappa is given on a uniform grid."""
     n = len(kappa_grid) - 1
-    kap = kappa_grid.tolist()
+    kap = np.abs(kappa_grid).tolist()
     knots = [0.0]
     s = 0.0
     while True:
-        x = s * n
-        i = min(int(x), n - 1)
-        k = kap[i] + (kap[i + 1] - kap[i]) * (x - i)
-        s += rule.step(k)
+        i = min(int(s * n), n - 1)
+        ds = rule.step(kap[i] + (kap[i + 1] - kap[i]) * (s * n - i))
+        j = min(int((s + ds) * n) + 1, n)
+        ds = min(ds, rule.step(max(kap[i : j + 1])))
+        s += ds
         if s >= 1.0 - 0.5 * rule.ds_min:
             break
         knots.append(s)
