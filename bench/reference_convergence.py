@@ -1,0 +1,137 @@
+"""Convergence, accuracy and run time of the reference solver (planner/reference.py).
+
+Run: /work/venv/bin/python bench/reference_convergence.py
+Prints: T(N) on a straight line against the closed form, T(N) on curved paths (relative change
+per grid doubling), agreement with toppra at fv = 0 and the run time at 1000 / 4000 points.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+
+from test_reference import bump_curve, line, line_closed_form  # noqa: E402
+
+from planner.model import DiffDriveModel  # noqa: E402
+from planner.reference import coefficients_from_twist, solve_time_optimal_path  # noqa: E402
+from planner.robot import load_robot  # noqa: E402
+
+
+def timed(coeffs, s, tau, qd, sd0, sd1, repeat=3):
+    best = np.inf
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        sol = solve_time_optimal_path(coeffs, s, tau, qd, sd0, sd1)
+        best = min(best, time.perf_counter() - t0)
+    return sol, best
+
+
+def main() -> None:
+    model = DiffDriveModel(load_robot())
+    tau, qd = model.tau_max, model.qd_max
+    huge = np.array([1e6, 1e6])
+    print("== straight line 0.7 m, torque limit only: T vs closed form")
+    z1, z2 = line(0.7)
+    co = coefficients_from_twist(model, z1, z2)
+    m, _, c, _ = co(np.zeros(1))
+    for sd0, sd1 in ((0.0, 0.0), (0.1, 0.05), (0.0, 0.2)):
+        Tc = line_closed_form(float(m[0, 0]), float(c[0, 0]), float(tau[0]), sd0, sd1)
+        errs = []
+        for n in (250, 500, 1000, 2000, 4000):
+            sol = solve_time_optimal_path(co, np.linspace(0, 1, n), tau, huge, sd0, sd1)
+            errs.append(f"{n}:{sol.duration / Tc - 1:+.2e}")
+        print(f"  sd0={sd0} sd1={sd1} T_closed={Tc:.9f}  rel.err " + "  ".join(errs))
+
+    print("== curved paths kappa(s) = k0 sin^2(pi s / S), default robot, rest to rest")
+    for k0, S in ((6.0, 1.2), (20.0, 0.6), (30.0, 0.5)):
+        z1, z2, _ = bump_curve(k0, S)
+        co = coefficients_from_twist(model, z1, z2)
+        prev = None
+        row = []
+        for n in (250, 500, 1000, 2000, 4000, 8000, 16000):
+            sol = solve_time_optimal_path(co, np.linspace(0, S, n), tau, qd, 0.0, 0.0)
+            if prev is not None:
+                row.append(f"{n}:{sol.duration / prev - 1:+.1e}")
+            prev = sol.duration
+        print(f"  k0={k0} S={S} T={prev:.8f}  rel. change per doubling " + " ".join(row))
+
+    print("== toppra (TOPP-RA, Interpolation scheme, 400 grid points) at fv = 0")
+    try:
+        import toppra
+        from toppra import constraint as tc
+        from toppra.interpolator import AbstractGeometricPath
+    except ImportError:
+        print("  toppra not installed")
+    else:
+        toppra.setup_logging("WARNING") if hasattr(toppra, "setup_logging") else None
+        mdl = DiffDriveModel(dataclasses.replace(load_robot(), viscous_friction=(0.0, 0.0)))
+        for k0, S in ((6.0, 1.0), (20.0, 0.6)):
+            z1, z2, theta = bump_curve(k0, S)
+            Jinv = mdl.J_inv
+
+            class WheelPath(AbstractGeometricPath):
+                def __call__(self, ss, order=0, z1=z1, z2=z2, theta=theta, Jinv=Jinv):
+                    ss = np.atleast_1d(np.asarray(ss, dtype=float))
+                    f = {0: lambda v: np.stack((v, theta(v)), -1), 1: z1, 2: z2}[order]
+                    return f(ss) @ Jinv.T
+
+                @property
+                def dof(self):
+                    return 2
+
+                @property
+                def path_interval(self, S=S):
+                    return np.array([0.0, S])
+
+            cons = [
+                tc.JointVelocityConstraint(mdl.qd_max),
+                tc.JointTorqueConstraint(
+                    lambda q, v, a: mdl.M @ a + mdl.coriolis(v),
+                    np.stack((-mdl.tau_max, mdl.tau_max), axis=1),
+                    np.zeros(2),
+                    discretization_scheme=tc.DiscretizationType.Interpolation,
+                ),
+            ]
+            grid = np.linspace(0, S, 400)
+            t0 = time.perf_counter()
+            algo = toppra.algorithm.TOPPRA(cons, WheelPath(), gridpoints=grid)
+            _, sd_t, _ = algo.compute_parameterization(0.0, 0.0)
+            dt_toppra = time.perf_counter() - t0
+            T_t = float(np.sum(2 * np.diff(grid) / (sd_t[:-1] + sd_t[1:])))
+            co = coefficients_from_twist(mdl, z1, z2)
+            ref400 = solve_time_optimal_path(co, grid, mdl.tau_max, mdl.qd_max, 0, 0).duration
+            ref = solve_time_optimal_path(
+                co, np.linspace(0, S, 8000), mdl.tau_max, mdl.qd_max, 0, 0
+            )
+            print(
+                f"  k0={k0} S={S}: toppra T={T_t:.6f} ({dt_toppra * 1e3:.0f} ms), "
+                f"reference T(400)={ref400:.6f}, T(8000)={ref.duration:.6f}, "
+                f"toppra/ref-1={T_t / ref.duration - 1:+.2e}"
+            )
+
+    print("== run time (best of 3), curve k0=6 S=1.2, default robot")
+    z1, z2, _ = bump_curve(6.0, 1.2)
+    co = coefficients_from_twist(model, z1, z2)
+    for n in (1000, 4000):
+        sol, dt = timed(co, np.linspace(0, 1.2, n), tau, qd, 0.0, 0.0)
+        tt = np.linspace(0, sol.duration, 5001)
+        s, sd, sdd = sol.sample(tt)
+        mm, b, c, w = co(s)
+        tq = mm * sdd[:, None] + b * (sd**2)[:, None] + c * sd[:, None]
+        mn, bn, cn, wn = co(sol.s)
+        tqn = mn * sol.sdd[:, None] + bn * (sol.sd**2)[:, None] + cn * sol.sd[:, None]
+        print(
+            f"  N={n}: {dt * 1e3:.1f} ms; max |tau|/tau_max nodes {np.max(np.abs(tqn) / tau):.9f},"
+            f" samples {np.max(np.abs(tq) / tau):.6f}; max |qd|/qd_max samples "
+            f"{np.max(np.abs(w * sd[:, None]) / qd):.8f}"
+        )
+
+
+if __name__ == "__main__":
+    main()
