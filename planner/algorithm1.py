@@ -42,6 +42,7 @@ from .waypoints import turn_angle
 
 V_EPS = 1e-9  # [m/s] below this the robot is at rest
 ANGLE_EPS = 1e-9  # [rad] headings closer than this need no rotation
+MIN_LINE = 1e-9  # [m] shorter lines (rounding between back-to-back curves) are dropped
 
 
 @dataclass
@@ -55,7 +56,7 @@ class FoldState:
 def _line_profile(lim: LineLimits, line: Line, v0: float, v1: float) -> PhaseProfile:
     """TVP on a line in its own parameter (sd = v / length)."""
     length = line.length
-    if length <= 0.0:
+    if length <= MIN_LINE:
         if abs(v0 - v1) > 1e-9:
             raise TVPInfeasibleError(
                 "zero-length line with different end speeds", needs_decel=v0 > v1
@@ -118,7 +119,9 @@ def fold(
         seg_line, seg_curve, info = _corner(
             model, lim, state, p, q, v_next_end, last, options, k == 0 and speed > V_EPS, k
         )
-        segs.extend((seg_line, seg_curve))
+        if seg_line.geometry.length > MIN_LINE:  # curves may meet back to back (kappa = 0)
+            segs.append(seg_line)
+        segs.append(seg_curve)
         corners.append(info)
     final = Line(tuple(state.a), tuple(targets[-1]))
     try:
@@ -173,7 +176,9 @@ def _corner(
     l_out = float(np.hypot(*(q - p)))
     u_in = (p - state.a) / l_in
     u_out = (q - p) / l_out
-    room = min(l_in, l_out if last else 0.5 * l_out)
+    # Half of the outgoing line stays for the next corner or for stopping at the goal; from
+    # rest half of the incoming line stays for speeding up.
+    room = min(l_in if state.v_a > V_EPS else 0.5 * l_in, 0.5 * l_out)
     if options.r is not None and options.r > room * (1.0 + 1e-12) and not moving_first:
         # While moving, the room on the current line shrinks with time: clip, don't fail.
         raise PathParameterError(
@@ -202,6 +207,8 @@ def _corner(
         v_c = sd_c * d0  # step 8
         line = Line(tuple(state.a), tuple(ji))
         try:
+            if v_c <= V_EPS:
+                raise TVPInfeasibleError("no speed left for the curve", needs_decel=True)
             prof = _line_profile(lim, line, state.v_a, v_c)  # step 9
         except TVPInfeasibleError as exc:
             if not exc.needs_decel:

@@ -1,0 +1,1 @@
+"""PyBullet simulator of differential-drive robots, driven over Zenoh (simulator.service)."""

@@ -1,0 +1,371 @@
+"""The simulator service: PyBullet robots driven by ``wheels/ref``, publishing ``state``.
+
+Per robot (docs/WIRE.md): subscribes ``{prefix}/{robot}/wheels/ref``, publishes
+``{prefix}/{robot}/state`` (msgpack, >= --state-rate Hz of sim time) and watchdog / error
+events on ``{prefix}/{robot}/events``, and holds the liveliness token
+``{prefix}/{robot}/alive/simulator``.
+
+    python -m simulator.service --robots 2 --connect tcp/127.0.0.1:7447 --time-scale max
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import queue
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import zenoh
+
+from planner.robot import RobotParams, load_robot
+from services import wire
+from services.zenoh_flags import add_zenoh_args, config_from_args
+
+from .controller import (
+    BadReferenceError,
+    Command,
+    ControllerParams,
+    Segment,
+    WheelController,
+    parse_reference,
+)
+from .world import SimRobot, World, WorldParams
+
+SOURCE = "simulator"
+
+
+@dataclass(frozen=True)
+class SimOptions:
+    """Everything the simulation loop needs besides Zenoh."""
+
+    robot_ids: tuple[str, ...] = ("r1",)
+    physics_rate: float = 240.0
+    state_rate: float = 100.0
+    time_scale: float = 1.0  # sim s per wall s; 0 = as fast as possible
+    layout: str = "separate"  # one physics client per robot, or "shared" (one world)
+    gui: bool = False
+    controller: ControllerParams = field(default_factory=ControllerParams)
+
+
+class Simulation:
+    """The worlds and one controller per robot; no I/O.  Sim time is ``steps * dt``."""
+
+    def __init__(self, robot: RobotParams, opts: SimOptions) -> None:
+        self.opts = opts
+        self.dt = 1.0 / opts.physics_rate
+        wp = WorldParams(physics_rate=opts.physics_rate, gui=opts.gui)
+        n = len(opts.robot_ids)
+        self.worlds: list[World] = []
+        try:
+            if opts.layout == "shared" or opts.gui:
+                self.worlds.append(World(robot, n, wp))
+            else:
+                for _ in range(n):
+                    self.worlds.append(World(robot, 1, wp))
+        except BaseException:
+            self.close()
+            raise
+        self.bodies: list[SimRobot] = [r for w in self.worlds for r in w.robots]
+        self.controllers = [
+            WheelController(robot.wheel_torque_max, opts.controller, robot.viscous_friction)
+            for _ in range(n)
+        ]
+        self.commands: list[Command | None] = [None] * n
+        self.measured: list[tuple[float, float]] = [(0.0, 0.0)] * n  # qd at t, per robot
+        self.steps = 0
+
+    @property
+    def t(self) -> float:
+        return self.steps * self.dt
+
+    def control(self) -> None:
+        """Compute and apply every robot's torque for the step starting at ``t``."""
+        t = self.t
+        for i, (body, ctl) in enumerate(zip(self.bodies, self.controllers, strict=True)):
+            qd = body.wheel_speeds()
+            cmd = ctl.step(t, qd)
+            body.set_torques(cmd.tau[0], cmd.tau[1])
+            self.commands[i] = cmd
+            self.measured[i] = qd
+
+    def advance(self) -> None:
+        """Step every world by ``dt``."""
+        for w in self.worlds:
+            w.step()
+        self.steps += 1
+
+    def close(self) -> None:
+        for w in self.worlds:
+            w.close()
+
+
+def state_message(
+    rid: str, t: float, seq: int, body: SimRobot, qd: tuple[float, float], cmd: Command,
+    time_scale: float,
+) -> dict[str, Any]:
+    """The ``state`` message of docs/WIRE.md at sim time ``t``; pose is the axle centre.
+
+    ``qd`` is the wheel speed measured at ``t`` (the one the command ``cmd`` was computed from).
+    """
+    x, y, yaw, v, omega = body.pose_twist()
+    return {
+        "robot": rid, "t": t, "seq": seq, "pose": [x, y, yaw], "v": v, "omega": omega,
+        "qd": [qd[0], qd[1]], "tau": [cmd.tau[0], cmd.tau[1]],
+        "qd_ref": [cmd.qd_ref[0], cmd.qd_ref[1]], "plan_id": cmd.plan_id,
+        "status": cmd.status, "wall": time.time(), "time_scale": time_scale,
+    }
+
+
+def _time_scale(text: str) -> float:
+    if text.strip().lower() in ("max", "inf", "0"):
+        return 0.0
+    value = float(text)
+    if not (math.isfinite(value) and value >= 0.0):
+        raise argparse.ArgumentTypeError("time scale must be >= 0 or 'max'")
+    return value
+
+
+def _positive(text: str) -> float:
+    value = float(text)
+    if not (math.isfinite(value) and value > 0.0):
+        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
+    return value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="twr-simulator", description=__doc__.splitlines()[0])
+    ap.add_argument("--robot-id", action="append", default=None, metavar="ID",
+                    help="robot id to host (repeatable)")
+    ap.add_argument("--robots", type=int, default=None, metavar="N",
+                    help="host N robots r1..rN (ignored with --robot-id)")
+    ap.add_argument("--robot-file", default=None, metavar="FILE",
+                    help="robot TOML file (default: planner/robots/burger.toml)")
+    ap.add_argument("--prefix", default=wire.DEFAULT_PREFIX)
+    ap.add_argument("--physics-rate", type=_positive, default=240.0, metavar="HZ")
+    ap.add_argument("--state-rate", type=_positive, default=100.0, metavar="HZ",
+                    help="minimum state rate in sim time (every floor(physics/state) steps)")
+    ap.add_argument("--time-scale", type=_time_scale, default=1.0, metavar="X",
+                    help="sim seconds per wall second; 0 or 'max' = as fast as possible")
+    ap.add_argument("--layout", choices=["separate", "shared"], default="separate",
+                    help="one physics client per robot (default) or one shared world")
+    ap.add_argument("--gui", action="store_true", help="PyBullet GUI (implies a shared world)")
+    ap.add_argument("--kv", type=float, default=ControllerParams.kv,
+                    help="wheel-speed feedback gain [N m s/rad]")
+    ap.add_argument("--watchdog-timeout", type=_positive,
+                    default=ControllerParams.watchdog_timeout, metavar="S")
+    ap.add_argument("--brake-gain", type=_positive, default=ControllerParams.brake_gain)
+    add_zenoh_args(ap)
+    return ap
+
+
+def options_from_args(args: argparse.Namespace) -> SimOptions:
+    if args.robot_id:
+        ids = tuple(args.robot_id)
+    else:
+        ids = tuple(f"r{i + 1}" for i in range(args.robots or 1))
+    if len(set(ids)) != len(ids) or any(not i or "/" in i or "*" in i for i in ids):
+        raise SystemExit(f"twr-simulator: invalid or duplicate robot ids {list(ids)}")
+    return SimOptions(
+        robot_ids=ids, physics_rate=args.physics_rate, state_rate=args.state_rate,
+        time_scale=args.time_scale, layout=args.layout, gui=args.gui,
+        controller=ControllerParams(
+            kv=args.kv, watchdog_timeout=args.watchdog_timeout, brake_gain=args.brake_gain
+        ),
+    )
+
+
+class _Inbox:
+    """Zenoh callbacks push decoded references here; the step loop drains it (no blocking)."""
+
+    def __init__(self) -> None:
+        self.q: queue.SimpleQueue[tuple[int, Segment | None, dict[str, Any]]] = (
+            queue.SimpleQueue()
+        )
+
+    def callback(self, index: int, rid: str) -> Callable[[zenoh.Sample], None]:
+        def on_sample(sample: zenoh.Sample) -> None:
+            meta: dict[str, Any] = {}
+            try:
+                msg, _ = wire.decode(sample.payload.to_bytes())
+                if isinstance(msg, dict):
+                    meta = {"epoch": msg.get("epoch"), "seq": msg.get("seq"),
+                            "plan_id": msg.get("plan_id")}
+                    if msg.get("robot") not in (None, rid):
+                        raise BadReferenceError(
+                            f"message for robot {msg.get('robot')!r} on {rid}'s key", "robot"
+                        )
+                seg = parse_reference(msg)
+            except (ValueError, TypeError) as exc:  # DecodeError, BadReferenceError too
+                meta["error"] = wire.error_body(
+                    "bad_reference", str(exc), getattr(exc, "field", None)
+                )["error"]
+                self.q.put((index, None, meta))
+                return
+            self.q.put((index, seg, meta))
+
+        return on_sample
+
+
+def run(args: argparse.Namespace, stop: threading.Event) -> int:
+    """Run the service until ``stop`` is set."""
+    opts = options_from_args(args)
+    robot = load_robot(args.robot_file)
+    keys = [wire.Keys(rid, args.prefix) for rid in opts.robot_ids]
+    msgpack_enc = zenoh.Encoding(wire.MSGPACK)
+    json_enc = zenoh.Encoding(wire.JSON)
+    sim = Simulation(robot, opts)
+    try:
+        session = _open_session(config_from_args(args, retry_connect=True), stop)
+        if session is None:
+            print("twr-simulator: stopped before the router answered", flush=True)
+            return 0
+        with session:
+            inbox = _Inbox()
+            pubs = [session.declare_publisher(k.state, encoding=msgpack_enc) for k in keys]
+            subs = [
+                session.declare_subscriber(k.wheels_ref, inbox.callback(i, k.robot))
+                for i, k in enumerate(keys)
+            ]
+            tokens = [session.liveliness().declare_token(k.alive(SOURCE)) for k in keys]
+
+            def event(i: int, body: dict[str, Any]) -> None:
+                msg = {"robot": keys[i].robot, "source": SOURCE, "t": sim.t,
+                       "wall": time.time(), **body}
+                session.put(keys[i].events, wire.encode(msg), encoding=json_enc)
+
+            print(
+                f"twr-simulator: {len(keys)} robot(s) {list(opts.robot_ids)}, "
+                f"{opts.physics_rate:g} Hz physics, layout {opts.layout}, "
+                f"time scale {opts.time_scale or 'max'}; ready", flush=True,
+            )
+            _loop(sim, opts, inbox, pubs, event, stop)
+            del subs, tokens  # undeclared when the session closes
+    finally:
+        sim.close()
+    print("twr-simulator: stopped", flush=True)
+    return 0
+
+
+def _open_session(conf: zenoh.Config, stop: threading.Event) -> zenoh.Session | None:
+    """``zenoh.open`` in a helper thread, so that a signal still stops a service whose
+    router is not up (the open retries for ever and blocks the main thread otherwise)."""
+    box: dict[str, Any] = {}
+
+    def target() -> None:
+        try:
+            box["session"] = zenoh.open(conf)
+        except BaseException as exc:  # re-raised in the main thread
+            box["error"] = exc
+
+    opener = threading.Thread(target=target, name="zenoh-open", daemon=True)
+    opener.start()
+    while opener.is_alive():
+        if stop.wait(0.05):
+            return None
+    if "error" in box:
+        raise box["error"]
+    return box["session"]
+
+
+def _loop(
+    sim: Simulation, opts: SimOptions, inbox: _Inbox, pubs: list[Any],
+    event: Callable[[int, dict[str, Any]], None], stop: threading.Event,
+) -> None:
+    """Step, control and publish until ``stop`` is set, paced to ``opts.time_scale``."""
+    stride = max(1, int(opts.physics_rate / opts.state_rate + 1e-9))
+    dt = sim.dt
+    n = len(opts.robot_ids)
+    seqs = [0] * n
+    last_ref: list[tuple[Any, int] | None] = [None] * n  # (epoch, seq) per robot
+    scale = opts.time_scale
+    shown_scale = scale or 1.0
+    wall0 = time.monotonic()
+    rate_mark = (wall0, 0)
+    scale_known = False
+    controllers, bodies, commands, measured = (
+        sim.controllers, sim.bodies, sim.commands, sim.measured
+    )
+    while not stop.is_set():
+        while True:
+            try:
+                i, seg, meta = inbox.q.get_nowait()
+            except queue.Empty:
+                break
+            if seg is None:
+                event(i, {"type": "error", "plan_id": meta.get("plan_id"),
+                          "error": meta["error"]})
+                continue
+            epoch, seq = meta.get("epoch"), meta.get("seq")
+            prev = last_ref[i]
+            # Zenoh keeps order per publisher; a repeated or older seq of the same
+            # planner instance is a duplicate and must not cut the timeline.
+            if isinstance(seq, int) and prev is not None and prev[0] == epoch and seq <= prev[1]:
+                continue
+            if isinstance(seq, int):
+                last_ref[i] = (epoch, seq)
+            controllers[i].add_reference(seg)
+        sim.control()
+        k = sim.steps
+        if k % stride == 0:
+            t = k * dt
+            for i in range(n):
+                cmd = commands[i]
+                assert cmd is not None
+                msg = state_message(opts.robot_ids[i], t, seqs[i], bodies[i], measured[i], cmd,
+                                    shown_scale)
+                seqs[i] += 1
+                pubs[i].put(wire.encode(msg, wire.MSGPACK))
+        for i, ctl in enumerate(controllers):
+            if ctl.watchdog_fired:
+                ctl.watchdog_fired = False
+                cmd = commands[i]
+                assert cmd is not None
+                qd = bodies[i].wheel_speeds()
+                event(i, {
+                    "type": "watchdog", "plan_id": ctl.plan_id,
+                    "reason": f"no reference for {opts.controller.watchdog_timeout:g} s",
+                    "qd": [qd[0], qd[1]],
+                })
+        sim.advance()
+        now = time.monotonic()
+        if scale > 0.0:
+            delay = wall0 + sim.steps * dt / scale - now
+            if delay > 0.0:
+                time.sleep(delay)
+            elif delay < -0.25:
+                # Too slow for the requested scale: drop the backlog instead of racing.
+                wall0 -= delay + 0.25
+        elif now - rate_mark[0] >= (0.2 if scale_known else 0.02):
+            # As fast as possible: report the measured scale so that receivers can still
+            # extrapolate the sim clock (a first estimate after 20 ms, then every 0.2 s).
+            shown_scale = (sim.steps - rate_mark[1]) * dt / (now - rate_mark[0])
+            rate_mark = (now, sim.steps)
+            scale_known = True
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Console entry point ``twr-simulator``."""
+    args = build_parser().parse_args(argv)
+    # Zenoh callbacks need the GIL while the step loop runs (ZENOH-NOTES).
+    sys.setswitchinterval(0.001)
+    stop = threading.Event()
+
+    def on_signal(signum: int, frame: Any) -> None:
+        stop.set()
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        return run(args, stop)
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
