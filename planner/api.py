@@ -19,7 +19,7 @@ from .profile import PhaseProfile
 from .robot import RobotParams
 from .segment_limits import line_limits
 from .trajectory import TimedSegment, Trajectory, chain_segments
-from .waypoints import MERGE_DISTANCE, merge_repeated, turn_angle, validate_points
+from .waypoints import merge_repeated, turn_angle, validate_points
 
 COLLINEAR_EPS = 1e-9  # [rad] turns smaller than this need no curve
 AHEAD_EPS = 1e-6  # [rad] a moving robot "faces" a point within this angle
@@ -90,7 +90,9 @@ class Planner:
         last = goal - route[-2]
         if abs(math.remainder(math.atan2(last[1], last[0]) - h, 2 * math.pi)) <= COLLINEAR_EPS:
             return route
-        dist = options.approach_distance or 2.0 * (options.r or DEFAULT_R)
+        # Room for the corner before p3 and, with v_final > 0, for speeding up to it.
+        ramp = options.v_final**2 / (2.0 * self.line_limits.accel)
+        dist = options.approach_distance or 2.0 * (options.r or DEFAULT_R) + 2.0 * ramp
         p3 = goal - dist * np.array([math.cos(h), math.sin(h)])
         return merge_repeated(np.vstack((route[:-1], p3, goal)))
 
@@ -186,10 +188,7 @@ def _drop_collinear(route: np.ndarray) -> np.ndarray:
         if abs(turn_angle(keep[-1], route[i], route[i + 1])) > COLLINEAR_EPS:
             keep.append(route[i])
     keep.append(route[-1])
-    out = np.array(keep)
-    if len(out) < 2 or np.hypot(*(out[-1] - out[0])) <= MERGE_DISTANCE:
-        raise WaypointError("fewer than two distinct points", field="points")
-    return out
+    return np.array(keep)
 
 
 # ---------------------------------------------------------------------- functions

@@ -5,7 +5,10 @@ bounds (eq. 19, 13) over the rest of the segment and the speeds below the curren
     sdd_i(s, sd) >= (-|tau_max_i| - b_i sd^2 - c_i sd) / m_i       (m_i > 0; reversed if m_i < 0)
 so that one constant sdd < 0 is feasible everywhere it is used.  A wheel whose effective
 inertia m_i(s) vanishes bounds sd only, which braking never raises, so it is skipped there.
-On a line this is eq. 23-2 with sd_f = 0.
+On a line this is eq. 23-2 with sd_f = 0.  Where a curve's torque is already at its limit
+(its constant speed sits on the velocity limit curve of the phase plane) no constant braking
+rate is feasible; the curve is then finished at its speed, as a replan would, and the robot
+brakes on the line after it.
 """
 
 from __future__ import annotations
@@ -56,7 +59,19 @@ def brake(traj: Trajectory, t: float) -> Trajectory:
         if sd <= 1e-12:
             out.append(TimedSegment(geo, PhaseProfile.from_phases(s, 0.0, []), 0.0, seg.target))
             break
-        rate = braking_rate(model, geo, s, sd)
+        try:
+            rate = braking_rate(model, geo, s, sd)
+        except ValueError:
+            rate = 0.0
+        if rate <= 1e-12 and k < len(traj.segments) - 1:
+            rest = seg.profile.truncated(t - seg.t_start) if not out else seg.profile
+            out.append(TimedSegment(geo, rest, 0.0, seg.target, seg.corner_r))
+            v_exit = rest.sd_end * float(geo.zeta(np.ones(1))[0][0, 0])
+            k += 1
+            seg = traj.segments[k]
+            s = 0.0
+            sd = v_exit / float(seg.geometry.zeta(np.zeros(1))[0][0, 0])
+            continue
         need = sd * sd / (2.0 * rate)
         if need <= 1.0 - s or k == len(traj.segments) - 1:
             duration = sd / rate

@@ -1,0 +1,317 @@
+"""Paper-mode timing law: limits, end state, Algorithm 1's pieces, replanning, bad input.
+
+Torques are recomputed from the model with finite-difference wheel accelerations of the
+sampled wheel speeds, never read from the planner.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from planner import (
+    DiffDriveModel,
+    InfeasibleError,
+    ModeError,
+    PathParameterError,
+    Planner,
+    PlanOptions,
+    StartState,
+    Trajectory,
+    WaypointError,
+    load_robot,
+)
+from planner.curve_speed import curve_speed, first_violation_speed
+from planner.path import Bezier5
+from planner.spline import CubicSpline
+
+ROBOT = load_robot()
+MODEL = DiffDriveModel(ROBOT)
+PLANNER = Planner(ROBOT)
+RATE = 4000.0
+
+
+def check_limits(traj: Trajectory, rate: float = RATE) -> None:
+    smp = traj.sample_uniform(rate)
+    qd = smp.qd
+    assert np.all(np.abs(qd) <= MODEL.qd_max * (1 + 1e-6)), np.max(np.abs(qd) / MODEL.qd_max)
+    t = smp.t
+    qdd = np.gradient(qd, t, axis=0)
+    tau = MODEL.inverse_dynamics(qd, qdd)
+    ratio = np.max(np.abs(tau) / MODEL.tau_max)
+    assert ratio <= 1 + 1e-3, ratio
+
+
+def integrate_unicycle(traj: Trajectory, rate: float = RATE) -> tuple[np.ndarray, float, float]:
+    """Pose at the end from the sampled wheel speeds alone (trapezoid on v, omega)."""
+    smp = traj.sample_uniform(rate)
+    twist = MODEL.twist(smp.qd)
+    dt = np.diff(smp.t)
+    yaw0 = smp.yaw[0]
+    omega_mid = 0.5 * (twist[1:, 1] + twist[:-1, 1])
+    yaw = yaw0 + np.concatenate(([0.0], np.cumsum(omega_mid * dt)))
+    v_mid = 0.5 * (twist[1:, 0] + twist[:-1, 0])
+    yaw_mid = 0.5 * (yaw[1:] + yaw[:-1])
+    x = smp.x[0] + np.sum(v_mid * np.cos(yaw_mid) * dt)
+    y = smp.y[0] + np.sum(v_mid * np.sin(yaw_mid) * dt)
+    travelled = float(np.sum(np.abs(v_mid) * dt))
+    return np.array([x, y]), float(yaw[-1]), travelled
+
+
+def chain_points(turns: list[float], lengths: list[float], start_yaw: float = 0.0) -> np.ndarray:
+    pts = [np.zeros(2)]
+    yaw = start_yaw
+    for i, length in enumerate(lengths):
+        if i:
+            yaw += math.radians(turns[i - 1])
+        pts.append(pts[-1] + length * np.array([math.cos(yaw), math.sin(yaw)]))
+    return np.array(pts)
+
+
+turn_lists = st.lists(
+    st.tuples(st.floats(5, 175), st.booleans()).map(lambda t: t[0] if t[1] else -t[0]),
+    min_size=0, max_size=3,
+)
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    turns=turn_lists,
+    data=st.data(),
+    moving=st.booleans(),
+    start_yaw=st.floats(-math.pi, math.pi),
+)
+def test_random_chains_obey_limits_and_reach_the_goal(turns, data, moving, start_yaw) -> None:
+    lengths = data.draw(st.lists(st.floats(0.05, 3.0), min_size=len(turns) + 1,
+                                 max_size=len(turns) + 1))
+    pts = chain_points(turns, lengths, start_yaw)
+    if moving:
+        speed = data.draw(st.floats(0.01, ROBOT.linear_speed_max))
+        # Moving along the first line: the first point must be far enough to stop for it.
+        stop = speed**2 / (2 * PLANNER.line_limits.decel(0.0))
+        if lengths[0] < stop + 0.01:
+            pts[1:] += (stop + 0.01 - lengths[0]) * np.array([math.cos(start_yaw),
+                                                               math.sin(start_yaw)])
+        start = StartState((0.0, 0.0), start_yaw, speed)
+    else:
+        start = StartState((0.0, 0.0), data.draw(st.floats(-math.pi, math.pi)), 0.0)
+    traj = PLANNER.plan(start, pts[1:])
+    check_limits(traj)
+    end, yaw_end, travelled = integrate_unicycle(traj)
+    assert np.hypot(*(end - pts[-1])) <= 1e-3 * max(travelled, 1.0)
+    smp = traj.sample(traj.duration)
+    assert abs(smp.v[0]) < 1e-9 and abs(smp.omega[0]) < 1e-9
+
+
+@pytest.mark.parametrize("v_final", [0.0, 0.05, 0.2])
+@pytest.mark.parametrize("final_heading", [None, 0.0, math.pi / 2, -2.5])
+def test_final_speed_and_heading(v_final: float, final_heading: float | None) -> None:
+    pts = [[1.0, 0.0], [1.5, 1.0]]
+    opts = PlanOptions(v_final=v_final, final_heading=final_heading)
+    traj = PLANNER.plan(StartState((0.0, 0.0), 0.0, 0.0), pts, opts)
+    check_limits(traj)
+    end, yaw_end, travelled = integrate_unicycle(traj)
+    assert np.hypot(*(end - [1.5, 1.0])) <= 1e-3 * travelled
+    last = traj.sample(traj.duration)
+    assert last.v[0] == pytest.approx(v_final, abs=1e-9)
+    if final_heading is not None:
+        assert abs(math.remainder(yaw_end - final_heading, 2 * math.pi)) < 1e-3
+        assert abs(math.remainder(last.yaw[0] - final_heading, 2 * math.pi)) < 1e-9
+
+
+def test_rest_start_rotates_in_place_first() -> None:
+    traj = PLANNER.plan(StartState((0.0, 0.0), math.pi, 0.0), [[1.0, 0.0]])
+    assert traj.segment_kinds() == ["rotation", "line"]
+    smp = traj.sample(np.linspace(0, traj.segments[0].t_end, 50))
+    assert np.allclose(smp.x, 0.0) and np.allclose(smp.y, 0.0)
+    check_limits(traj)
+    ahead = PLANNER.plan(StartState((0.0, 0.0), 0.0, 0.0), [[1.0, 0.0]])
+    assert ahead.segment_kinds() == ["line"]
+
+
+def test_collinear_points_need_no_curve_and_reversal_pivots() -> None:
+    straight = PLANNER.plan(StartState(), [[0.5, 0.0], [1.0, 0.0], [2.0, 0.0]])
+    assert straight.segment_kinds() == ["line"]
+    back = PLANNER.plan(StartState(), [[1.0, 0.0], [0.0, 0.01]])
+    assert "rotation" in back.segment_kinds()
+    check_limits(back)
+    end, _, travelled = integrate_unicycle(back)
+    assert np.hypot(*(end - [0.0, 0.01])) <= 1e-3 * travelled
+    exact = PLANNER.plan(StartState(), [[1.0, 0.0], [0.0, 0.0]])
+    assert "rotation" in exact.segment_kinds()
+
+
+def test_first_line_is_the_paper_tvp() -> None:
+    """eq. 21-23 on a straight line: ramp at (tau - c sd_max)/m, brake at tau/m (sd_f = 0)."""
+    traj = PLANNER.plan(StartState(), [[1.0, 0.0]])
+    prof = traj.segments[0].profile
+    m, c = MODEL.path_coefficients(np.array([[1.0, 0.0]]), np.zeros((1, 2)))[::2]
+    v_max = ROBOT.wheel_radius * ROBOT.wheel_speed_max[0]
+    a = np.min((MODEL.tau_max - c[0] * v_max) / m[0])
+    d = np.min(MODEL.tau_max / m[0])
+    np.testing.assert_allclose(prof.sdd, [a, 0.0, -d], rtol=1e-12)
+    assert prof.sd[1] == pytest.approx(v_max)
+    t_expected = v_max / a + v_max / d + (1.0 - v_max**2 / (2 * a) - v_max**2 / (2 * d)) / v_max
+    assert traj.duration == pytest.approx(t_expected, rel=1e-12)
+
+
+def brute_force_sd(curve: Bezier5, n: int = 200_001) -> float:
+    s = np.linspace(0.0, 1.0, n)
+    z1, z2 = curve.zeta(s)
+    _, b, c = MODEL.path_coefficients(z1, z2)
+    return float(min(np.min(MODEL.speed_limit(z1)),
+                     np.min(first_violation_speed(b, c, MODEL.tau_max))))
+
+
+def corner(turn_deg: float, r: float, m: int) -> Bezier5:
+    p = np.zeros(2)
+    q = r * np.array([math.cos(math.radians(turn_deg)), math.sin(math.radians(turn_deg))])
+    return Bezier5.corner(p - [r, 0.0], p, q, m)
+
+
+@settings(max_examples=40, deadline=None)
+@given(turn=st.floats(5, 170), r=st.floats(0.02, 0.5), m=st.integers(3, 5))
+def test_constant_sd_matches_brute_force(turn: float, r: float, m: int) -> None:
+    """Steps 6-7 (splines + ADLC + check) against eq. 24 solved on a dense grid, for the
+    turns that get a curve (sharper ones pivot by default)."""
+    c = corner(turn, r, m)
+    cs = curve_speed(MODEL, c)
+    brute = brute_force_sd(c)
+    assert cs.sd <= brute * (1 + 5e-4)  # never faster than the limits allow
+    assert cs.sd >= brute * (1 - 5e-3)  # and close to the true largest constant sd
+    assert abs(cs.sd_paper / brute - 1) < 2e-2  # the paper's spline value itself
+
+
+def test_spline_error_is_bounded_on_paper_curves() -> None:
+    """With m = 3 (the paper's) the sd_max spline is within 5 % of the true function and
+    the torque splines within 15 % of tau_max; its minimum (sd_kin) within 1 %."""
+    s = np.linspace(0, 1, 20001)
+    for turn in (10, 45, 90, 135, 170):
+        for r in (0.03, 0.1, 0.3):
+            c = corner(turn, r, 3)
+            cs = curve_speed(MODEL, c)
+            z1k, z2k = c.zeta(cs.knots)
+            z1, z2 = c.zeta(s)
+            true = MODEL.speed_limit(z1)
+            spl = CubicSpline.fit(cs.knots, MODEL.speed_limit(z1k))
+            assert np.max(np.abs(spl(s)[:, 0] - true) / true) < 0.05
+            assert abs(cs.sd_kin / np.min(true) - 1) < 0.01
+            _, bk, ck = MODEL.path_coefficients(z1k, z2k)
+            _, b, cc = MODEL.path_coefficients(z1, z2)
+            sd = cs.sd
+            sb = CubicSpline.fit(cs.knots, np.column_stack((bk, ck)))(s)
+            approx = sb[:, :2] * sd**2 + sb[:, 2:] * sd
+            assert np.max(np.abs(approx - (b * sd**2 + cc * sd))) < 0.15 * MODEL.tau_max[0]
+
+
+def test_r_backoff_terminates_and_stays_feasible() -> None:
+    """Moving at full speed 0.12 m before the corner: r = 0.1 cannot be slowed down for."""
+    v = ROBOT.linear_speed_max
+    start = StartState((0.0, 0.0), 0.0, v)
+    traj = PLANNER.plan(start, [[0.12, 0.0], [0.12, 0.5]], PlanOptions(r=0.1))
+    info = traj.info["corners"][0]
+    assert info["backoffs"] >= 1 and info["r"] < 0.1
+    check_limits(traj)
+    assert traj.sample(0.0).v[0] == pytest.approx(v)
+    with pytest.raises(InfeasibleError, match="cannot slow down"):
+        PLANNER.plan(StartState((0.0, 0.0), 0.0, v), [[0.01, 0.0], [0.01, 0.5]])
+
+
+def test_case_one_replan_keeps_wheel_speeds_continuous() -> None:
+    first = PLANNER.plan(StartState(), [[0.5, 0.0]])
+    t = 0.3
+    second = PLANNER.replan(first, t, [[0.5, 0.0], [0.8, 0.4]])
+    a, b = first.sample(t), second.sample(0.0)
+    np.testing.assert_allclose(b.qd, a.qd, atol=1e-9)
+    assert (b.x[0], b.y[0]) == pytest.approx((a.x[0], a.y[0]), abs=1e-12)
+    assert second.segment_kinds() == ["line", "bezier5", "line"]
+    check_limits(second)
+
+
+def test_way_point_mid_curve_finishes_the_curve() -> None:
+    traj = PLANNER.plan(StartState(), [[0.5, 0.0], [0.8, 0.4]])
+    curve = traj.segments[1]
+    t = 0.5 * (curve.t_start + curve.t_end)
+    new = PLANNER.replan(traj, t, [[0.2, 0.9]])
+    assert new.segments[0].geometry is curve.geometry  # the rest of the committed curve
+    a, b = traj.sample(t), new.sample(0.0)
+    np.testing.assert_allclose(b.qd, a.qd, atol=1e-9)
+    check_limits(new)
+    end, _, travelled = integrate_unicycle(new)
+    assert np.hypot(*(end - [0.2, 0.9])) <= 1e-3 * travelled
+    for x, y in zip(new.segments[:-1], new.segments[1:], strict=True):
+        if "rotation" in (x.geometry.kind, y.geometry.kind):
+            continue
+        kx = x.geometry.curvature(np.array([x.profile.s_end]))[0]
+        ky = y.geometry.curvature(np.array([y.profile.s[0]]))[0]
+        assert abs(kx - ky) < 1e-6
+
+
+def test_stop_brakes_along_the_path_within_limits() -> None:
+    traj = PLANNER.plan(StartState(), [[1.0, 0.0], [1.0, 1.0]])
+    for t in (1.0, 0.5 * (traj.segments[1].t_start + traj.segments[1].t_end)):
+        halt = PLANNER.stop(traj, t)
+        a, b = traj.sample(t), halt.sample(0.0)
+        np.testing.assert_allclose(b.qd, a.qd, atol=1e-9)
+        assert halt.sample(halt.duration).v[0] == pytest.approx(0.0, abs=1e-12)
+        assert halt.duration < traj.duration - t
+        check_limits(halt)
+
+
+@pytest.mark.parametrize(
+    "points,options,error,match",
+    [
+        ([[float("nan"), 0.0]], PlanOptions(), WaypointError, r"points\[0\]\[0\] must be finite"),
+        ([[1.0, float("inf")]], PlanOptions(), WaypointError, "must be finite"),
+        ([[0.0, 0.0]], PlanOptions(), WaypointError, "fewer than two distinct points"),
+        ([[0.0, 0.0], [0.0, 0.0]], PlanOptions(), WaypointError, "distinct"),
+        ([], PlanOptions(), WaypointError, "empty"),
+        ([["a", 1]], PlanOptions(), WaypointError, "must be a number"),
+        ([[1.0, 0.0], [1.0, 1.0]], PlanOptions(r=0.8), PathParameterError, "r = 0.8 m is too"),
+        ([[1.0, 0.0], [1.0, 1.0]], PlanOptions(m=2), PathParameterError, "integer > 2"),
+        ([[1.0, 0.0]], PlanOptions(mode="fast"), ModeError, "unknown mode 'fast'"),
+        ([[0.1, 0.0]], PlanOptions(v_final=0.2), InfeasibleError, "v_final"),
+        ([[1.0, 0.0]], PlanOptions(v_final=-1.0), PathParameterError, "v_final"),
+        ([[1e12, 0.0]], PlanOptions(), WaypointError, "workspace"),
+    ],
+)
+def test_bad_input_raises_specific_errors(points, options, error, match) -> None:
+    with pytest.raises(error, match=match) as info:
+        PLANNER.plan(StartState(), points, options)
+    assert info.value.code and info.value.field
+
+
+def test_repeated_points_are_merged() -> None:
+    once = PLANNER.plan(StartState(), [[1.0, 0.0], [1.0, 1.0]])
+    twice = PLANNER.plan(StartState(), [[0.0, 0.0], [1.0, 0.0], [1.0, 0.0], [1.0, 1.0], [1.0, 1.0]])
+    assert twice.duration == pytest.approx(once.duration, rel=1e-12)
+    assert twice.segment_kinds() == once.segment_kinds()
+
+
+def test_schema_round_trip_json_and_msgpack() -> None:
+    traj = PLANNER.plan(StartState((0.0, 0.0), 1.0, 0.0), [[1.0, 0.0], [1.0, 1.0]])
+    doc = traj.to_dict(sample_rate=50.0)
+    assert {"robot", "segments", "samples", "metrics", "planning_time_s"} <= set(doc)
+    kinds = [s["geometry"]["type"] for s in doc["segments"]]
+    assert kinds == ["rotation", "line", "bezier5", "line"]
+    assert len(doc["segments"][2]["geometry"]["control_points"]) == 6
+    t = np.linspace(0, traj.duration, 77)
+    for back in (Trajectory.from_json(traj.to_json()), Trajectory.from_msgpack(traj.to_msgpack())):
+        assert back.duration == traj.duration
+        np.testing.assert_array_equal(back.sample(t).qd, traj.sample(t).qd)
+        assert back.robot == traj.robot
+    assert doc["metrics"]["rbar_p"] == pytest.approx(traj.metrics().rbar_p)
+
+
+def test_metrics_match_an_independent_integral() -> None:
+    traj = PLANNER.plan(StartState(), [[0.6, 0.0], [0.9, 0.5]])
+    smp = traj.sample(np.linspace(0, traj.duration, 200001))
+    r_v = np.max(np.abs(smp.qd) / MODEL.qd_max, axis=1)
+    tau = MODEL.inverse_dynamics(smp.qd, smp.qdd)
+    r_tau = np.max(np.abs(tau) / MODEL.tau_max, axis=1)
+    rbar = np.trapezoid(np.maximum(r_v, r_tau), smp.t) / traj.duration
+    assert traj.metrics().rbar_p == pytest.approx(rbar, abs=2e-4)
