@@ -1,0 +1,838 @@
+"""``twr``: the command-line interface.
+
+Subcommands::
+
+    twr plan     plan offline (way-points, a paper case or a scenario file); write the
+                 trajectory document (JSON / msgpack) and a figure
+    twr send     send a goal to the planner service (Zenoh get on {prefix}/{robot}/plan)
+    twr stop     stop a robot along its path (put on {prefix}/{robot}/stop)
+    twr metrics  query the monitor ({prefix}/{robot}/metrics[/plans[/<id>]])
+    twr status   services and robots alive (liveliness) and each robot's summary
+    twr up       start the router and the services (services.launcher)
+
+Exit codes: 0 ok; 2 usage or bad input; 3 the planner rejected the input (``error: <code>:
+<message>`` on stderr); 4 no connection, no reply or a timeout (Zenoh commands).
+Zenoh, matplotlib and the launcher are imported only by the subcommands that need them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import math
+import sys
+from collections.abc import Sequence
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+EXIT_OK = 0
+EXIT_USAGE = 2
+EXIT_REJECTED = 3
+EXIT_UNREACHABLE = 4
+
+CASES = ("I", "II", "III")
+PAPER_RBAR_P = {"I": 0.666, "II": 0.682, "III": 0.689}  # the paper's Rbar_p of Cases I-III
+DEFAULT_TIMEOUT = 5.0  # [s] Zenoh get timeout
+NOT_RUNNING_HINT = (
+    "hint: are the services running? start them with 'twr up' (and check --connect)"
+)
+
+
+class CliError(Exception):
+    """A failure the CLI reports with ``error: <code>: <message>`` and an exit code."""
+
+    def __init__(
+        self, message: str, *, code: str = "usage", exit_code: int = EXIT_USAGE,
+        field: str | None = None, hint: str | None = None,
+    ) -> None:
+        super().__init__(message)
+        self.code = code
+        self.exit_code = exit_code
+        self.field = field
+        self.hint = hint
+
+
+# ---------------------------------------------------------------------- input helpers
+def _json_or_file(text: str, option: str) -> Any:
+    """Parse ``text`` as JSON, or else read it as the path of a JSON file."""
+    stripped = text.strip()
+    if stripped[:1] in ("[", "{"):
+        try:
+            return json.loads(stripped)
+        except json.JSONDecodeError as exc:
+            raise CliError(f"{option}: invalid JSON: {exc}", code="invalid_json",
+                           field=option.lstrip("-")) from exc
+    path = Path(text)
+    try:
+        raw = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise CliError(
+            f"{option}: neither a JSON list nor a readable file: {text!r} "
+            f"({exc.strerror or exc})", code="unreadable_file", field=option.lstrip("-"),
+        ) from exc
+    try:
+        return json.loads(raw)
+    except json.JSONDecodeError as exc:
+        raise CliError(f"{option}: {path} is not valid JSON: {exc}", code="invalid_json",
+                       field=option.lstrip("-")) from exc
+
+
+def _points(value: Any, option: str, *, min_points: int = 1) -> list[list[float]]:
+    """A list of [x, y] pairs of numbers (finiteness is left to the planner)."""
+    if isinstance(value, dict) and "points" in value:
+        value = value["points"]
+    field = option.lstrip("-")
+    if not isinstance(value, list) or not value:
+        raise CliError(f"{option} must be a non-empty JSON list of [x, y] points",
+                       code="invalid_waypoints", field=field)
+    out: list[list[float]] = []
+    for i, p in enumerate(value):
+        if (not isinstance(p, list | tuple) or len(p) != 2
+                or not all(isinstance(v, int | float) and not isinstance(v, bool) for v in p)):
+            raise CliError(f"{option}[{i}] must be a pair of numbers [x, y], got {p!r}",
+                           code="invalid_waypoints", field=f"{field}[{i}]")
+        out.append([float(p[0]), float(p[1])])
+    if len(out) < min_points:
+        raise CliError(
+            f"{option} needs at least {min_points} points (the first is the start), "
+            f"got {len(out)}", code="invalid_waypoints", field=field,
+        )
+    return out
+
+
+def _finite(value: float | None, option: str) -> float | None:
+    if value is not None and not math.isfinite(value):
+        raise CliError(f"{option} must be a finite number, got {value!r}",
+                       code="invalid_argument", field=option.lstrip("-"))
+    return value
+
+
+def scenario_path(case: str) -> Path:
+    """The shipped scenario file of a paper case (I, II, III)."""
+    name = f"case_{case}.json"
+    try:
+        return Path(str(resources.files("services") / "scenarios" / name))
+    except (ModuleNotFoundError, TypeError):  # pragma: no cover - unusual installs
+        return Path(__file__).resolve().parent / "scenarios" / name
+
+
+def _load_scenario(path: Path, option: str) -> dict[str, Any]:
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise CliError(f"{option}: cannot read scenario file {path} ({exc.strerror or exc})",
+                       code="unreadable_file", field=option.lstrip("-")) from exc
+    except json.JSONDecodeError as exc:
+        raise CliError(f"{option}: {path} is not valid JSON: {exc}", code="invalid_json",
+                       field=option.lstrip("-")) from exc
+    if not isinstance(doc, dict):
+        raise CliError(f"{option}: a scenario must be a JSON object", code="invalid_scenario",
+                       field=option.lstrip("-"))
+    return doc
+
+
+# ---------------------------------------------------------------------- twr plan
+def cmd_plan(args: argparse.Namespace) -> int:
+    import planner
+    from planner.scenario import run_scenario
+
+    rate = _finite(args.rate, "--rate")
+    if rate is None or rate < 0.0:
+        raise CliError(f"--rate must be >= 0 (0: no samples), got {args.rate!r}",
+                       code="invalid_argument", field="rate")
+    for opt in ("start_heading", "start_speed", "final_heading", "final_speed", "r"):
+        _finite(getattr(args, opt), "--" + opt.replace("_", "-"))
+    robot = planner.load_robot(args.robot)
+
+    case: str | None = None
+    if args.waypoints is not None:
+        points = _points(_json_or_file(args.waypoints, "--waypoints"), "--waypoints",
+                         min_points=2)
+        start = planner.StartState(
+            (points[0][0], points[0][1]), args.start_heading, args.start_speed or 0.0
+        )
+        options = planner.PlanOptions(
+            mode=args.mode or "paper",
+            r=args.r,
+            m=3 if args.m is None else args.m,
+            final_heading=args.final_heading,
+            v_final=args.final_speed or 0.0,
+        )
+        traj = planner.Planner(robot).plan(start, points[1:], options)
+        label = f"{len(points) - 1} way-point(s)"
+    else:
+        if args.case is not None:
+            case = args.case
+            path, option = scenario_path(case), "--case"
+            if not path.is_file():
+                raise CliError(f"--case {case}: scenario file {path} not found",
+                               code="unknown_case", field="case")
+        else:
+            path, option = Path(args.scenario), "--scenario"
+        doc = _load_scenario(path, option)
+        doc = _override_scenario(doc, args)
+        try:
+            traj = run_scenario(robot, doc)
+        except planner.PlannerError:
+            raise
+        except (KeyError, TypeError, ValueError, AttributeError) as exc:
+            raise CliError(f"{option}: malformed scenario {path}: {type(exc).__name__}: {exc}",
+                           code="invalid_scenario", field="scenario") from exc
+        label = str(doc.get("name") or path.stem)
+
+    written = _write_trajectory(traj, args.out, rate) if args.out else None
+    print(summary_text(traj, label, case=case, written=written, rate=rate))
+    if args.plot:
+        _write_plot(traj, args.plot, label, case)
+        print(f"Figure: {args.plot}")
+    return EXIT_OK
+
+
+def _override_scenario(doc: dict[str, Any], args: argparse.Namespace) -> dict[str, Any]:
+    """The scenario with the command line's options and start state on top of its own."""
+    doc = dict(doc)
+    opts = dict(doc.get("options") or {})
+    for key, value in (("mode", args.mode), ("r", args.r), ("m", args.m),
+                       ("final_heading", args.final_heading), ("v_final", args.final_speed)):
+        if value is not None:
+            opts[key] = value
+    doc["options"] = opts
+    if args.start_heading is not None or args.start_speed is not None:
+        start = dict(doc.get("start") or {})
+        if args.start_heading is not None:
+            start["heading"] = args.start_heading
+        if args.start_speed is not None:
+            start["speed"] = args.start_speed
+        doc["start"] = start
+    return doc
+
+
+def _write_trajectory(traj: Any, out: str, rate: float) -> str:
+    path = Path(out)
+    sample_rate = rate if rate > 0.0 else None
+    try:
+        if path.suffix.lower() in (".msgpack", ".mpk", ".msgp"):
+            path.write_bytes(traj.to_msgpack(sample_rate))
+            kind = "msgpack"
+        else:
+            path.write_text(traj.to_json(sample_rate), encoding="utf-8")
+            kind = "JSON"
+    except OSError as exc:
+        raise CliError(f"--out: cannot write {path} ({exc.strerror or exc})",
+                       code="unwritable_file", field="out") from exc
+    return f"{path} ({kind})"
+
+
+def _write_plot(traj: Any, out: str, label: str, case: str | None) -> None:
+    from services import plot
+
+    title = f"Case {case}" if case else label
+    try:
+        plot.plot_trajectory(
+            traj, out, title=title, paper_rbar_p=PAPER_RBAR_P.get(case or ""),
+        )
+    except (OSError, ValueError) as exc:
+        raise CliError(f"--plot: cannot write {out} ({exc})", code="unwritable_file",
+                       field="plot") from exc
+
+
+def summary_text(
+    traj: Any, label: str, *, case: str | None = None, written: str | None = None,
+    rate: float | None = None,
+) -> str:
+    """The one-paragraph summary printed by ``twr plan``."""
+    m = traj.metrics()
+    kinds = traj.segment_kinds()
+    counts = ", ".join(f"{kinds.count(k)} {k}" for k in dict.fromkeys(kinds))
+    replans = traj.info.get("replans") or []
+    plans = f" over {len(replans)} plans" if len(replans) > 1 else ""
+    text = (
+        f"{'Case ' + case if case else label}: {len(kinds)} segments ({counts}), "
+        f"duration {m.duration:.3f} s, Rbar_p {100.0 * m.rbar_p:.1f} %"
+    )
+    if case in PAPER_RBAR_P:
+        text += f" (paper: {100.0 * PAPER_RBAR_P[case]:.1f} %)"
+    text += (
+        f", Rbar_v {100.0 * m.rbar_v:.1f} %, Rbar_tau {100.0 * m.rbar_tau:.1f} %, "
+        f"max R_v {m.R_v_max:.3f}, max R_tau {m.R_tau_max:.3f}; "
+        f"planning time {1e3 * traj.planning_time:.2f} ms{plans}; mode {traj.mode}, "
+        f"robot {traj.robot.name}."
+    )
+    if written:
+        samples = f"{rate:g} Hz samples" if rate else "no samples"
+        text += f" Wrote {written}, {samples}."
+    return text
+
+
+# ---------------------------------------------------------------------- Zenoh helpers
+class _Session:
+    """``with _Session(args) as z:`` opens a Zenoh session or raises a CliError (exit 4)."""
+
+    def __init__(self, args: argparse.Namespace) -> None:
+        self.args = args
+        self.session: Any = None
+
+    def __enter__(self) -> Any:
+        import zenoh
+
+        from services.zenoh_flags import config_from_args
+
+        try:
+            conf = config_from_args(self.args)
+        except (ValueError, zenoh.ZError) as exc:
+            raise CliError(f"bad Zenoh configuration: {exc}", code="invalid_config") from exc
+        try:
+            self.session = zenoh.open(conf)
+        except zenoh.ZError as exc:
+            where = ", ".join(self.args.zenoh_connect or []) or "the configured endpoints"
+            raise CliError(
+                f"cannot connect to Zenoh at {where}: {exc}", code="unreachable",
+                exit_code=EXIT_UNREACHABLE, hint=NOT_RUNNING_HINT,
+            ) from exc
+        return self.session
+
+    def __exit__(self, *_exc: object) -> None:
+        if self.session is not None:
+            with contextlib.suppress(Exception):  # closing must not mask the outcome
+                self.session.close()
+
+
+def _decode(payload: Any) -> Any:
+    from services import wire
+
+    raw = payload.to_bytes() if hasattr(payload, "to_bytes") else bytes(payload)
+    try:
+        return wire.decode(raw)[0]
+    except wire.DecodeError:
+        return raw.decode("utf-8", errors="replace")
+
+
+def query(session: Any, selector: str, *, payload: bytes | None = None,
+          timeout: float = DEFAULT_TIMEOUT) -> list[tuple[str, bool, Any]]:
+    """All replies of a get as ``(key, ok, value)``; bounded by ``timeout`` seconds."""
+    import zenoh
+
+    kwargs: dict[str, Any] = {"timeout": timeout}
+    if payload is not None:
+        kwargs["payload"] = payload
+        kwargs["encoding"] = zenoh.Encoding.APPLICATION_JSON
+    out: list[tuple[str, bool, Any]] = []
+    for reply in session.get(selector, **kwargs):
+        if reply.ok is not None:
+            sample = reply.ok
+            out.append((str(sample.key_expr), True, _raw_or_decoded(sample)))
+        else:
+            value = _decode(reply.err.payload)
+            if isinstance(value, str) and value.strip().lower() == "timeout":
+                continue  # zenoh's own error reply when the query timed out: "no reply"
+            out.append(("", False, value))
+    return out
+
+
+def _raw_or_decoded(sample: Any) -> Any:
+    if "csv" in str(sample.encoding):
+        return sample.payload.to_bytes().decode("utf-8", errors="replace")
+    return _decode(sample.payload)
+
+
+def _error_of(value: Any) -> tuple[str, str, str | None]:
+    """(code, message, field) of a reply_err body (``{"error": {...}}``) or of raw text."""
+    if isinstance(value, dict):
+        err = value.get("error", value)
+        if isinstance(err, dict):
+            return (str(err.get("code") or "error"), str(err.get("message") or err),
+                    err.get("field"))
+    return "error", str(value), None
+
+
+def _raise_reply_err(value: Any) -> None:
+    code, message, field = _error_of(value)
+    raise CliError(message, code=code, exit_code=EXIT_REJECTED, field=field)
+
+
+def _no_reply(what: str, timeout: float) -> CliError:
+    return CliError(f"no reply from {what} within {timeout:g} s", code="timeout",
+                    exit_code=EXIT_UNREACHABLE, hint=NOT_RUNNING_HINT)
+
+
+KEY_CHUNK_FORBIDDEN = set("/*$?#")
+
+
+def _chunk(value: str, option: str) -> str:
+    """A robot id, prefix or plan id: one non-empty key chunk without Zenoh wildcards."""
+    if not value or KEY_CHUNK_FORBIDDEN & set(value):
+        raise CliError(f"{option} must be a non-empty key chunk without '/', '*', '$', '?' "
+                       f"or '#', got {value!r}", code="invalid_argument",
+                       field=option.lstrip("-"))
+    return value
+
+
+def _check_keys(args: argparse.Namespace) -> None:
+    _chunk(args.prefix, "--prefix")
+    if getattr(args, "robot", None) is not None:
+        _chunk(args.robot, "--robot")
+    if getattr(args, "plan", None) is not None:
+        _chunk(args.plan, "--plan")
+
+
+def _timeout(args: argparse.Namespace) -> float:
+    _check_keys(args)
+    t = args.timeout
+    if not (math.isfinite(t) and t > 0.0):
+        raise CliError(f"--timeout must be a number > 0, got {t!r}", code="invalid_argument",
+                       field="timeout")
+    return float(t)
+
+
+# ---------------------------------------------------------------------- twr send / stop
+def goal_body(args: argparse.Namespace) -> dict[str, Any]:
+    """The goal message of ``twr send`` (docs/WIRE.md)."""
+    points = _points(_json_or_file(args.points, "--points"), "--points")
+    for i, p in enumerate(points):
+        if not all(math.isfinite(v) for v in p):
+            raise CliError(f"--points[{i}] must be finite numbers, got {p!r}",
+                           code="invalid_waypoints", field=f"points[{i}]")
+    body: dict[str, Any] = {"points": points, "mode": args.plan_mode,
+                            "append": bool(args.append), "execute": not args.dry_run}
+    if args.heading is not None:
+        body["heading"] = _finite(args.heading, "--heading")
+    if args.v_final is not None:
+        body["v_final"] = _finite(args.v_final, "--v-final")
+    if args.r is not None:
+        body["r"] = _finite(args.r, "--r")
+    if args.m is not None:
+        body["m"] = args.m
+    if args.id is not None:
+        body["id"] = args.id
+    return body
+
+
+def cmd_send(args: argparse.Namespace) -> int:
+    from services.wire import Keys, encode
+
+    timeout = _timeout(args)
+    body = goal_body(args)
+    key = Keys(args.robot, args.prefix).plan
+    with _Session(args) as z:
+        replies = query(z, key, payload=encode(body), timeout=timeout)
+    if not replies:
+        raise _no_reply(f"the planner on {key}", timeout)
+    _, ok, value = replies[0]
+    if not ok:
+        _raise_reply_err(value)
+    if args.json:
+        print(json.dumps(value, indent=2))
+    else:
+        print(plan_summary_text(value, dry_run=args.dry_run))
+    return EXIT_OK
+
+
+def plan_summary_text(s: Any, *, dry_run: bool = False) -> str:
+    """One line for a plan summary reply (docs/WIRE.md)."""
+    if not isinstance(s, dict):
+        return str(s)
+    state = "planned (dry run, not executed)" if dry_run else "accepted"
+    goal = s.get("goal")
+    goal_txt = (f", goal ({goal[0]:.3f}, {goal[1]:.3f}, yaw {goal[2]:.3f})"
+                if isinstance(goal, list) and len(goal) == 3 else "")
+    return (
+        f"plan {s.get('plan_id', '?')} {state} for {s.get('robot', '?')}: "
+        f"duration {_fmt(s.get('duration'))} s, Rbar_p {_pct(s.get('rbar_p'))}, "
+        f"planning time {_fmt(s.get('planning_time_ms'))} ms, {s.get('segments', '?')} "
+        f"segments, t0 {_fmt(s.get('t0'))} s{goal_txt}"
+    )
+
+
+def cmd_stop(args: argparse.Namespace) -> int:
+    from services.wire import Keys
+
+    timeout = _timeout(args)
+    keys = Keys(args.robot, args.prefix)
+    with _Session(args) as z:
+        alive = [str(r.ok.key_expr) for r in
+                 z.liveliness().get(f"{args.prefix}/*/alive/planner", timeout=timeout)
+                 if r.ok is not None]
+        z.put(keys.stop, b"{}")
+    if not alive:
+        raise CliError(f"stop sent on {keys.stop}, but no planner is alive to receive it",
+                       code="no_planner", exit_code=EXIT_UNREACHABLE, hint=NOT_RUNNING_HINT)
+    print(f"stop sent to {args.robot} ({keys.stop})")
+    return EXIT_OK
+
+
+# ---------------------------------------------------------------------- twr metrics
+PLAN_TABLE = ("plan_id", "outcome", "duration", "segments", "rbar_p_planned",
+              "rbar_p_measured", "R_tau_max", "violations", "planning_time_ms",
+              "max_pos_error_m")
+SUMMARY_TABLE = ("robot", "plans", "rejected", "last_goal.plan_id", "last_goal.outcome",
+                 "rbar_p_measured_mean", "max_R_tau", "planning_time_ms.p50",
+                 "planning_time_ms.p99", "max_tracking_error_m", "violations")
+
+
+def cmd_metrics(args: argparse.Namespace) -> int:
+    timeout = _timeout(args)
+    if args.all and args.robot:
+        raise CliError("give either --robot or --all", code="usage", field="robot")
+    if not args.all and not args.robot:
+        raise CliError("give --robot ROBOT or --all", code="usage", field="robot")
+    robot = "*" if args.all else args.robot
+    base = f"{args.prefix}/{robot}/metrics"
+    if args.plan:
+        key = f"{base}/plans/{args.plan}"
+    elif args.plans or args.csv:
+        key = f"{base}/plans"
+    else:
+        key = base
+    selector = f"{key}?format=csv" if args.csv else key
+    with _Session(args) as z:
+        replies = query(z, selector, timeout=timeout)
+    if not replies:
+        raise _no_reply(f"the monitor on {key}", timeout)
+    errors = [v for _, ok, v in replies if not ok]
+    oks = sorted(((k, v) for k, ok, v in replies if ok), key=lambda kv: kv[0])
+    if errors and not oks:
+        _raise_reply_err(errors[0])
+    if args.csv:
+        for i, (_, text) in enumerate(oks):
+            lines = str(text).splitlines()
+            print("\n".join(lines if i == 0 else lines[1:]))
+    elif args.json:
+        values = [v for _, v in oks]
+        print(json.dumps(values if robot == "*" else values[0], indent=2))
+    else:
+        print(_metrics_text(oks, args))
+    for err in errors:
+        code, message, _ = _error_of(err)
+        print(f"warning: {code}: {message}", file=sys.stderr)
+    return EXIT_OK
+
+
+def _metrics_text(oks: list[tuple[str, Any]], args: argparse.Namespace) -> str:
+    if args.plan:
+        return "\n\n".join(_kv_text(v) for _, v in oks)
+    if args.plans:
+        blocks = []
+        for key, v in oks:
+            rows = v if isinstance(v, list) else [v]
+            blocks.append(f"{key}: {len(rows)} plan(s)\n" + table(rows, PLAN_TABLE))
+        return "\n\n".join(blocks)
+    if args.all:
+        return table([v for _, v in oks], SUMMARY_TABLE)
+    return "\n\n".join(_kv_text(v) for _, v in oks)
+
+
+def _flatten(value: Any, prefix: str = "") -> dict[str, Any]:
+    if isinstance(value, dict):
+        out: dict[str, Any] = {}
+        for k, v in value.items():
+            out.update(_flatten(v, f"{prefix}{k}."))
+        return out
+    return {prefix.rstrip("."): value}
+
+
+def _is_wall(key: str) -> bool:
+    last = key.rsplit(".", 1)[-1]
+    return last == "wall" or last.startswith("wall_")
+
+
+def _cell_of(key: str, value: Any) -> str:
+    """A cell; Unix wall-clock fields (wall, wall_*) as UTC times."""
+    if _is_wall(key) and isinstance(value, int | float) and not isinstance(value, bool):
+        import datetime as dt
+
+        try:
+            stamp = dt.datetime.fromtimestamp(float(value), tz=dt.UTC)
+        except (OverflowError, OSError, ValueError):
+            return _cell(value)
+        return stamp.strftime("%Y-%m-%d %H:%M:%S.%f")[:-3] + "Z"
+    return _cell(value)
+
+
+def _kv_text(value: Any) -> str:
+    if not isinstance(value, dict):
+        return json.dumps(value, indent=2)
+    value = dict(value)
+    series = value.pop("series", None)
+    flat = _flatten(value)
+    if isinstance(series, dict):
+        flat["series"] = f"{len(series.get('t') or [])} samples (use --json)"
+    width = max((len(k) for k in flat), default=0)
+    return "\n".join(f"{k:<{width}}  {_cell_of(k, v)}" for k, v in flat.items())
+
+
+def table(rows: Sequence[Any], columns: Sequence[str]) -> str:
+    """A plain-text table of dicts (nested keys with dots); missing values shown as '-'."""
+    flat = [_flatten(r) if isinstance(r, dict) else {"value": r} for r in rows]
+    cells = [[_cell_of(c, r.get(c)) for c in columns] for r in flat]
+    widths = [max([len(c)] + [len(row[i]) for row in cells]) for i, c in enumerate(columns)]
+    lines = ["  ".join(c.ljust(w) for c, w in zip(columns, widths, strict=True))]
+    lines.append("  ".join("-" * w for w in widths))
+    lines += ["  ".join(v.ljust(w) for v, w in zip(row, widths, strict=True)) for row in cells]
+    return "\n".join(lines)
+
+
+def _cell(value: Any) -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    if isinstance(value, list | dict):
+        return json.dumps(value, separators=(",", ":"))
+    return str(value)
+
+
+def _fmt(value: Any) -> str:
+    return f"{value:.3f}" if isinstance(value, int | float) and not isinstance(value, bool) \
+        else "?"
+
+
+def _pct(value: Any) -> str:
+    return f"{100.0 * value:.1f} %" if isinstance(value, int | float) else "?"
+
+
+# ---------------------------------------------------------------------- twr status
+SERVICES = ("planner", "simulator", "monitor")
+
+
+def cmd_status(args: argparse.Namespace) -> int:
+    timeout = _timeout(args)
+    robot = args.robot or "*"
+    with _Session(args) as z:
+        tokens = [str(r.ok.key_expr) for r in
+                  z.liveliness().get(f"{args.prefix}/*/alive/*", timeout=timeout)
+                  if r.ok is not None]
+        if args.robot:  # this robot, and the service instances (_planner, _monitor)
+            tokens = [t for t in tokens
+                      if t.split("/")[1] == args.robot or t.split("/")[1].startswith("_")]
+        summaries: dict[str, Any] = {}
+        if any(t.endswith("/alive/monitor") for t in tokens):
+            for key, ok, value in query(z, f"{args.prefix}/{robot}/metrics", timeout=timeout):
+                if ok and isinstance(value, dict):
+                    summaries[str(value.get("robot") or key.split("/")[1])] = value
+    alive: dict[str, set[str]] = {}  # robot (or _instance) -> services
+    for key in tokens:
+        parts = key.split("/")
+        if len(parts) >= 4 and parts[2] == "alive":
+            alive.setdefault(parts[1], set()).add(parts[3])
+    if not alive:
+        raise CliError(f"no service is alive under {args.prefix}/{robot}", code="no_services",
+                       exit_code=EXIT_UNREACHABLE, hint=NOT_RUNNING_HINT)
+    if args.json:
+        print(json.dumps({"alive": {k: sorted(v) for k, v in sorted(alive.items())},
+                          "metrics": summaries}, indent=2))
+        return EXIT_OK
+    running = sorted(set().union(*alive.values()))
+    instances = sorted(k for k in alive if k.startswith("_"))
+    robots = sorted(set(k for k in alive if not k.startswith("_")) | set(summaries))
+    print(f"services alive: {', '.join(running) or '-'}"
+          + (f" (instances: {', '.join(instances)})" if instances else ""))
+    if not robots:
+        print("robots: none seen yet")
+        return EXIT_OK
+    rows = []
+    for name in robots:
+        s = summaries.get(name, {})
+        last = s.get("last_goal") or {}
+        row: dict[str, Any] = {"robot": name}
+        for svc in SERVICES:
+            row[svc] = svc in alive.get(name, set())
+        row.update({"plans": s.get("plans"), "last plan": last.get("plan_id"),
+                    "outcome": last.get("outcome"), "status": s.get("status"),
+                    "violations": s.get("violations")})
+        rows.append(row)
+    print(table(rows, ("robot", *SERVICES, "status", "plans", "last plan", "outcome",
+                       "violations")))
+    return EXIT_OK
+
+
+# ---------------------------------------------------------------------- twr up
+def run_up(argv: Sequence[str]) -> int:
+    """``twr up``: the launcher's options and entry point, imported only here."""
+    try:
+        from services import launcher
+    except ImportError as exc:
+        print(f"error: unavailable: twr up needs services.launcher ({exc})", file=sys.stderr)
+        return EXIT_USAGE
+    parser = argparse.ArgumentParser(
+        prog="twr up", description="Start the router, planner, simulator and monitor."
+    )
+    launcher.add_up_arguments(parser)
+    try:
+        args = parser.parse_args(list(argv))
+    except SystemExit as exc:
+        return _exit_code(exc)
+    return int(launcher.run_up(args))
+
+
+# ---------------------------------------------------------------------- parser
+def _zenoh_parent() -> argparse.ArgumentParser:
+    from services.wire import DEFAULT_PREFIX
+    from services.zenoh_flags import add_zenoh_args
+
+    parent = argparse.ArgumentParser(add_help=False)
+    add_zenoh_args(parent, default_mode="client")
+    parent.add_argument("--prefix", default=DEFAULT_PREFIX,
+                        help=f"key prefix (default {DEFAULT_PREFIX})")
+    parent.add_argument("--timeout", type=float, default=DEFAULT_TIMEOUT, metavar="S",
+                        help=f"seconds to wait for replies (default {DEFAULT_TIMEOUT:g})")
+    parent.add_argument("--json", action="store_true", help="print the raw replies as JSON")
+    return parent
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="twr",
+        description="Near-time-optimal trajectories for differential-drive robots "
+        "(J. Kim, IEEE TIE 2020): plan offline, or talk to the Zenoh services.",
+        epilog="exit codes: 0 ok, 2 usage/bad input, 3 rejected by the planner, "
+        "4 no connection / no reply",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+
+    # plan
+    p = sub.add_parser(
+        "plan", help="plan offline and export the trajectory (and a figure)",
+        description="Plan a trajectory offline. The first way-point is the start position; "
+        "the others are passed in order (the last is the goal). Or run a paper case / a "
+        "scenario file (way-points arriving at given times, replanned online).",
+    )
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--waypoints", metavar="JSON|FILE",
+                     help="[[x0, y0], [x1, y1], ...] inline or a JSON file; first = start")
+    src.add_argument("--case", type=str.upper, choices=CASES,
+                     help="a paper case (services/scenarios/case_<N>.json)")
+    src.add_argument("--scenario", metavar="FILE", help="a scenario JSON file")
+    p.add_argument("--start-heading", type=float, default=None, metavar="RAD",
+                   help="start yaw (default: facing the first way-point)")
+    p.add_argument("--start-speed", type=float, default=None, metavar="M_PER_S",
+                   help="start speed along the heading (default 0)")
+    p.add_argument("--final-heading", type=float, default=None, metavar="RAD",
+                   help="yaw at the goal (default: free)")
+    p.add_argument("--final-speed", type=float, default=None, metavar="M_PER_S",
+                   help="speed at the goal (default 0)")
+    p.add_argument("--mode", default=None, help="timing law (default paper)")
+    p.add_argument("--r", type=float, default=None, metavar="M",
+                   help="corner distance r (default: automatic)")
+    p.add_argument("--m", type=int, default=None, metavar="INT",
+                   help="Bezier parameter m > 2 of eq. 8 (default 3)")
+    p.add_argument("--rate", type=float, default=100.0, metavar="HZ",
+                   help="sample rate of the exported samples (default 100; 0: none)")
+    p.add_argument("--robot", default=None, metavar="FILE.toml",
+                   help="robot parameter file (default: the shipped burger.toml)")
+    p.add_argument("--out", default=None, metavar="FILE",
+                   help="trajectory document to write (.json, or .msgpack)")
+    p.add_argument("--plot", default=None, metavar="FILE.png",
+                   help="figure: path with footprints, wheel speeds, torques, R_p(t)")
+    p.set_defaults(func=cmd_plan)
+
+    zparent = _zenoh_parent()
+
+    # send
+    p = sub.add_parser(
+        "send", parents=[zparent], help="send a goal to the planner service",
+        description="Zenoh get on {prefix}/{robot}/plan with a goal; prints the plan "
+        "summary or the planner's error. (--mode is the Zenoh session mode; the timing "
+        "law is --plan-mode.)",
+    )
+    p.add_argument("--robot", required=True, help="robot id, e.g. r1")
+    p.add_argument("--points", required=True, metavar="JSON|FILE",
+                   help="way-points [[x, y], ...] to pass, the last is the goal")
+    p.add_argument("--heading", type=float, default=None, metavar="RAD",
+                   help="final heading at the goal")
+    p.add_argument("--v-final", type=float, default=None, metavar="M_PER_S",
+                   help="speed at the goal (default 0)")
+    p.add_argument("--plan-mode", default="paper", help="timing law (default paper)")
+    p.add_argument("--append", action="store_true",
+                   help="append to the way-points of the current plan")
+    p.add_argument("--r", type=float, default=None, metavar="M", help="corner distance r")
+    p.add_argument("--m", type=int, default=None, metavar="INT", help="Bezier parameter m")
+    p.add_argument("--id", default=None, help="client id echoed in the summary")
+    p.add_argument("--dry-run", action="store_true", help="plan only, do not execute")
+    p.set_defaults(func=cmd_send)
+
+    # stop
+    p = sub.add_parser("stop", parents=[zparent], help="stop a robot along its path",
+                       description="Put on {prefix}/{robot}/stop.")
+    p.add_argument("--robot", required=True, help="robot id, e.g. r1")
+    p.set_defaults(func=cmd_stop)
+
+    # metrics
+    p = sub.add_parser(
+        "metrics", parents=[zparent], help="query the monitor's metrics",
+        description="Get {prefix}/{robot}/metrics (summary), .../metrics/plans (--plans), "
+        ".../metrics/plans/<id> (--plan ID); --all asks every robot.",
+    )
+    who = p.add_mutually_exclusive_group()
+    who.add_argument("--robot", default=None, help="robot id, e.g. r1")
+    who.add_argument("--all", action="store_true", help="every robot the monitor knows")
+    what = p.add_mutually_exclusive_group()
+    what.add_argument("--plans", action="store_true", help="the list of plans")
+    what.add_argument("--plan", default=None, metavar="ID", help="one plan in detail")
+    what.add_argument("--csv", action="store_true", help="the plans table as CSV")
+    p.set_defaults(func=cmd_metrics)
+
+    # status
+    p = sub.add_parser("status", parents=[zparent], help="services and robots alive",
+                       description="Liveliness of {prefix}/*/alive/* and each robot's "
+                       "summary from the monitor.")
+    p.add_argument("--robot", default=None, help="only this robot")
+    p.set_defaults(func=cmd_status)
+
+    # up (options come from services.launcher, parsed separately: see main)
+    sub.add_parser("up", add_help=False, help="start the router and the services "
+                   "(twr up --help for its options)")
+    return parser
+
+
+def _exit_code(exc: SystemExit) -> int:
+    code = exc.code
+    if code is None:
+        return EXIT_OK
+    return code if isinstance(code, int) else EXIT_USAGE
+
+
+def _report(code: str, message: str, field: str | None = None,
+            hint: str | None = None) -> None:
+    print(f"error: {code}: {message}", file=sys.stderr)
+    if field and field not in message:
+        print(f"  field: {field}", file=sys.stderr)
+    if hint:
+        print(hint, file=sys.stderr)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``twr`` console script; returns the exit code."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] == "up":
+        return run_up(argv[1:])
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:
+        return _exit_code(exc)
+    from planner.errors import PlannerError
+
+    try:
+        return int(args.func(args))
+    except PlannerError as exc:
+        _report(exc.code, str(exc), exc.field)
+        return EXIT_REJECTED
+    except CliError as exc:
+        _report(exc.code, str(exc), exc.field, exc.hint)
+        return exc.exit_code
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+    except Exception as exc:
+        if type(exc).__module__.split(".")[0] == "zenoh":  # zenoh.ZError from a Zenoh call
+            _report("zenoh_error", str(exc), hint=NOT_RUNNING_HINT)
+            return EXIT_UNREACHABLE
+        raise
+
+
+if __name__ == "__main__":
+    sys.exit(main())
