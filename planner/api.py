@@ -64,6 +64,7 @@ class Planner:
             options.mode,
             time.perf_counter() - t0,
             info,
+            self.model,
         )
 
     def _route(
@@ -146,15 +147,12 @@ class Planner:
             t_branch = t
         pos, heading, speed = current.state_at(t_branch)
         if append:
+            # Fold targets are route[1:]: a segment heading to target k heads to route[k + 1].
             route = np.asarray(current.info.get("route", current.waypoints), dtype=float)
             target = current.segments[int(current.locate(np.array([t_branch]))[0])].target
-            remaining = route[max(target, 0) + 1 :] if target >= 0 else route[1:]
-            if prefix:
-                remaining = route[max(seg.target, 0) + 1 :]
+            remaining = route[target + 1 :] if target >= 0 else route[1:]
             pts = np.vstack((remaining, pts)) if len(remaining) else pts
         start = StartState((float(pos[0]), float(pos[1])), heading, max(speed, 0.0))
-        if speed <= V_EPS and not prefix:
-            start = StartState((float(pos[0]), float(pos[1])), heading, 0.0)
         new = self.plan(start, pts, options)
         segs = prefix + list(new.segments)
         return Trajectory(
@@ -164,6 +162,7 @@ class Planner:
             options.mode,
             time.perf_counter() - t0,
             {**new.info, "replanned_at": t, "branch_at": t_branch},
+            self.model,
         )
 
     # ------------------------------------------------------------------ stop
@@ -178,6 +177,7 @@ class Planner:
             current.mode,
             time.perf_counter() - t0,
             out.info,
+            self.model,
         )
 
 

@@ -76,14 +76,19 @@ def curve_speed(model: DiffDriveModel, curve: Bezier5, rule: KnotRule | None = N
     tau = model.tau_max
     dense = _DENSE
     z1_d, z2_d = curve.zeta(dense)
-    kappa = z1_d[:, 1] / z1_d[:, 0]
-    knots = curvature_knots(kappa, rule)
+    knots = curvature_knots(z1_d[:, 1] / z1_d[:, 0], rule)
+    kin_d, dyn_d, _, _ = _limits(model, z1_d, z2_d)
+    # The true functions near their dense-grid minima are evaluated in the same call as the
+    # knots (one evaluation of the curve instead of three).
+    zoom_kin = _bracket(dense, kin_d)
+    zoom_dyn = _bracket(dense, dyn_d)
+    nk = len(knots)
+    z1_a, z2_a = curve.zeta(np.concatenate((knots, zoom_kin, zoom_dyn)))
+    kin_a, dyn_a, b_a, c_a = _limits(model, z1_a, z2_a)
 
     # Steps 1-2: splines of sd_max, b, c on the knots; global minimum of the sd_max spline.
-    z1_k, z2_k = curve.zeta(knots)
-    _, b_k, c_k = model.path_coefficients(z1_k, z2_k)
-    sdmax_k = _sd_max_from_w(model, np.abs(z1_k @ model.J_inv.T))
-    spl = CubicSpline.fit(knots, np.column_stack((sdmax_k, b_k, c_k)))
+    b_k, c_k = b_a[:nk], c_a[:nk]
+    spl = CubicSpline.fit(knots, np.column_stack((kin_a[:nk], b_k, c_k)))
     _, crit_vals = spl.critical_points()
     sd_kin = float(np.min(crit_vals[:, 0]))
 
@@ -116,22 +121,12 @@ def curve_speed(model: DiffDriveModel, curve: Bezier5, rule: KnotRule | None = N
         ]
     sd_paper = min(sd0, sd_dyn)
 
-    # Check against the true functions (dense grid, zoom on the worst point of each limit).
-    w_d = np.abs(z1_d @ model.J_inv.T)
-    _, b_d, c_d = model.path_coefficients(z1_d, z2_d)
-    sd_true_kin = _zoom_min(
-        lambda s: _sd_max_from_w(model, np.abs(curve.zeta(s)[0] @ model.J_inv.T)),
-        dense,
-        _sd_max_from_w(model, w_d),
-        rounds=1,
-    ) * (1.0 - 1e-9)  # a hair below, so that rounding never lifts a wheel above qd_max
-    sd_true_dyn = _zoom_min(
-        lambda s: _dyn_limit(model, curve, s),
-        dense,
-        np.min(first_violation_speed(b_d, c_d, tau), axis=-1),
-        rounds=1,
-    )
-    sd = min(sd_paper, sd_true_kin, sd_true_dyn)
+    # Check against the true functions: the zoomed minima, refined by a parabola.
+    nz = len(zoom_kin)
+    sd_true_kin = min(float(kin_d.min()), _parabola_min(kin_a[nk : nk + nz]))
+    sd_true_dyn = min(float(dyn_d.min()), _parabola_min(dyn_a[nk + nz :]))
+    # A hair below the kinematic minimum, so that rounding never lifts a wheel above qd_max.
+    sd = min(sd_paper, sd_true_kin * (1.0 - 1e-9), sd_true_dyn)
     return CurveSpeed(
         sd=sd,
         sd_kin=sd_kin,
@@ -144,25 +139,27 @@ def curve_speed(model: DiffDriveModel, curve: Bezier5, rule: KnotRule | None = N
     )
 
 
-def _dyn_limit(model: DiffDriveModel, curve: Bezier5, s: np.ndarray) -> np.ndarray:
-    z1, z2 = curve.zeta(s)
+def _limits(
+    model: DiffDriveModel, z1: np.ndarray, z2: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(sd_max(s) of eq. 20, the largest constant sd of eq. 24 at s, b(s), c(s))."""
     _, b, c = model.path_coefficients(z1, z2)
-    return np.min(first_violation_speed(b, c, model.tau_max), axis=-1)
+    kin = _sd_max_from_w(model, np.abs(z1 @ model.J_inv.T))
+    dyn = np.min(first_violation_speed(b, c, model.tau_max), axis=-1)
+    return kin, dyn, b, c
 
 
-def _zoom_min(
-    fun, grid: np.ndarray, values: np.ndarray, rounds: int = 2, points: int = 17
-) -> float:
-    """Minimum of a smooth function on [0, 1] from its values on a grid: zooms around the
-    best point, then a parabola through the last three points."""
-    for _ in range(rounds):
-        k = int(np.argmin(values))
-        lo, hi = grid[max(k - 1, 0)], grid[min(k + 1, len(grid) - 1)]
-        grid = np.linspace(lo, hi, points)
-        values = fun(grid)
+def _bracket(grid: np.ndarray, values: np.ndarray, points: int = 33) -> np.ndarray:
+    """A finer grid over the two grid intervals around the smallest value."""
+    k = int(np.argmin(values))
+    return np.linspace(grid[max(k - 1, 0)], grid[min(k + 1, len(grid) - 1)], points)
+
+
+def _parabola_min(values: np.ndarray) -> float:
+    """Smallest value, refined by the parabola through it and its two neighbours."""
     k = int(np.argmin(values))
     best = float(values[k])
-    if 0 < k < len(grid) - 1:
+    if 0 < k < len(values) - 1:
         y0, y1, y2 = values[k - 1], values[k], values[k + 1]
         denom = y0 - 2.0 * y1 + y2
         if denom > 0.0:

@@ -94,10 +94,13 @@ class Trajectory:
     mode: str = "paper"
     planning_time: float = 0.0
     info: dict[str, Any] = field(default_factory=dict)
-    model: DiffDriveModel = field(init=False, repr=False)
+    model: DiffDriveModel | None = field(default=None, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "model", DiffDriveModel(self.robot))
+        if self.model is None or (
+            self.model.robot is not self.robot and self.model.robot != self.robot
+        ):
+            object.__setattr__(self, "model", DiffDriveModel(self.robot))
         wp = np.array(self.waypoints, dtype=float).reshape(-1, 2)
         wp.setflags(write=False)
         object.__setattr__(self, "waypoints", wp)
@@ -177,8 +180,13 @@ class Trajectory:
 
     def state_at(self, t: float) -> tuple[np.ndarray, float, float]:
         """(position, heading, speed v) at time t."""
-        smp = self.sample(t)
-        return np.array([smp.x[0], smp.y[0]]), float(smp.yaw[0]), float(smp.v[0])
+        t = float(np.clip(t, 0.0, self.duration))
+        seg = self.segments[int(self.locate(np.array([t]))[0])]
+        s, sd, _ = seg.profile.evaluate(np.array([t - seg.t_start]))
+        pos = seg.geometry.position(s)[0]
+        yaw = float(seg.geometry.heading(s)[0])
+        v = float(seg.geometry.zeta(s)[0][0, 0] * sd[0])
+        return np.array(pos, dtype=float), yaw, v
 
     @property
     def end_pose(self) -> tuple[float, float, float]:
