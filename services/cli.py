@@ -9,6 +9,7 @@ Subcommands::
     twr metrics  query the monitor ({prefix}/{robot}/metrics[/plans[/<id>]])
     twr status   services and robots alive (liveliness) and each robot's summary
     twr up       start the router and the services (services.launcher)
+    twr demo     the main job: start everything, drive Cases I-III, metrics table, plots
 
 Exit codes: 0 ok; 2 usage or bad input; 3 the planner rejected the input (``error: <code>:
 <message>`` on stderr); 4 no connection, no reply or a timeout (Zenoh commands).
@@ -785,6 +786,8 @@ def build_parser() -> argparse.ArgumentParser:
     # up (options come from services.launcher, parsed separately: see main)
     sub.add_parser("up", add_help=False, help="start the router and the services "
                    "(twr up --help for its options)")
+    sub.add_parser("demo", add_help=False, help="start everything, drive Cases I-III "
+                   "through the wire, print metrics, write plots (twr demo --help)")
     return parser
 
 
@@ -809,6 +812,10 @@ def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] == "up":
         return run_up(argv[1:])
+    if argv and argv[0] == "demo":
+        from services.demo import main as demo_main
+
+        return demo_main(argv[1:])
     parser = build_parser()
     try:
         args = parser.parse_args(argv)

@@ -1,0 +1,220 @@
+"""``twr demo``: the main job.  Starts the router and the three services locally, drives the
+paper's Cases I, II and III through the wire (one robot per case, each way-point sent at
+its arrival time), prints a metrics table and writes plots.
+
+    twr demo [--out out/demo] [--time-scale 1.0] [--listen tcp/127.0.0.1:7447]
+
+Way-points go out exactly as a user would send them: a Zenoh get on
+``twr/<robot>/plan`` with ``{"points": [...], "append": true}`` for the later ones.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import zenoh
+
+from planner import load_robot
+from planner.scenario import parse_scenario, run_scenario
+from services.launcher import Stack, StackOptions
+from services.wire import Keys, decode, encode
+from services.zenoh_flags import make_config
+
+CASES = ("I", "II", "III")
+
+
+@dataclass
+class CaseRun:
+    """What one case did on the wire."""
+
+    case: str
+    robot: str
+    doc: dict[str, Any]
+    replies: list[dict[str, Any]] = field(default_factory=list)
+    states: list[dict[str, Any]] = field(default_factory=list)
+    reached: threading.Event = field(default_factory=threading.Event)
+    t_first: float | None = None  # sim time of the first state after the first goal
+
+
+def load_case(case: str) -> dict[str, Any]:
+    text = (resources.files("services") / "scenarios" / f"case_{case}.json").read_text("utf-8")
+    return json.loads(text)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="twr demo", description=__doc__.splitlines()[0])
+    p.add_argument("--out", default="out/demo", help="folder for the database and the plots")
+    p.add_argument("--listen", default="tcp/127.0.0.1:7447", help="router endpoint")
+    p.add_argument("--time-scale", type=float, default=1.0,
+                   help="simulated seconds per wall second (default 1: real time)")
+    p.add_argument("--cases", nargs="+", type=str.upper, choices=CASES, default=list(CASES))
+    p.add_argument("--timeout", type=float, default=60.0, help="seconds to wait per run")
+    p.add_argument("--no-plots", action="store_true", help="skip the figures")
+    return p
+
+
+def _send(session: zenoh.Session, key: str, goal: dict[str, Any]) -> dict[str, Any]:
+    for reply in session.get(key, payload=encode(goal), timeout=5.0):
+        if reply.ok is not None:
+            return decode(reply.ok.payload.to_bytes())[0]
+        return {"error": decode(reply.err.payload.to_bytes())[0]}
+    return {"error": {"code": "no_reply", "message": f"no planner answered on {key}"}}
+
+
+def _drive(session: zenoh.Session, run: CaseRun, time_scale: float) -> None:
+    """Send the case's way-points at their arrival times (scenario time = sim time)."""
+    _, events, options = parse_scenario(run.doc)
+    keys = Keys(run.robot)
+    t_wall0 = time.monotonic()
+    for i, (t_k, points) in enumerate(events):
+        delay = t_wall0 + t_k / time_scale - time.monotonic()
+        if delay > 0:
+            time.sleep(delay)
+        goal = {"points": points.tolist(), "append": i > 0, **options}
+        run.replies.append(_send(session, keys.plan, goal))
+
+
+def measured_rbar_p(states: list[dict[str, Any]], qd_max: np.ndarray, tau_max: np.ndarray,
+                    t_from: float, t_to: float) -> float:
+    """eq. 25 from the simulator's measured wheel speeds and applied torques."""
+    rows = [s for s in states if t_from <= s["t"] <= t_to]
+    if len(rows) < 2:
+        return math.nan
+    t = np.array([s["t"] for s in rows])
+    qd = np.array([s["qd"] for s in rows])
+    tau = np.array([s["tau"] for s in rows])
+    rp = np.maximum(np.max(np.abs(qd) / qd_max, axis=1), np.max(np.abs(tau) / tau_max, axis=1))
+    return float(np.trapezoid(rp, t) / (t[-1] - t[0]))
+
+
+def run_demo(args: argparse.Namespace) -> int:
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    robot = load_robot()
+    runs = [CaseRun(c, f"r{i + 1}", load_case(c)) for i, c in enumerate(args.cases)]
+    by_robot = {r.robot: r for r in runs}
+    opts = StackOptions(
+        listen=[args.listen], robots=len(runs), db=str(out / "twr-metrics.db"),
+        multicast=False, time_scale=args.time_scale,
+    )
+    summaries: dict[str, dict[str, Any]] = {}
+    with Stack(opts) as stack:
+        conf = make_config(mode="client", connect=stack.endpoints, multicast=False)
+        with zenoh.open(conf) as session:
+
+            def on_state(sample: zenoh.Sample) -> None:
+                msg, _ = decode(sample.payload.to_bytes())
+                run = by_robot.get(msg.get("robot"))
+                if run is not None:
+                    run.states.append(msg)
+
+            def on_event(sample: zenoh.Sample) -> None:
+                msg, _ = decode(sample.payload.to_bytes())
+                run = by_robot.get(msg.get("robot"))
+                if run is not None and msg.get("type") in ("goal_reached", "watchdog"):
+                    last = run.replies[-1] if run.replies else {}
+                    if msg.get("type") == "watchdog" or msg.get("plan_id") == last.get("plan_id"):
+                        run.reached.set()
+
+            subs = [session.declare_subscriber("twr/*/state", on_state),
+                    session.declare_subscriber("twr/*/events", on_event)]
+            threads = [threading.Thread(target=_drive, args=(session, r, args.time_scale))
+                       for r in runs]
+            for th in threads:
+                th.start()
+            for th in threads:
+                th.join()
+            deadline = time.monotonic() + args.timeout
+            for r in runs:
+                r.reached.wait(max(deadline - time.monotonic(), 0.1))
+            time.sleep(1.5)  # let the monitor close its records
+            for r in runs:
+                for reply in session.get(Keys(r.robot).metrics, timeout=5.0):
+                    if reply.ok is not None:
+                        summaries[r.robot] = decode(reply.ok.payload.to_bytes())[0]
+            for sub in subs:
+                sub.undeclare()
+    return report(runs, summaries, robot, out, plots=not args.no_plots)
+
+
+def report(runs: list[CaseRun], summaries: dict[str, dict[str, Any]], robot, out: Path,
+           plots: bool) -> int:
+    qd_max = np.array(robot.wheel_speed_max)
+    tau_max = np.array(robot.wheel_torque_max)
+    header = (f"{'case':<5}{'robot':<6}{'plans':>6}{'plan ms p50':>12}{'plan ms max':>12}"
+              f"{'T plan [s]':>11}{'Rbar_p plan':>12}{'Rbar_p meas':>12}{'paper':>7}"
+              f"{'max R_tau':>10}{'track err max':>14}{'final err':>10}{'outcome':>10}")
+    print("\n" + header)
+    print("-" * len(header))
+    failures = 0
+    offline = {}
+    for r in runs:
+        traj = run_scenario(robot, r.doc)
+        offline[r.case] = traj
+        errors = [x["error"] for x in r.replies if "error" in x]
+        s = summaries.get(r.robot, {})
+        last = s.get("last_goal") or {}
+        accepted = [x for x in r.replies if "plan_id" in x]
+        t_from = accepted[0]["t0"] if accepted else 0.0
+        rbar_meas = measured_rbar_p(r.states, qd_max, tau_max, t_from, t_from + traj.duration)
+        pt = s.get("planning_time_ms") or {}
+        outcome = last.get("outcome") or ("rejected" if errors else "?")
+        if errors or outcome != "reached":
+            failures += 1
+        print(f"{r.case:<5}{r.robot:<6}{s.get('plans', 0):>6}{_f(pt.get('p50'), 3):>12}"
+              f"{_f(pt.get('max'), 3):>12}{traj.duration:>11.2f}"
+              f"{_pct(traj.metrics().rbar_p):>12}{_pct(rbar_meas):>12}"
+              f"{_pct(r.doc.get('paper', {}).get('rbar_p')):>7}{_f(s.get('max_R_tau'), 3):>10}"
+              f"{_mm(s.get('max_tracking_error_m')):>14}{_mm(last.get('final_pos_error_m')):>10}"
+              f"{outcome:>10}")
+        for e in errors:
+            print(f"      error: {e.get('code')}: {e.get('message')}")
+    print("\nRbar_p plan: the planner's own (eq. 25, planned); meas: from the simulator's "
+          "measured wheel speeds and applied torques; paper: Kim 2020, Sec. V (its robot and "
+          "way-point coordinates are not published: ours differ).")
+    if plots:
+        from services.plot import plot_rp_comparison, plot_trajectory
+
+        for r in runs:
+            fig = plot_trajectory(offline[r.case], None, title=f"Case {r.case} (planned)")
+            if r.states:
+                ax = fig.axes[0]
+                pose = np.array([s["pose"] for s in r.states])
+                ax.plot(pose[:, 0], pose[:, 1], "r--", lw=1.0, label="simulated")
+                ax.legend(loc="best", fontsize=7)
+            path = out / f"case_{r.case}.png"
+            fig.savefig(path, dpi=110)
+            print(f"wrote {path}")
+        plot_rp_comparison({f"Case {c}": t for c, t in offline.items()}, out / "rp.png")
+        print(f"wrote {out / 'rp.png'}")
+    return 0 if failures == 0 else 1
+
+
+def _f(x: Any, nd: int) -> str:
+    return "-" if x is None else f"{x:.{nd}f}"
+
+
+def _pct(x: Any) -> str:
+    return "-" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{100 * x:.1f}%"
+
+
+def _mm(x: Any) -> str:
+    return "-" if x is None else f"{1000 * x:.1f} mm"
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run_demo(build_parser().parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
