@@ -1,0 +1,242 @@
+"""Goal payloads of ``{prefix}/<robot>/waypoints`` and ``{prefix}/<robot>/plan`` (docs/WIRE.md).
+
+Pure parsing and validation, no Zenoh.  Accepted forms::
+
+    {"points": [[x, y], ...], "heading": 1.57, "v_final": 0.0, "mode": "paper",
+     "append": false, "r": 0.1, "m": 3, "id": "client id", "execute": true}
+    [[x, y], ...]                                   # a bare list of points
+    {"x": 1.0, "y": 0.5}                            # a single point (other goal keys allowed)
+
+Every key but ``points`` is optional.  Limits: the payload is refused above
+:data:`services.wire.MAX_PAYLOAD_BYTES` bytes *before* it is parsed, and a goal has at
+most :data:`MAX_POINTS` (1000) way-points and at least one.  Every problem raises a
+:class:`GoalError` whose ``code`` is stable on the wire, whose ``field`` names the offending
+field (``points[2][1]``, ``heading``, ...) and whose message says what was wrong, e.g.
+``points[2][1] must be a finite number, got nan``.  Unknown keys are refused by name.
+
+Range checks that depend on the robot or on the path (a reachable final speed, an ``r``
+that fits between corners, the value of ``mode``, the range of ``m``) are left to the
+planner core, which raises its own errors.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+from .wire import MAX_PAYLOAD_BYTES, DecodeError, decode
+
+MAX_POINTS = 1000
+"""Largest number of way-points in one goal."""
+
+MAX_ID_LENGTH = 200
+"""Longest client ``id`` string."""
+
+GOAL_KEYS = frozenset(
+    {"points", "heading", "v_final", "mode", "append", "r", "m", "id", "execute"}
+)
+POINT_KEYS = frozenset({"x", "y"})
+
+
+class GoalError(ValueError):
+    """A goal payload is unusable; ``code`` and ``field`` go on the wire unchanged.
+
+    Codes: ``malformed_payload`` (not JSON/msgpack, empty), ``payload_too_large``,
+    ``invalid_goal`` (wrong shape: not a list/dict, no points, points and x/y together),
+    ``invalid_waypoints`` (a point that is not a pair of finite numbers), ``too_many_points``,
+    ``unknown_key``, ``invalid_field`` (an option of the wrong type or out of range).
+    """
+
+    def __init__(self, code: str, message: str, field: str | None = None) -> None:
+        super().__init__(message)
+        self.code = code
+        self.field = field
+        self.message = message
+
+
+@dataclass(frozen=True)
+class Goal:
+    """A validated goal.  ``None`` means "not given: use the planner's default"."""
+
+    points: tuple[tuple[float, float], ...]
+    heading: float | None = None
+    v_final: float = 0.0
+    mode: str = "paper"
+    append: bool = False
+    r: float | None = None
+    m: int | None = None
+    id: str | None = None
+    execute: bool = True
+
+
+def decode_payload(payload: bytes | bytearray | memoryview) -> tuple[Any, str]:
+    """Size check first, then decode JSON or msgpack (sniffed); ``(value, encoding)``."""
+    data = bytes(payload)
+    if len(data) > MAX_PAYLOAD_BYTES:
+        raise GoalError(
+            "payload_too_large",
+            f"payload of {len(data)} bytes exceeds the limit of {MAX_PAYLOAD_BYTES} bytes",
+            "payload",
+        )
+    try:
+        return decode(data, MAX_PAYLOAD_BYTES)
+    except DecodeError as exc:
+        raise GoalError(exc.code, str(exc), exc.field or "payload") from exc
+    except RecursionError as exc:
+        raise GoalError("malformed_payload", "payload is nested too deeply", "payload") from exc
+
+
+def decode_goal(payload: bytes | bytearray | memoryview) -> tuple[Goal, str]:
+    """Size check, decode (JSON or msgpack, sniffed) and validate; returns ``(goal, encoding)``."""
+    value, encoding = decode_payload(payload)
+    return goal_from_value(value), encoding
+
+
+def parse_goal(payload: bytes | bytearray | memoryview) -> Goal:
+    """Like :func:`decode_goal` without the encoding."""
+    return decode_goal(payload)[0]
+
+
+def goal_from_value(value: Any) -> Goal:
+    """Validate an already decoded goal (dict or list)."""
+    if isinstance(value, list | tuple):
+        return Goal(points=_points(value, "points"))
+    if not isinstance(value, dict):
+        raise GoalError(
+            "invalid_goal",
+            "goal must be an object with 'points', a list of [x, y] points or an object "
+            f"with 'x' and 'y', got {_describe(value)}",
+            "payload",
+        )
+    for key in value:
+        if not isinstance(key, str) or (key not in GOAL_KEYS and key not in POINT_KEYS):
+            allowed = ", ".join(sorted(GOAL_KEYS | POINT_KEYS))
+            raise GoalError(
+                "unknown_key", f"unknown key {key!r} in goal (allowed: {allowed})", str(key)
+            )
+    has_xy = any(k in value for k in POINT_KEYS)
+    if "points" in value:
+        if has_xy:
+            raise GoalError(
+                "invalid_goal", "give either 'points' or 'x'/'y', not both", "points"
+            )
+        points = _points(value["points"], "points")
+    elif has_xy:
+        for k in ("x", "y"):
+            if k not in value:
+                raise GoalError("invalid_goal", f"single-point goal is missing '{k}'", k)
+        points = (
+            (_number(value["x"], "x", "invalid_waypoints"),
+             _number(value["y"], "y", "invalid_waypoints")),
+        )
+    else:
+        raise GoalError("invalid_goal", "goal has no 'points' (nor 'x' and 'y')", "points")
+
+    heading = value.get("heading")
+    if heading is not None:
+        heading = _number(heading, "heading")
+    v_final = _number(value.get("v_final", 0.0), "v_final")
+    if v_final < 0.0:
+        raise GoalError("invalid_field", f"v_final must be >= 0, got {v_final!r}", "v_final")
+    mode = value.get("mode", "paper")
+    if not isinstance(mode, str) or not mode:
+        raise GoalError(
+            "invalid_field", f"mode must be a non-empty string, got {_describe(mode)}", "mode"
+        )
+    r = value.get("r")
+    if r is not None:
+        r = _number(r, "r")
+        if r <= 0.0:
+            raise GoalError("invalid_field", f"r must be > 0, got {r!r}", "r")
+    m = value.get("m")
+    if m is not None:
+        m = _integer(m, "m")
+    ident = value.get("id")
+    if ident is not None:
+        if isinstance(ident, bool) or not isinstance(ident, str | int):
+            raise GoalError(
+                "invalid_field", f"id must be a string, got {_describe(ident)}", "id"
+            )
+        ident = str(ident)
+        if len(ident) > MAX_ID_LENGTH:
+            raise GoalError(
+                "invalid_field",
+                f"id must be at most {MAX_ID_LENGTH} characters, got {len(ident)}",
+                "id",
+            )
+    return Goal(
+        points=points,
+        heading=heading,
+        v_final=v_final,
+        mode=mode,
+        append=_boolean(value.get("append", False), "append"),
+        r=r,
+        m=m,
+        id=ident,
+        execute=_boolean(value.get("execute", True), "execute"),
+    )
+
+
+# ---------------------------------------------------------------------------- helpers
+def _describe(value: Any) -> str:
+    if isinstance(value, float):
+        return repr(value)
+    text = repr(value)
+    if len(text) > 40:
+        text = text[:37] + "..."
+    return f"{type(value).__name__} {text}"
+
+
+def _number(value: Any, field: str, code: str = "invalid_field") -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise GoalError(code, f"{field} must be a finite number, got {_describe(value)}", field)
+    out = float(value)
+    if not math.isfinite(out):
+        raise GoalError(code, f"{field} must be a finite number, got {out!r}", field)
+    return out
+
+
+def _integer(value: Any, field: str) -> int:
+    if isinstance(value, float) and math.isfinite(value) and value.is_integer():
+        return int(value)
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise GoalError("invalid_field", f"{field} must be an integer, got {_describe(value)}",
+                        field)
+    return value
+
+
+def _boolean(value: Any, field: str) -> bool:
+    if not isinstance(value, bool):
+        raise GoalError(
+            "invalid_field", f"{field} must be true or false, got {_describe(value)}", field
+        )
+    return value
+
+
+def _points(value: Any, field: str) -> tuple[tuple[float, float], ...]:
+    if not isinstance(value, list | tuple):
+        raise GoalError(
+            "invalid_waypoints", f"{field} must be a list of [x, y] points, got "
+            f"{_describe(value)}", field,
+        )
+    if not value:
+        raise GoalError("invalid_waypoints", f"{field} must contain at least one point", field)
+    if len(value) > MAX_POINTS:
+        raise GoalError(
+            "too_many_points",
+            f"{field} has {len(value)} points, at most {MAX_POINTS} are allowed",
+            field,
+        )
+    out = []
+    for i, item in enumerate(value):
+        name = f"{field}[{i}]"
+        if not isinstance(item, list | tuple) or len(item) != 2:
+            raise GoalError(
+                "invalid_waypoints", f"{name} must be a pair [x, y], got {_describe(item)}", name
+            )
+        out.append(
+            (_number(item[0], f"{name}[0]", "invalid_waypoints"),
+             _number(item[1], f"{name}[1]", "invalid_waypoints"))
+        )
+    return tuple(out)

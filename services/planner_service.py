@@ -1,0 +1,872 @@
+"""The planner service: goals in, wheel references out (docs/WIRE.md).
+
+Per robot (discovered from ``{prefix}/<robot>/state``) it keeps the latest measured state
+and an estimate of the simulator's clock, plans with the planner core on every goal
+(``plan`` from the measured pose when the robot is idle, ``replan`` from the current plan's
+state a little ahead of now when it is moving, so that the wheel speeds do not jump) and
+streams the accepted plan as ``wheels/ref`` preview windows.
+
+Keys (``{prefix}`` defaults to ``twr``, ``<robots>`` to ``*``)::
+
+    {prefix}/<robots>/state               sub   measured state (msgpack)
+    {prefix}/<robots>/waypoints           sub   a goal; errors -> error / plan_rejected event
+    {prefix}/<robots>/plan                qbl   a goal; reply = plan summary, or reply_err
+    {prefix}/<robots>/stop                sub   minimum-time stop along the current path
+    {prefix}/<robots>/alive/simulator     liveliness sub: simulator gone -> plan cancelled
+    {prefix}/<robot>/wheels/ref           pub   msgpack preview windows
+    {prefix}/<robot>/trajectory           pub   JSON, the whole accepted plan
+    {prefix}/<robot>/events               pub   JSON (msgpack when the request was msgpack)
+    {prefix}/_planner/alive/planner       liveliness token of this instance
+    {prefix}/<robot>/alive/planner        liveliness token per served robot
+
+Streaming: the first window of an accepted plan is published from the request's callback
+as soon as the plan is ready; then one window every ``1/--publish-rate`` seconds from one
+streaming thread.  A window starts at the estimated sim time (on the plan's ``dt`` grid,
+never before the plan's start) and holds ``--preview`` seconds of samples; the message that
+holds the plan's last sample has ``hold: true`` and ends the stream of that plan.  A stop
+request turns into a new plan (a new ``plan_id``) whose samples decelerate along the path;
+it is announced by a ``stopped`` event.
+
+Run: ``python -m services.planner_service --connect tcp/127.0.0.1:7447`` (or ``twr-planner``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import bisect
+import contextlib
+import logging
+import math
+import queue
+import secrets
+import signal
+import sys
+import threading
+import time
+import traceback
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import zenoh
+
+import planner
+from planner.errors import PlannerError
+
+from .goals import Goal, GoalError, decode_payload, goal_from_value
+from .wire import (
+    DEFAULT_PREFIX,
+    JSON,
+    MSGPACK,
+    DecodeError,
+    Keys,
+    decode,
+    encode,
+    error_body,
+)
+from .zenoh_flags import add_zenoh_args, config_from_args
+
+SERVICE = "planner"
+WILDCARD_CHARS = ("*", "$")
+FOLLOWUP_DELAY = 0.002  # [s] after a first reference, see PlannerService._later
+
+
+# ============================================================================ settings
+@dataclass(frozen=True)
+class Settings:
+    prefix: str = DEFAULT_PREFIX
+    robots: str = "*"
+    ref_rate: float = 200.0
+    preview: float = 0.25
+    publish_rate: float = 50.0
+    lead: float = 0.02
+
+    @property
+    def dt(self) -> float:
+        return 1.0 / self.ref_rate
+
+    @property
+    def window(self) -> int:
+        """Samples per wheels/ref message (at least one)."""
+        return max(1, round(self.preview * self.ref_rate))
+
+    def key(self, suffix: str) -> str:
+        return f"{self.prefix}/{self.robots}/{suffix}"
+
+
+# ============================================================================ state
+@dataclass
+class MeasuredState:
+    t: float
+    wall: float
+    time_scale: float
+    pose: tuple[float, float, float]
+    status: str | None
+
+    def sim_now(self, wall_now: float) -> float:
+        return self.t + (wall_now - self.wall) * self.time_scale
+
+
+@dataclass
+class ActivePlan:
+    plan_id: str
+    traj: Any  # planner.Trajectory
+    t0: float  # sim time of the trajectory's time 0
+    n_last: int  # index of the last sample on the dt grid
+    kind: str  # "goal" or "stop"
+    summary: dict[str, Any]
+    next_k: int = 0  # first index the next window may start at
+    hold_sent: bool = False
+    last_segment: int = -1
+    seg_starts: list[float] | None = None
+    announced: bool = False  # plan_accepted (or stopped) is out: later events may follow
+
+
+@dataclass
+class RobotEntry:
+    name: str
+    keys: Keys
+    pub_ref: Any
+    pub_events: Any
+    pub_traj: Any
+    token: Any
+    state: MeasuredState | None = None
+    plan: ActivePlan | None = None
+    seq: int = 0
+    counter: int = 0
+
+
+@dataclass
+class RequestError(Exception):
+    """An error to send back: ``error_body(code, message, field)``."""
+
+    code: str
+    message: str
+    field: str | None = None
+    event_type: str = "error"
+    encoding: str = JSON
+
+    def body(self) -> dict[str, Any]:
+        return error_body(self.code, self.message, self.field)
+
+
+@dataclass
+class Outcome:
+    """What one goal request produced (for the reply and the events)."""
+
+    summary: dict[str, Any]
+    plan: ActivePlan | None = None
+    traj: Any = None
+    replaces: str | None = None
+    timing: dict[str, float | None] = field(default_factory=dict)
+
+
+# ============================================================================ service
+class PlannerService:
+    """All robots of one planner instance.  Thread-safe: Zenoh callbacks (one thread per
+    declared entity) and the streaming thread share one lock."""
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        robot: planner.RobotParams,
+        settings: Settings,
+        log: logging.Logger | None = None,
+    ) -> None:
+        self.session = session
+        self.robot = robot
+        self.settings = settings
+        self.log = log or logging.getLogger("twr.planner")
+        self.epoch = secrets.token_hex(4)
+        self.lock = threading.RLock()
+        self.robots: dict[str, RobotEntry] = {}
+        self._declared: list[Any] = []
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._followups: queue.Queue = queue.Queue()
+        self._worker: threading.Thread | None = None
+
+    # ------------------------------------------------------------------ lifecycle
+    def __enter__(self) -> PlannerService:
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def start(self) -> None:
+        s, z = self.settings, self.session
+        self._declared.append(z.liveliness().declare_token(f"{s.prefix}/_planner/alive/planner"))
+        self._declared.append(z.declare_subscriber(s.key("state"), self._on_state))
+        self._declared.append(z.declare_subscriber(s.key("waypoints"), self._on_waypoints))
+        self._declared.append(z.declare_subscriber(s.key("stop"), self._on_stop))
+        self._declared.append(z.declare_queryable(s.key("plan"), self._on_plan_query))
+        self._declared.append(
+            z.liveliness().declare_subscriber(
+                s.key("alive/simulator"), self._on_simulator_alive, history=True
+            )
+        )
+        self._thread = threading.Thread(target=self._stream_loop, name="twr-stream", daemon=True)
+        self._thread.start()
+        self._worker = threading.Thread(target=self._followup_loop, name="twr-followup",
+                                        daemon=True)
+        self._worker.start()
+        self.log.info(
+            "planner epoch %s serving %s (ref %.0f Hz, preview %.3f s, publish %.0f Hz, "
+            "lead %.3f s)", self.epoch, s.key("*"), s.ref_rate, s.preview, s.publish_rate, s.lead,
+        )
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+        if self._worker is not None:
+            self._followups.put(None)
+            self._worker.join(timeout=2.0)
+        with self.lock:
+            entries = list(self.robots.values())
+            self.robots.clear()
+        for obj in self._declared + [e.token for e in entries]:
+            try:
+                obj.undeclare()
+            except Exception:  # already gone with the session
+                self.log.debug("undeclare failed", exc_info=True)
+        self._declared.clear()
+
+    # ------------------------------------------------------------------ helpers
+    def _robot_from_key(self, key: str) -> str | None:
+        """Robot id from a concrete key; ``None`` when the robot chunk is a wildcard (then
+        the instance's own ``--robots`` is used when it names one robot)."""
+        parts = str(key).split("/")
+        chunk = parts[1] if len(parts) >= 3 and parts[0] == self.settings.prefix else None
+        if chunk and not any(c in chunk for c in WILDCARD_CHARS):
+            return chunk
+        own = self.settings.robots
+        if not any(c in own for c in WILDCARD_CHARS) and "/" not in own:
+            return own
+        return None
+
+    def _entry(self, name: str) -> RobotEntry:
+        """Existing entry, or a new one (publishers and liveliness token declared)."""
+        entry = self.robots.get(name)
+        if entry is None:
+            keys = Keys(name, self.settings.prefix)
+            z = self.session
+            entry = RobotEntry(
+                name=name,
+                keys=keys,
+                pub_ref=z.declare_publisher(
+                    keys.wheels_ref, encoding=zenoh.Encoding(MSGPACK), express=True
+                ),
+                pub_events=z.declare_publisher(keys.events),
+                pub_traj=z.declare_publisher(
+                    keys.trajectory, encoding=zenoh.Encoding.APPLICATION_JSON
+                ),
+                token=z.liveliness().declare_token(keys.alive(SERVICE)),
+            )
+            self.robots[name] = entry
+            self.log.info("robot %s discovered", name)
+        return entry
+
+    def _event(
+        self,
+        robot: str,
+        etype: str,
+        body: dict[str, Any] | None = None,
+        *,
+        encoding: str = JSON,
+        sim_t: float | None = None,
+    ) -> None:
+        msg: dict[str, Any] = {
+            "robot": robot, "source": SERVICE, "type": etype, "t": sim_t, "wall": time.time(),
+        }
+        if body:
+            msg.update(body)
+        payload = encode(msg, encoding)
+        enc = zenoh.Encoding(MSGPACK) if encoding == MSGPACK else zenoh.Encoding.APPLICATION_JSON
+        try:
+            entry = self.robots.get(robot)
+            if entry is not None:
+                entry.pub_events.put(payload, encoding=enc)
+            else:
+                self.session.put(Keys(robot, self.settings.prefix).events, payload, encoding=enc)
+        except Exception:
+            self.log.error("cannot publish %s event for %s:\n%s", etype, robot,
+                           traceback.format_exc())
+
+    def _sim_now(self, entry: RobotEntry, wall: float | None = None) -> float | None:
+        if entry.state is None:
+            return None
+        return entry.state.sim_now(time.time() if wall is None else wall)
+
+    def _publish_window(self, entry: RobotEntry, ap: ActivePlan, k0: int) -> None:
+        """Publish samples ``k0 ..`` (at most one preview window) of the active plan."""
+        s = self.settings
+        k0 = min(max(k0, 0), ap.n_last)
+        k1 = min(k0 + s.window - 1, ap.n_last)
+        t_rel = np.arange(k0, k1 + 1, dtype=float) * s.dt
+        smp = ap.traj.sample(t_rel)
+        entry.seq += 1
+        hold = k1 >= ap.n_last
+        msg = {
+            "robot": entry.name,
+            "plan_id": ap.plan_id,
+            "epoch": self.epoch,
+            "seq": entry.seq,
+            "t0": ap.t0 + k0 * s.dt,
+            "dt": s.dt,
+            "qd": np.asarray(smp.qd, dtype=float).tolist(),
+            "qdd": np.asarray(smp.qdd, dtype=float).tolist(),
+            "tau_ff": np.asarray(smp.tau, dtype=float).tolist(),
+            "hold": hold,
+        }
+        entry.pub_ref.put(encode(msg, MSGPACK))
+        ap.next_k = k0
+        ap.hold_sent = hold
+
+    def _new_plan_id(self, entry: RobotEntry) -> str:
+        entry.counter += 1
+        return f"{entry.name}-{entry.counter:06d}"
+
+    def _n_last(self, duration: float) -> int:
+        return max(0, math.ceil(duration / self.settings.dt - 1e-9))
+
+    @staticmethod
+    def _options(goal: Goal) -> planner.PlanOptions:
+        kw: dict[str, Any] = {
+            "mode": goal.mode, "r": goal.r, "final_heading": goal.heading,
+            "v_final": goal.v_final,
+        }
+        if goal.m is not None:
+            kw["m"] = goal.m
+        return planner.PlanOptions(**kw)
+
+    def _summary(self, entry: RobotEntry, plan_id: str, traj: Any, t0: float,
+                 goal: Goal | None) -> dict[str, Any]:
+        try:
+            rbar_p = float(traj.metrics().rbar_p)
+        except Exception:
+            self.log.error("metrics() failed for %s:\n%s", plan_id, traj_error())
+            rbar_p = None
+        summary: dict[str, Any] = {
+            "plan_id": plan_id,
+            "robot": entry.name,
+            "mode": traj.mode,
+            "t0": t0,
+            "duration": float(traj.duration),
+            "rbar_p": rbar_p,
+            "planning_time_ms": float(traj.planning_time) * 1e3,
+            "segments": len(traj.segments),
+            "goal": [float(v) for v in traj.end_pose],
+        }
+        if goal is not None and goal.id is not None:
+            summary["id"] = goal.id
+        return summary
+
+    # ------------------------------------------------------------------ planning
+    def _plan_goal(self, robot: str | None, goal: Goal, wall_received: float) -> Outcome:
+        """Plan (and when ``goal.execute``, install and start streaming) one goal."""
+        s = self.settings
+        with self.lock:
+            entry = self.robots.get(robot) if robot is not None else None
+            if entry is None or entry.state is None:
+                raise RequestError(
+                    "unknown_robot",
+                    f"robot {robot!r} is unknown to this planner (no state received)"
+                    if robot is not None else "a plan needs a concrete robot id in the key",
+                    "robot",
+                )
+            now = entry.state.sim_now(time.time())
+            opts = self._options(goal)
+            points = [list(p) for p in goal.points]
+            current = entry.plan
+            replaces = None
+            if current is not None:
+                k_sw = math.ceil((now + s.lead - current.t0) / s.dt - 1e-9)
+                k_sw = max(k_sw, 0)
+                t_rel = k_sw * s.dt
+                if t_rel >= current.traj.duration:
+                    current = None  # finished: plan from the measured pose
+            try:
+                if current is not None:
+                    traj = planner.replan(current.traj, t_rel, points, opts, append=goal.append)
+                    t0 = current.t0 + t_rel
+                    replaces = current.plan_id
+                else:
+                    x, y, yaw = entry.state.pose
+                    start = planner.StartState(position=(x, y), heading=yaw, speed=0.0)
+                    traj = planner.plan(self.robot, start, points, opts)
+                    t0 = now + s.lead
+            except PlannerError as exc:
+                raise RequestError(
+                    getattr(exc, "code", "planner_error"), str(exc),
+                    getattr(exc, "field", None), "plan_rejected",
+                ) from exc
+            except Exception as exc:
+                self.log.error(
+                    "planner core failed (%s; points=%s, opts=%s, t_switch=%s, "
+                    "current plan=%s, its start=%s, its waypoints=%s):\n%s",
+                    "replan" if current is not None else "plan", points, opts,
+                    t_rel if current is not None else None,
+                    current.plan_id if current is not None else None,
+                    _safe(lambda: current.traj.state_at(0.0)) if current else entry.state.pose,
+                    _safe(lambda: current.traj.waypoints) if current else None,
+                    traceback.format_exc(),
+                )
+                raise RequestError(
+                    "internal_error", f"internal error in the planner: "
+                    f"{type(exc).__name__}: {exc}", None,
+                ) from exc
+            plan_id = self._new_plan_id(entry)
+            timing: dict[str, float | None] = {
+                "wall_received": wall_received, "wall_accepted": time.time(),
+                "wall_first_ref": None,
+            }
+            if not goal.execute:
+                return Outcome(summary={}, traj=traj, timing=timing,
+                               plan=ActivePlan(plan_id, traj, t0, 0, "goal", {}))
+            ap = ActivePlan(plan_id, traj, t0, self._n_last(traj.duration), "goal", {})
+            entry.plan = ap
+            self._publish_window(entry, ap, 0)
+            timing["wall_first_ref"] = time.time()
+        return Outcome(summary={}, plan=ap, traj=traj, replaces=replaces, timing=timing)
+
+    def _finish(self, robot: str, goal: Goal, out: Outcome, encoding: str) -> dict[str, Any]:
+        """After the first reference: summary, trajectory message, events."""
+        with self.lock:
+            entry = self.robots.get(robot)
+        assert out.plan is not None
+        if entry is None:
+            raise RequestError("unknown_robot", f"robot {robot!r} disappeared", "robot")
+        summary = self._summary(entry, out.plan.plan_id, out.traj, out.plan.t0, goal)
+        out.plan.summary = summary
+        if not goal.execute:
+            summary["execute"] = False
+            return summary
+        body = dict(summary)
+        if out.replaces:
+            body["replaces"] = out.replaces
+        self._event(robot, "plan_accepted", body, encoding=encoding, sim_t=self._sim_now(entry))
+        self._event(
+            robot, "first_reference",
+            {"plan_id": out.plan.plan_id, "wall_first_ref": out.timing["wall_first_ref"],
+             "wall_received": out.timing["wall_received"],
+             "wall_accepted": out.timing["wall_accepted"]},
+            encoding=encoding, sim_t=self._sim_now(entry),
+        )
+        return summary
+
+    def _publish_trajectory(self, robot: str, plan_id: str, traj: Any, t0: float,
+                            timing: dict[str, float | None]) -> None:
+        """The whole accepted plan on ``trajectory`` (the core's document + our fields)."""
+        with self.lock:
+            entry = self.robots.get(robot)
+        doc = traj.to_dict(sample_rate=100.0)
+        doc.update({"plan_id": plan_id, "t0": t0, "timing": timing})
+        payload = encode(doc, JSON)
+        if entry is not None:
+            entry.pub_traj.put(payload)
+        else:
+            self.session.put(Keys(robot, self.settings.prefix).trajectory, payload,
+                             encoding=zenoh.Encoding.APPLICATION_JSON)
+
+    def handle_goal(self, robot: str | None, payload: bytes, wall_received: float
+                    ) -> tuple[Goal, Outcome, str]:
+        """Decode and plan; an executed plan is installed and its first window published
+        before this returns.  Returns ``(goal, outcome, encoding)``; the summary, the
+        trajectory message and the events are :meth:`_finish`'s job.  Raises RequestError
+        (whose ``encoding`` is the request's, JSON when it could not be decoded)."""
+        encoding = JSON
+        try:
+            value, encoding = decode_payload(payload)
+            goal = goal_from_value(value)
+        except GoalError as exc:
+            raise RequestError(exc.code, exc.message, exc.field, encoding=encoding) from exc
+        try:
+            return goal, self._plan_goal(robot, goal, wall_received), encoding
+        except RequestError as exc:
+            exc.encoding = encoding
+            raise
+
+    def _later(self, job: Any, *args: Any) -> None:
+        """Run ``job(*args)`` in the follow-up thread, FOLLOWUP_DELAY from now: the work
+        after a first reference (metrics, trajectory document, events, the reply of a get)
+        then does not compete for the CPU and the GIL with that reference's way out."""
+        self._followups.put((time.monotonic() + FOLLOWUP_DELAY, job, args))
+
+    def _followup_loop(self) -> None:
+        while True:
+            item = self._followups.get()
+            if item is None:
+                return
+            not_before, job, args = item
+            delay = not_before - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            try:
+                job(*args)
+            except Exception:
+                self.log.error("follow-up failed:\n%s", traceback.format_exc())
+            del item, job, args  # a Query is finalised when its last reference goes
+
+    def _finish_put(self, robot: str, goal: Goal, out: Outcome, encoding: str) -> None:
+        try:
+            self._finish(robot, goal, out, encoding)
+            if goal.execute and out.plan is not None:
+                self._publish_trajectory(robot, out.plan.plan_id, out.traj, out.plan.t0,
+                                         out.timing)
+        except RequestError as exc:
+            self._event(robot, exc.event_type, exc.body(), encoding=encoding)
+        except Exception:
+            self.log.error("goal follow-up failed:\n%s", traceback.format_exc())
+            self._event(robot, "error", error_body(
+                "internal_error", f"internal error: {traj_error()}", None), encoding=encoding)
+        finally:
+            if out.plan is not None:
+                out.plan.announced = True
+
+    def _finish_query(self, query: zenoh.Query, robot: str, goal: Goal, out: Outcome,
+                      encoding: str) -> None:
+        try:
+            summary = self._finish(robot, goal, out, encoding)
+            key = Keys(robot, self.settings.prefix).plan
+            query.reply(key, encode(summary, encoding), encoding=_zenc(encoding))
+            query.drop()  # the reply is final: the querier need not wait for the document
+            if goal.execute and out.plan is not None:
+                self._publish_trajectory(robot, out.plan.plan_id, out.traj, out.plan.t0,
+                                         out.timing)
+        except RequestError as exc:
+            self._reply_err(query, exc.body(), encoding)
+        except Exception:
+            self.log.error("plan query follow-up failed:\n%s", traceback.format_exc())
+            self._reply_err(
+                query, error_body("internal_error", f"internal error: {traj_error()}"), encoding
+            )
+        finally:
+            if out.plan is not None:
+                out.plan.announced = True
+            with contextlib.suppress(Exception):
+                query.drop()
+
+    # ------------------------------------------------------------------ callbacks
+    def _on_state(self, sample: zenoh.Sample) -> None:
+        try:
+            robot = self._robot_from_key(str(sample.key_expr))
+            if robot is None or robot.startswith("_"):
+                return
+            msg, _ = decode(sample.payload.to_bytes())
+            if not isinstance(msg, dict):
+                return
+            pose = msg.get("pose") or (0.0, 0.0, 0.0)
+            state = MeasuredState(
+                t=float(msg["t"]),
+                wall=float(msg.get("wall", time.time())),
+                time_scale=float(msg.get("time_scale", 1.0) or 0.0),
+                pose=(float(pose[0]), float(pose[1]), float(pose[2])),
+                status=msg.get("status"),
+            )
+            if not all(math.isfinite(v) for v in (state.t, state.wall, state.time_scale,
+                                                   *state.pose)):
+                return
+            with self.lock:
+                self._entry(robot).state = state
+        except (DecodeError, KeyError, TypeError, ValueError, IndexError):
+            self.log.debug("ignored malformed state on %s", sample.key_expr, exc_info=True)
+        except Exception:
+            self.log.error("state callback failed:\n%s", traceback.format_exc())
+
+    def _on_waypoints(self, sample: zenoh.Sample) -> None:
+        wall_received = time.time()
+        robot = self._robot_from_key(str(sample.key_expr))
+        try:
+            goal, out, encoding = self.handle_goal(robot, sample.payload.to_bytes(),
+                                                   wall_received)
+            if goal.execute:
+                self._later(self._finish_put, str(robot), goal, out, encoding)
+            else:
+                self._finish_put(str(robot), goal, out, encoding)
+        except RequestError as exc:
+            self.log.info("goal for %s refused: %s: %s", robot, exc.code, exc.message)
+            if robot is not None:
+                self._event(robot, exc.event_type, exc.body(),
+                            encoding=exc.encoding)
+        except Exception:
+            self.log.error("waypoints callback failed:\n%s", traceback.format_exc())
+            if robot is not None:
+                self._event(robot, "error", error_body(
+                    "internal_error", f"internal error: {traj_error()}", None))
+
+    def _on_plan_query(self, query: zenoh.Query) -> None:
+        wall_received = time.time()
+        robot = self._robot_from_key(str(query.key_expr))
+        payload = query.payload.to_bytes() if query.payload is not None else b""
+        encoding = JSON
+        try:
+            goal, out, encoding = self.handle_goal(robot, payload, wall_received)
+            if goal.execute:
+                self._later(self._finish_query, query, str(robot), goal, out, encoding)
+            else:
+                self._finish_query(query, str(robot), goal, out, encoding)
+        except RequestError as exc:
+            encoding = exc.encoding
+            self.log.info("plan query for %s refused: %s: %s", robot, exc.code, exc.message)
+            self._reply_err(query, exc.body(), encoding)
+            if robot is not None and exc.event_type == "plan_rejected":
+                self._event(robot, "plan_rejected", exc.body(), encoding=encoding)
+        except Exception:
+            self.log.error("plan query failed:\n%s", traceback.format_exc())
+            self._reply_err(
+                query, error_body("internal_error", f"internal error: {traj_error()}"), encoding
+            )
+
+    def _reply_err(self, query: zenoh.Query, body: dict[str, Any], encoding: str) -> None:
+        try:
+            query.reply_err(encode(body, encoding), encoding=_zenc(encoding))
+        except Exception:
+            self.log.error("reply_err failed:\n%s", traceback.format_exc())
+
+    def _on_stop(self, sample: zenoh.Sample) -> None:
+        wall_received = time.time()
+        robot = self._robot_from_key(str(sample.key_expr))
+        encoding = JSON
+        try:
+            raw = sample.payload.to_bytes()
+            if raw.strip():
+                try:
+                    _, encoding = decode_payload(raw)
+                except GoalError:
+                    encoding = JSON  # any payload is a stop
+            self.handle_stop(robot, wall_received, encoding)
+        except RequestError as exc:
+            if robot is not None:
+                self._event(robot, exc.event_type, exc.body(), encoding=encoding)
+        except Exception:
+            self.log.error("stop callback failed:\n%s", traceback.format_exc())
+            if robot is not None:
+                self._event(robot, "error", error_body(
+                    "internal_error", f"internal error: {traj_error()}", None), encoding=encoding)
+
+    def handle_stop(self, robot: str | None, wall_received: float, encoding: str = JSON) -> None:
+        s = self.settings
+        with self.lock:
+            entry = self.robots.get(robot) if robot is not None else None
+            if entry is None or entry.state is None:
+                raise RequestError("unknown_robot",
+                                   f"robot {robot!r} is unknown to this planner", "robot")
+            now = entry.state.sim_now(time.time())
+            current = entry.plan
+            if current is None:
+                body = {"plan_id": None, "reason": "idle"}
+                halt = None
+            else:
+                k_sw = max(0, math.ceil((now + s.lead - current.t0) / s.dt - 1e-9))
+                t_rel = k_sw * s.dt
+                if t_rel >= current.traj.duration:
+                    body = {"plan_id": current.plan_id, "reason": "already_ending"}
+                    halt = None
+                else:
+                    try:
+                        halt = planner.stop(current.traj, t_rel)
+                    except PlannerError as exc:
+                        raise RequestError(exc.code, str(exc), exc.field, "error") from exc
+                    plan_id = self._new_plan_id(entry)
+                    ap = ActivePlan(plan_id, halt, current.t0 + t_rel,
+                                    self._n_last(halt.duration), "stop", {}, announced=True)
+                    entry.plan = ap
+                    self._publish_window(entry, ap, 0)
+                    timing = {"wall_received": wall_received, "wall_accepted": time.time(),
+                              "wall_first_ref": time.time()}
+                    body = {"plan_id": plan_id, "replaces": current.plan_id,
+                            "reason": "requested", "t0": ap.t0,
+                            "duration": float(halt.duration), "t_end": ap.t0 + halt.duration}
+        self._event(str(robot), "stopped", body, encoding=encoding, sim_t=now)
+        if halt is not None:
+            self._later(self._publish_trajectory, str(robot), body["plan_id"], halt,
+                        body["t0"], timing)
+
+    def _on_simulator_alive(self, sample: zenoh.Sample) -> None:
+        try:
+            robot = self._robot_from_key(str(sample.key_expr))
+            if robot is None:
+                return
+            if sample.kind != zenoh.SampleKind.DELETE:
+                self.log.info("simulator of %s is alive", robot)
+                return
+            with self.lock:
+                entry = self.robots.get(robot)
+                if entry is None:
+                    return
+                cancelled = entry.plan
+                sim_t = self._sim_now(entry)
+                entry.plan = None
+                entry.state = None  # stale now: goals are refused until a new state arrives
+            self.log.info("simulator of %s gone%s", robot,
+                          f", plan {cancelled.plan_id} cancelled" if cancelled else "")
+            if cancelled is not None:
+                self._event(robot, "plan_cancelled",
+                            {"plan_id": cancelled.plan_id, "reason": "simulator_gone"},
+                            sim_t=sim_t)
+        except Exception:
+            self.log.error("liveliness callback failed:\n%s", traceback.format_exc())
+
+    # ------------------------------------------------------------------ streaming
+    def _stream_loop(self) -> None:
+        period = 1.0 / self.settings.publish_rate
+        next_tick = time.monotonic()
+        while not self._stop.is_set():
+            next_tick += period
+            delay = next_tick - time.monotonic()
+            if delay < -period:  # fell behind (suspended?): do not burst
+                next_tick = time.monotonic()
+                delay = 0.0
+            if self._stop.wait(max(0.0, delay)):
+                break
+            with self.lock:
+                names = list(self.robots)
+            for name in names:
+                try:
+                    self.tick_robot(name)
+                except Exception:
+                    self.log.error("streaming for %s failed:\n%s", name, traceback.format_exc())
+
+    def tick_robot(self, name: str) -> None:
+        s = self.settings
+        events: list[tuple[str, dict[str, Any], float]] = []
+        with self.lock:
+            entry = self.robots.get(name)
+            if entry is None or entry.plan is None or entry.state is None:
+                return
+            ap = entry.plan
+            now = entry.state.sim_now(time.time())
+            t_rel = now - ap.t0
+            if not ap.hold_sent:
+                k_now = math.floor(t_rel / s.dt + 1e-9)
+                self._publish_window(entry, ap, max(ap.next_k, k_now))
+            if t_rel >= 0.0 and ap.announced:
+                seg = self._segment_at(ap, min(t_rel, ap.traj.duration))
+                if seg != ap.last_segment and t_rel < ap.traj.duration:
+                    ap.last_segment = seg
+                    events.append(("segment_started", {"plan_id": ap.plan_id, "segment": seg},
+                                   now))
+            if t_rel >= ap.traj.duration and ap.hold_sent and ap.announced:
+                entry.plan = None
+                if ap.kind == "goal":
+                    events.append(("goal_reached", {
+                        "plan_id": ap.plan_id, "goal": [float(v) for v in ap.traj.end_pose],
+                        "t_end": ap.t0 + ap.traj.duration,
+                        "pose": list(entry.state.pose)}, now))
+        for etype, body, t in events:
+            self._event(name, etype, body, sim_t=t)
+
+    @staticmethod
+    def _segment_at(ap: ActivePlan, t_rel: float) -> int:
+        if ap.seg_starts is None:
+            try:
+                ap.seg_starts = [float(seg.t_start) for seg in ap.traj.segments]
+            except (AttributeError, TypeError, ValueError):
+                ap.seg_starts = []
+        if ap.seg_starts:
+            return max(0, bisect.bisect_right(ap.seg_starts, t_rel + 1e-12) - 1)
+        return int(np.asarray(ap.traj.sample(t_rel).segment).reshape(-1)[0])
+
+    # ------------------------------------------------------------------ main loop
+    def run(self, stop: threading.Event) -> None:
+        while not stop.wait(0.5):
+            if self._thread is not None and not self._thread.is_alive():
+                self.log.error("streaming thread died; restarting it")
+                self._thread = threading.Thread(target=self._stream_loop, name="twr-stream",
+                                                daemon=True)
+                self._thread.start()
+
+
+def traj_error() -> str:
+    """One line describing the exception being handled."""
+    exc = sys.exc_info()[1]
+    return f"{type(exc).__name__}: {exc}" if exc is not None else "unknown"
+
+
+def _safe(fn: Any) -> Any:
+    try:
+        return fn()
+    except Exception as exc:
+        return f"<{type(exc).__name__}>"
+
+
+def _zenc(encoding: str) -> zenoh.Encoding:
+    return zenoh.Encoding(MSGPACK) if encoding == MSGPACK else zenoh.Encoding.APPLICATION_JSON
+
+
+# ============================================================================ CLI
+def _positive(text: str) -> float:
+    value = float(text)
+    if not math.isfinite(value) or value <= 0.0:
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text}")
+    return value
+
+
+def _non_negative(text: str) -> float:
+    value = float(text)
+    if not math.isfinite(value) or value < 0.0:
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text}")
+    return value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="twr-planner",
+        description="Trajectory planner service: goals on {prefix}/<robot>/waypoints or "
+        "plan, wheel references on {prefix}/<robot>/wheels/ref.",
+    )
+    parser.add_argument("--robot-file", default=None,
+                        help="robot parameter TOML (default: the shipped burger.toml)")
+    parser.add_argument("--prefix", default=DEFAULT_PREFIX,
+                        help=f"key prefix (default {DEFAULT_PREFIX})")
+    parser.add_argument("--robots", default="*", metavar="KEYEXPR",
+                        help="robot ids this instance serves, one key chunk (default '*')")
+    parser.add_argument("--ref-rate", type=_positive, default=200.0, metavar="HZ",
+                        help="reference sample rate (default 200 Hz, dt 0.005 s)")
+    parser.add_argument("--preview", type=_positive, default=0.25, metavar="SECONDS",
+                        help="preview window per wheels/ref message (default 0.25 s)")
+    parser.add_argument("--publish-rate", type=_positive, default=50.0, metavar="HZ",
+                        help="wheels/ref messages per second per robot (default 50)")
+    parser.add_argument("--lead", type=_non_negative, default=0.02, metavar="SECONDS",
+                        help="a new plan starts this far ahead of the estimated sim time "
+                        "(default 0.02 s)")
+    parser.add_argument("--log-level", default="INFO", help="logging level (default INFO)")
+    add_zenoh_args(parser)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if "/" in args.robots or not args.robots:
+        parser.error("--robots must be one key chunk such as '*', 'r1' or 'r*'")
+    logging.basicConfig(level=getattr(logging, str(args.log_level).upper(), logging.INFO),
+                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    log = logging.getLogger("twr.planner")
+    try:
+        robot = planner.load_robot(args.robot_file)
+    except PlannerError as exc:
+        log.error("bad robot file: %s", exc)
+        return 2
+    settings = Settings(prefix=args.prefix, robots=args.robots, ref_rate=args.ref_rate,
+                        preview=args.preview, publish_rate=args.publish_rate, lead=args.lead)
+    stop = threading.Event()
+
+    def _on_signal(signum: int, _frame: object) -> None:
+        log.info("signal %d: shutting down", signum)
+        stop.set()
+
+    signal.signal(signal.SIGINT, _on_signal)
+    signal.signal(signal.SIGTERM, _on_signal)
+    sys.setswitchinterval(0.001)  # callbacks wait less for the GIL (ZENOH-NOTES.md)
+    conf = config_from_args(args, retry_connect=True)
+    with zenoh.open(conf) as session, PlannerService(session, robot, settings, log) as service:
+        service.run(stop)
+    log.info("planner stopped")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
