@@ -31,20 +31,25 @@ _DENSE = np.linspace(0.0, 1.0, DENSE_POINTS)
 
 def first_violation_speed(b: np.ndarray, c: np.ndarray, tau: np.ndarray) -> np.ndarray:
     """Smallest sd > 0 with |b sd^2 + c sd| = tau (inf if none): the end of the feasible
-    interval [0, sd] of eq. 24 at one point and wheel.  Roots of b x^2 + c x - sigma tau = 0,
-    sigma = +-1, by the cancellation-free pair x1 = q/b, x2 = -sigma tau/q."""
-    b, c = np.broadcast_arrays(np.asarray(b, dtype=float), np.asarray(c, dtype=float))
-    tau_b = np.broadcast_to(tau, b.shape)
-    st = np.stack((tau_b, -tau_b))  # sigma * tau
-    disc = c * c + 4.0 * b * st
-    bad = disc < 0.0
-    root = np.sqrt(np.abs(disc))
-    q = -0.5 * (c + np.copysign(root, c))
+    interval [0, sd] of eq. 24 at one point and wheel.
+
+    q(sd) = b sd^2 + c sd leaves 0 with the sign of c; mirrored to c' = |c| >= 0,
+    b' = b sign(c), it reaches +tau first where c'^2 + 4 b' tau >= 0, at
+    sd = 2 tau / (c' + sqrt(c'^2 + 4 b' tau)) (the cancellation-free root); otherwise it
+    turns back (b' < 0) and reaches -tau at sd = (c' + sqrt(c'^2 - 4 b' tau)) / (2 |b'|).
+    """
+    b = np.asarray(b, dtype=float)
+    c = np.asarray(c, dtype=float)
+    cp = np.abs(c)
+    bp = np.where(c < 0.0, -b, b)
+    tb = 4.0 * tau * bp
+    cc = cp * cp
+    disc = cc + tb
+    up = disc >= 0.0
     with np.errstate(divide="ignore", invalid="ignore"):
-        x = np.concatenate((q / b, -st / q))
-    bad2 = np.concatenate((bad, bad))
-    x[bad2 | ~(x > 0.0)] = np.inf
-    return np.min(x, axis=0)
+        x_up = 2.0 * tau / (cp + np.sqrt(np.where(up, disc, 0.0)))
+        x_down = (cp + np.sqrt(np.where(up, 0.0, cc - tb))) / (2.0 * np.abs(bp))
+    return np.where(up, x_up, x_down)
 
 
 @dataclass(frozen=True, eq=False)
@@ -142,10 +147,33 @@ def curve_speed(model: DiffDriveModel, curve: Bezier5, rule: KnotRule | None = N
 def _limits(
     model: DiffDriveModel, z1: np.ndarray, z2: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """(sd_max(s) of eq. 20, the largest constant sd of eq. 24 at s, b(s), c(s))."""
-    _, b, c = model.path_coefficients(z1, z2)
-    kin = _sd_max_from_w(model, np.abs(z1 @ model.J_inv.T))
-    dyn = np.min(first_violation_speed(b, c, model.tau_max), axis=-1)
+    """(sd_max(s) of eq. 20, the largest constant sd of eq. 24 at s, b(s), c(s)).
+
+    eq. 19 written out per wheel (the hot path of the planner):
+        w = J^-1 zeta',  b = M J^-1 zeta'' + k [w2 (w1 - w2), -w1 (w1 - w2)],  c = fv w.
+    """
+    R, L = model.robot.wheel_radius, model.robot.half_track
+    (m11, m12), _ = model.M
+    k = model.k
+    v1, o1 = z1[:, 0], z1[:, 1]
+    lo1 = L * o1
+    w1 = (v1 + lo1) / R
+    w2 = (v1 - lo1) / R
+    lo2 = L * z2[:, 1]
+    a1 = (z2[:, 0] + lo2) / R
+    a2 = (z2[:, 0] - lo2) / R
+    dw = w1 - w2
+    n = len(v1)
+    b = np.empty((n, 2))
+    c = np.empty((n, 2))
+    b[:, 0] = m11 * a1 + m12 * a2 + k * w2 * dw
+    b[:, 1] = m12 * a1 + m11 * a2 - k * w1 * dw
+    c[:, 0] = model.fv[0] * w1
+    c[:, 1] = model.fv[1] * w2
+    qd_max = model.qd_max
+    with np.errstate(divide="ignore"):
+        kin = np.minimum(qd_max[0] / np.abs(w1), qd_max[1] / np.abs(w2))
+    dyn = first_violation_speed(b, c, model.tau_max).min(axis=1)
     return kin, dyn, b, c
 
 

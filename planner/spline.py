@@ -35,15 +35,22 @@ def curvature_knots(kappa_grid: np.ndarray, rule: KnotRule) -> np.ndarray:
     largest |kappa| inside the step would ask for.  kappa is given on a uniform grid."""
     n = len(kappa_grid) - 1
     kap = np.abs(kappa_grid).tolist()
+    ds_min, span = rule.ds_min, rule.ds_max - rule.ds_min
+    k_min, inv = rule.kappa_min, 1.0 / (rule.kappa_max - rule.kappa_min)
+
+    def step(kappa: float) -> float:  # KnotRule.step, inlined for the hot loop
+        u = min(max((kappa - k_min) * inv, 0.0), 1.0)
+        return ds_min + span * (1.0 - u) * (1.0 - u)
+
     knots = [0.0]
     s = 0.0
     while True:
         i = min(int(s * n), n - 1)
-        ds = rule.step(kap[i] + (kap[i + 1] - kap[i]) * (s * n - i))
+        ds = step(kap[i] + (kap[i + 1] - kap[i]) * (s * n - i))
         j = min(int((s + ds) * n) + 1, n)
-        ds = min(ds, rule.step(max(kap[i : j + 1])))
+        ds = min(ds, step(max(kap[i : j + 1])))
         s += ds
-        if s >= 1.0 - 0.5 * rule.ds_min:
+        if s >= 1.0 - 0.5 * ds_min:
             break
         knots.append(s)
     knots.append(1.0)
@@ -101,24 +108,27 @@ class CubicSpline:
         return CubicSpline(self.x, self.y @ w, self.B @ w, self.C @ w, self.D @ w)
 
     def critical_points(self) -> tuple[np.ndarray, np.ndarray]:
-        """Knots and interior stationary points of every column: (s (p, k), value (p, k))."""
+        """Knots and interior stationary points of every column: (s (p, k), value (p, k)).
+
+        S'(t) = a t^2 + b t + c with a = 3D, b = 2C, c = B; its roots by the
+        cancellation-free pair t1 = q/a, t2 = c/q, q = -(b + sign(b) sqrt(b^2 - 4ac))/2
+        (t2 is the root of the linear case a = 0).  Roots outside (0, h) are replaced by
+        t = 0, which only repeats a knot.
+        """
         h = np.diff(self.x)[:, None]
-        a, b, c = 3.0 * self.D, 2.0 * self.C, self.B  # S'(t) = a t^2 + b t + c
+        a, b, c = 3.0 * self.D, 2.0 * self.C, self.B
         disc = b * b - 4.0 * a * c
-        sq = np.sqrt(np.maximum(disc, 0.0))
         with np.errstate(divide="ignore", invalid="ignore"):
-            quad = -0.5 * (b + np.where(b >= 0.0, sq, -sq))
-            r1 = np.where(a != 0.0, quad / a, np.where(b != 0.0, -c / b, np.nan))
-            r2 = np.where(quad != 0.0, c / quad, np.nan)
-        roots = []
-        for r in (r1, r2):
-            ok = (disc >= 0.0) & np.isfinite(r) & (r > 0.0) & (r < h)
-            roots.append(np.where(ok, r, 0.0))  # t = 0 duplicates the knot: harmless
+            q = -0.5 * (b + np.copysign(np.sqrt(disc), b))
+            t1 = q / a
+            t2 = c / q
+        t1 = np.where((t1 > 0.0) & (t1 < h), t1, 0.0)  # NaN (disc < 0) compares False
+        t2 = np.where((t2 > 0.0) & (t2 < h), t2, 0.0)
         x0 = self.x[:-1, None]
         s_pts = np.concatenate(
-            [np.broadcast_to(self.x[:, None], self.y.shape)] + [x0 + r for r in roots]
+            (np.broadcast_to(self.x[:, None], self.y.shape), x0 + t1, x0 + t2)
         )
-        values = np.concatenate([self.y] + [self._eval_local(r) for r in roots])
+        values = np.concatenate((self.y, self._eval_local(t1), self._eval_local(t2)))
         return s_pts, values
 
     def _eval_local(self, t: np.ndarray) -> np.ndarray:
