@@ -56,6 +56,10 @@ class Planner:
             options,
             self.line_limits,
         )
+        if options.mode == "optimal":
+            from .optimal import retime
+
+            segs = retime(self.model, segs, start.speed, options.v_final)
         info["route"] = route.tolist()
         return Trajectory(
             self.robot,
@@ -130,7 +134,7 @@ class Planner:
         t0 = time.perf_counter()
         options = options or PlanOptions()
         options.validate()
-        t = float(np.clip(t, 0.0, current.duration))
+        t = min(max(float(t), 0.0), current.duration)
         pts = validate_points(points)
         k = int(current.locate(np.array([t]))[0])
         seg = current.segments[k]

@@ -49,7 +49,7 @@ def braking_rate(model: DiffDriveModel, segment, s0: float, sd0: float) -> float
 def brake(traj: Trajectory, t: float) -> Trajectory:
     """A trajectory starting at traj's time t that stops along traj's path."""
     model = traj.model
-    t = float(np.clip(t, 0.0, traj.duration))
+    t = min(max(float(t), 0.0), traj.duration)
     k = int(traj.locate(np.array([t]))[0])
     seg = traj.segments[k]
     s, sd, _ = (float(x[0]) for x in seg.profile.evaluate(np.array([t - seg.t_start])))

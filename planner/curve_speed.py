@@ -27,6 +27,7 @@ from .spline import CubicSpline, KnotRule, curvature_knots
 
 DENSE_POINTS = 129
 _DENSE = np.linspace(0.0, 1.0, DENSE_POINTS)
+_UNIT = np.linspace(0.0, 1.0, 33)  # zoom grid
 
 
 def first_violation_speed(b: np.ndarray, c: np.ndarray, tau: np.ndarray) -> np.ndarray:
@@ -98,8 +99,7 @@ def curve_speed(model: DiffDriveModel, curve: Bezier5, rule: KnotRule | None = N
     sd_kin = float(np.min(crit_vals[:, 0]))
 
     # Step 3: eq. 24 at the boundaries.
-    ends = [0, -1]
-    sd_boundary = solve_eq24(b_k[ends], c_k[ends], tau)
+    sd_boundary = min(float(dyn_d[0]), float(dyn_d[-1]))  # the dense grid holds s = 0 and 1
     sd0 = min(sd_kin, sd_boundary)
 
     # Step 4: ADLC = torque spline at sd0; solve eq. 24 at every violated local maximum.
@@ -177,10 +177,11 @@ def _limits(
     return kin, dyn, b, c
 
 
-def _bracket(grid: np.ndarray, values: np.ndarray, points: int = 33) -> np.ndarray:
+def _bracket(grid: np.ndarray, values: np.ndarray) -> np.ndarray:
     """A finer grid over the two grid intervals around the smallest value."""
     k = int(np.argmin(values))
-    return np.linspace(grid[max(k - 1, 0)], grid[min(k + 1, len(grid) - 1)], points)
+    lo, hi = grid[max(k - 1, 0)], grid[min(k + 1, len(grid) - 1)]
+    return lo + (hi - lo) * _UNIT
 
 
 def _parabola_min(values: np.ndarray) -> float:

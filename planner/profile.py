@@ -27,6 +27,7 @@ class PhaseProfile:
             arr = np.array(getattr(self, name), dtype=float)
             arr.setflags(write=False)
             object.__setattr__(self, name, arr)
+        object.__setattr__(self, "t_list", self.t.tolist())
 
     @classmethod
     def from_phases(cls, s0: float, sd0: float, phases: list[tuple[float, float]]) -> PhaseProfile:
@@ -62,8 +63,9 @@ class PhaseProfile:
 
     def evaluate(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(s, sd, sdd) at times t (relative to the segment start, clipped to it)."""
-        t = np.clip(np.asarray(t, dtype=float), 0.0, self.t[-1])
-        k = np.clip(np.searchsorted(self.t, t, side="right") - 1, 0, len(self.s) - 1)
+        # np.minimum/np.maximum: np.clip costs several times more on small arrays.
+        t = np.minimum(np.maximum(np.asarray(t, dtype=float), 0.0), self.t[-1])
+        k = np.minimum(np.maximum(np.searchsorted(self.t, t, side="right") - 1, 0), len(self.s) - 1)
         tau = t - self.t[k]
         sdd = self.sdd[k]
         sd = self.sd[k] + sdd * tau
@@ -72,7 +74,7 @@ class PhaseProfile:
 
     def truncated(self, t_from: float) -> PhaseProfile:
         """The same motion from time t_from on, re-based to start at 0."""
-        t_from = float(np.clip(t_from, 0.0, self.duration))
+        t_from = min(max(float(t_from), 0.0), self.duration)
         s0, sd0, _ = self.evaluate(np.array([t_from]))
         phases = []
         for k in range(len(self.s)):

@@ -77,8 +77,8 @@ class CubicSpline:
         if y.ndim == 1:
             y = y[:, None]
         n = len(x)
-        h = np.diff(x)
-        dy = np.diff(y, axis=0) / h[:, None]
+        h = x[1:] - x[:-1]
+        dy = (y[1:] - y[:-1]) / h[:, None]
         moments = np.zeros_like(y)
         if n > 2:
             # Tridiagonal system of the natural spline for the interior second derivatives.
@@ -98,7 +98,7 @@ class CubicSpline:
 
     def __call__(self, s: np.ndarray) -> np.ndarray:
         s = np.asarray(s, dtype=float)
-        j = np.clip(np.searchsorted(self.x, s, side="right") - 1, 0, len(self.x) - 2)
+        j = np.minimum(np.maximum(np.searchsorted(self.x, s, side="right") - 1, 0), len(self.x) - 2)
         t = (s - self.x[j])[..., None]
         return self.y[j] + t * (self.B[j] + t * (self.C[j] + t * self.D[j]))
 
@@ -115,7 +115,7 @@ class CubicSpline:
         (t2 is the root of the linear case a = 0).  Roots outside (0, h) are replaced by
         t = 0, which only repeats a knot.
         """
-        h = np.diff(self.x)[:, None]
+        h = (self.x[1:] - self.x[:-1])[:, None]
         a, b, c = 3.0 * self.D, 2.0 * self.C, self.B
         disc = b * b - 4.0 * a * c
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -125,9 +125,7 @@ class CubicSpline:
         t1 = np.where((t1 > 0.0) & (t1 < h), t1, 0.0)  # NaN (disc < 0) compares False
         t2 = np.where((t2 > 0.0) & (t2 < h), t2, 0.0)
         x0 = self.x[:-1, None]
-        s_pts = np.concatenate(
-            (np.broadcast_to(self.x[:, None], self.y.shape), x0 + t1, x0 + t2)
-        )
+        s_pts = np.concatenate((np.broadcast_to(self.x[:, None], self.y.shape), x0 + t1, x0 + t2))
         values = np.concatenate((self.y, self._eval_local(t1), self._eval_local(t2)))
         return s_pts, values
 

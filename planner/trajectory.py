@@ -8,6 +8,7 @@ eq. 25: R_v = max_i |qd_i/qd_max_i|, R_tau = max_i |tau_i/tau_max_i|, R_p = max(
 
 from __future__ import annotations
 
+import bisect
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -104,8 +105,9 @@ class Trajectory:
         wp = np.array(self.waypoints, dtype=float).reshape(-1, 2)
         wp.setflags(write=False)
         object.__setattr__(self, "waypoints", wp)
-        starts = np.array([seg.t_start for seg in self.segments] + [self.duration])
-        object.__setattr__(self, "_starts", starts)
+        starts = [seg.t_start for seg in self.segments] + [self.duration]
+        object.__setattr__(self, "_starts", np.array(starts))
+        object.__setattr__(self, "_starts_list", starts)
 
     @property
     def duration(self) -> float:
@@ -120,11 +122,11 @@ class Trajectory:
         """Index of the segment that is active at each time (the last one after the end)."""
         t = np.asarray(t, dtype=float)
         idx = np.searchsorted(self._starts[1:-1], t, side="right")
-        return np.clip(idx, 0, len(self.segments) - 1)
+        return np.minimum(idx, len(self.segments) - 1)
 
     def sample(self, t: float | np.ndarray) -> Samples:
         """All quantities at times ``t`` (clipped to [0, duration])."""
-        t = np.clip(np.atleast_1d(np.asarray(t, dtype=float)), 0.0, self.duration)
+        t = np.minimum(np.maximum(np.atleast_1d(np.asarray(t, dtype=float)), 0.0), self.duration)
         n = len(t)
         idx = self.locate(t)
         pos = np.empty((n, 2))
@@ -179,13 +181,20 @@ class Trajectory:
         return self.sample(t)
 
     def state_at(self, t: float) -> tuple[np.ndarray, float, float]:
-        """(position, heading, speed v) at time t."""
-        t = float(np.clip(t, 0.0, self.duration))
-        seg = self.segments[int(self.locate(np.array([t]))[0])]
-        s, sd, _ = seg.profile.evaluate(np.array([t - seg.t_start]))
-        pos = seg.geometry.position(s)[0]
-        yaw = float(seg.geometry.heading(s)[0])
-        v = float(seg.geometry.zeta(s)[0][0, 0] * sd[0])
+        """(position, heading, speed v) at time t (a scalar fast path of :meth:`sample`)."""
+        t = min(max(float(t), 0.0), self.duration)
+        k = min(bisect.bisect_right(self._starts_list, t) - 1, len(self.segments) - 1)
+        seg = self.segments[max(k, 0)]
+        prof = seg.profile
+        tau = t - seg.t_start
+        p = min(max(bisect.bisect_right(prof.t_list, tau) - 1, 0), len(prof.s) - 1)
+        dt = tau - prof.t_list[p]
+        s = float(prof.s[p] + prof.sd[p] * dt + 0.5 * prof.sdd[p] * dt * dt)
+        sd = float(prof.sd[p] + prof.sdd[p] * dt)
+        ss = np.array([s])
+        pos = seg.geometry.position(ss)[0]
+        yaw = float(seg.geometry.heading(ss)[0])
+        v = float(seg.geometry.zeta(ss)[0][0, 0] * sd)
         return np.array(pos, dtype=float), yaw, v
 
     @property
