@@ -207,6 +207,9 @@ class PlanTracker:
     outcome: str = ACTIVE
     dirty: bool = True
     ended_mono: float | None = None
+    # Measured metrics committed by a previous monitor process (restart in mid-plan): the
+    # samples behind them are gone, so new samples are merged with them, never replace them.
+    base: dict[str, Any] = field(default_factory=dict)
 
     def merge_info(self, values: dict[str, Any]) -> None:
         for key, value in values.items():
@@ -280,7 +283,33 @@ class PlanTracker:
                 )
             )
             rec["violations"] = self.violations
+            if self.base:
+                _merge_base(rec, self.base)
         return rec
+
+
+RESUMED_KEYS = ("samples", "violations", "R_v_max", "R_tau_max", "R_p_max", "max_pos_error_m",
+                "rbar_p_measured", "measured_span")
+
+
+def _merge_base(rec: dict[str, Any], base: dict[str, Any]) -> None:
+    """Combine the measured metrics of the samples seen now with those committed before a
+    restart: counts add up, maxima take the max, Rbar_p is the span-weighted mean."""
+    for key in ("samples", "violations"):
+        if base.get(key) is not None:
+            rec[key] = int(base[key]) + int(rec.get(key) or 0)
+    for key in ("R_v_max", "R_tau_max", "R_p_max", "max_pos_error_m"):
+        known = [v for v in (base.get(key), rec.get(key)) if v is not None]
+        if known:
+            rec[key] = max(known)
+    b_mean, b_span = base.get("rbar_p_measured"), base.get("measured_span")
+    n_mean, n_span = rec.get("rbar_p_measured"), rec.get("measured_span")
+    if b_mean is not None and b_span:
+        if n_mean is not None and n_span:
+            rec["rbar_p_measured"] = (b_mean * b_span + n_mean * n_span) / (b_span + n_span)
+            rec["measured_span"] = b_span + n_span
+        else:
+            rec["rbar_p_measured"], rec["measured_span"] = b_mean, b_span
 
 
 def _timing_split(rec: dict[str, Any]) -> None:
@@ -388,6 +417,7 @@ class MonitorCore:
                                         "rbar_p_planned", "R_v_max_planned",
                                         "R_tau_max_planned") if stored.get(k) is not None}
             )
+            tr.base = {k: stored[k] for k in RESUMED_KEYS if stored.get(k) is not None}
         self._trackers[plan_id] = tr
         return tr
 
@@ -575,11 +605,14 @@ class MonitorCore:
             target = plan_id or robot.active_plan
             if target is None:
                 return
-            tr = self._tracker(target, robot_name)
-            if tr is not None and tr.end(outcome, t):
-                self._write(tr)
-            if robot.active_plan == target:
-                robot.active_plan = None
+            # A stop is a plan of its own that replaces the goal it stops: both end "stopped".
+            replaced = _opt_str(msg.get("replaces"))
+            for pid in (target, replaced) if replaced not in (None, target) else (target,):
+                tr = self._tracker(pid, robot_name)
+                if tr is not None and tr.end(outcome, t):
+                    self._write(tr)
+                if robot.active_plan == pid:
+                    robot.active_plan = None
 
     # ------------------------------------------------------------ maintenance
     def flush(self, *, force: bool = False) -> int:
