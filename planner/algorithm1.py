@@ -172,10 +172,13 @@ def _corner(
     k: int,
 ) -> tuple[TimedSegment, TimedSegment, dict[str, Any]]:
     """Steps 1-9 of Algorithm 1 for the corner at p (the robot on the line state.a -> p)."""
-    l_in = float(np.hypot(*(p - state.a)))
-    l_out = float(np.hypot(*(q - p)))
-    u_in = (p - state.a) / l_in
-    u_out = (q - p) / l_out
+    ax, ay = float(state.a[0]), float(state.a[1])
+    px, py = float(p[0]), float(p[1])
+    qx, qy = float(q[0]), float(q[1])
+    l_in = math.hypot(px - ax, py - ay)
+    l_out = math.hypot(qx - px, qy - py)
+    u_in = ((px - ax) / l_in, (py - ay) / l_in)
+    u_out = ((qx - px) / l_out, (qy - py) / l_out)
     # Half of the outgoing line stays for the next corner or for stopping at the goal; from
     # rest half of the incoming line stays for speeding up.
     room = min(l_in if state.v_a > V_EPS else 0.5 * l_in, 0.5 * l_out)
@@ -196,17 +199,22 @@ def _corner(
             field="v_final",
         )
     while True:
-        ji = p - r * u_in  # step 2
-        jj = p + r * u_out
-        curve = Bezier5.corner(ji, p, jj, options.m)  # step 3
+        ji = (px - r * u_in[0], py - r * u_in[1])  # step 2
+        jj = (px + r * u_out[0], py + r * u_out[1])
         d0 = 5.0 / options.m * r  # |f_c'(0)| = |f_c'(1)| = (5/m) r, eq. 9
         v_i = tvp_speed_at(lim, state.v_a, 0.0, l_in, l_in - r)  # step 4
         v_j = tvp_speed_at(lim, 0.0, v_next_end, l_out, r)
-        cs = curve_speed(model, curve, options.knots)  # steps 6-7
-        sd_c = min(v_i / d0, v_j / d0, cs.sd)  # step 5-7
-        v_c = sd_c * d0  # step 8
-        line = Line(tuple(state.a), tuple(ji))
+        line = Line((ax, ay), ji)
         try:
+            # Step 9 in advance: the curve's speed is at most min(v_i, v_j); if even that
+            # cannot be braked to, no curve needs computing before r is decreased.
+            v_top = min(v_i, v_j)
+            if state.v_a**2 - v_top**2 > 2.0 * lim.decel(v_top) * line.length + 1e-12:
+                raise TVPInfeasibleError("cannot brake for the curve", needs_decel=True)
+            curve = Bezier5.corner(ji, (px, py), jj, options.m)  # step 3
+            cs = curve_speed(model, curve, options.knots)  # steps 6-7
+            sd_c = min(v_i / d0, v_j / d0, cs.sd)  # step 5-7
+            v_c = sd_c * d0  # step 8
             if v_c <= V_EPS:
                 raise TVPInfeasibleError("no speed left for the curve", needs_decel=True)
             prof = _line_profile(lim, line, state.v_a, v_c)  # step 9
@@ -218,14 +226,14 @@ def _corner(
             if r < options.r_min:
                 raise InfeasibleError(
                     f"cannot slow down for the corner at way-point {k} "
-                    f"({p[0]:.3f}, {p[1]:.3f}) from {state.v_a:.3f} m/s, even with r = "
+                    f"({px:.3f}, {py:.3f}) from {state.v_a:.3f} m/s, even with r = "
                     f"{options.r_min:g} m",
                     field="points",
                 ) from exc
             continue
         break
     curve_seg = TimedSegment(curve, constant_speed(1.0, sd_c), 0.0, k + 1, corner_r=r)
-    state.a = jj
+    state.a = np.array(jj)
     state.v_a = v_c
     info = {
         "index": k,

@@ -49,18 +49,27 @@ class Line:
     p1: tuple[float, float]
     kind: str = field(default="line", init=False)
 
+    def __post_init__(self) -> None:
+        # Plain floats: lines are built on the planning hot path, where numpy's per-call
+        # overhead on 2-vectors costs more than the arithmetic.
+        x0, y0 = (float(v) for v in self.p0)
+        x1, y1 = (float(v) for v in self.p1)
+        object.__setattr__(self, "p0", (x0, y0))
+        object.__setattr__(self, "p1", (x1, y1))
+        object.__setattr__(self, "_dx", x1 - x0)
+        object.__setattr__(self, "_dy", y1 - y0)
+
     @property
     def delta(self) -> np.ndarray:
-        return np.subtract(self.p1, self.p0, dtype=float)
+        return np.array((self._dx, self._dy))
 
     @property
     def length(self) -> float:
-        return float(math.hypot(*self.delta))
+        return math.hypot(self._dx, self._dy)
 
     @property
     def yaw(self) -> float:
-        dx, dy = self.delta
-        return math.atan2(dy, dx)
+        return math.atan2(self._dy, self._dx)
 
     def position(self, s: np.ndarray) -> np.ndarray:
         s = np.asarray(s, dtype=float)

@@ -63,16 +63,23 @@ def merge_repeated(arr: np.ndarray) -> np.ndarray:
     """Drop points that repeat their predecessor (within MERGE_DISTANCE)."""
     if len(arr) < 2:
         return arr.copy()
+    if len(arr) <= 32:  # the usual few way-points: plain floats beat numpy's call overhead
+        pts = arr.tolist()
+        keep = [pts[0]]
+        for p in pts[1:]:
+            if math.hypot(p[0] - keep[-1][0], p[1] - keep[-1][1]) > MERGE_DISTANCE:
+                keep.append(p)
+        return np.array(keep)
     step = np.hypot(*np.diff(arr, axis=0).T)
-    keep = np.concatenate(([True], step > MERGE_DISTANCE))
-    return arr[keep]
+    keep_mask = np.concatenate(([True], step > MERGE_DISTANCE))
+    return arr[keep_mask]
 
 
 def turn_angle(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> float:
     """Signed heading change at b going a -> b -> c, in (-pi, pi]."""
-    u = np.subtract(b, a)
-    v = np.subtract(c, b)
-    return math.atan2(u[0] * v[1] - u[1] * v[0], u[0] * v[0] + u[1] * v[1])
+    ux, uy = float(b[0]) - float(a[0]), float(b[1]) - float(a[1])
+    vx, vy = float(c[0]) - float(b[0]), float(c[1]) - float(b[1])
+    return math.atan2(ux * vy - uy * vx, ux * vx + uy * vy)
 
 
 def _unit(yaw: float) -> np.ndarray:
