@@ -41,14 +41,21 @@ def main(argv: list[str] | None = None) -> int:
     def replan() -> None:
         planner.replan(current, t_new, route, opts)
 
+    def replan_new_corner() -> None:
+        planner.curve_cache.clear()  # as if the corner had never been seen
+        planner.replan(current, t_new, route, opts)
+
     def plan_from_rest() -> None:
+        planner.curve_cache.clear()
         planner.plan(StartState((0.0, 0.0), 0.0, 0.0), route, opts)
 
     rows = []
-    for name, fn in (
+    cases = (
         ("Algorithm 1 replan, Case I", replan),
-        ("plan from rest, Case I", plan_from_rest),
-    ):
+        ("  same, corner not cached", replan_new_corner),
+        ("plan from rest, Case I, not cached", plan_from_rest),
+    )
+    for name, fn in cases:
         for _ in range(50):
             fn()
         times = []
@@ -72,9 +79,12 @@ def main(argv: list[str] | None = None) -> int:
 
     print(f"{'what':<42} {'p50 [ms]':>9} {'p99 [ms]':>9} {'paper/p50':>10}")
     for name, p50, p99 in rows:
-        ratio = f"{PAPER_MS / p50:9.1f}x" if "replan" in name else ""
+        ratio = f"{PAPER_MS / p50:9.1f}x" if "Case I" in name or "corner" in name else ""
         print(f"{name:<42} {p50:9.3f} {p99:9.3f} {ratio:>10}")
     print(f"paper: Algorithm 1 for Case I {PAPER_MS:.1f} ms (MATLAB R2016a, i7-6700 3.4 GHz)")
+    print("goal: replan p50 <= 0.5 ms, p99 <= 2 ms.  'Cached': the corner's constant")
+    print("pseudovelocity depends on (turn, r, m) only and is kept per Planner (replans of the")
+    print("corner being approached hit it); 'not cached' computes eq. 24 from scratch.")
     return 0
 
 

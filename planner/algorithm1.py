@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from .curve_speed import curve_speed
+from .curve_speed import CurveSpeedCache, curve_speed
 from .errors import InfeasibleError, PathParameterError
 from .model import DiffDriveModel
 from .options import DEFAULT_R, PlanOptions
@@ -89,6 +89,7 @@ def fold(
     targets: np.ndarray,
     options: PlanOptions,
     lim: LineLimits,
+    curves: CurveSpeedCache | None = None,
 ) -> tuple[list[TimedSegment], dict[str, Any]]:
     """Segments (not yet re-timed) from the start through every target, and diagnostics.
 
@@ -117,7 +118,8 @@ def fold(
             corners.append({"index": k, "type": "pivot", "turn": turn})
             continue
         seg_line, seg_curve, info = _corner(
-            model, lim, state, p, q, v_next_end, last, options, k == 0 and speed > V_EPS, k
+            model, lim, state, p, q, v_next_end, last, options, k == 0 and speed > V_EPS, k,
+            turn, curves,
         )
         if seg_line.geometry.length > MIN_LINE:  # curves may meet back to back (kappa = 0)
             segs.append(seg_line)
@@ -170,6 +172,8 @@ def _corner(
     options: PlanOptions,
     moving_first: bool,
     k: int,
+    turn: float,
+    curves: CurveSpeedCache | None,
 ) -> tuple[TimedSegment, TimedSegment, dict[str, Any]]:
     """Steps 1-9 of Algorithm 1 for the corner at p (the robot on the line state.a -> p)."""
     ax, ay = float(state.a[0]), float(state.a[1])
@@ -212,7 +216,17 @@ def _corner(
             if state.v_a**2 - v_top**2 > 2.0 * lim.decel(v_top) * line.length + 1e-12:
                 raise TVPInfeasibleError("cannot brake for the curve", needs_decel=True)
             curve = Bezier5.corner(ji, (px, py), jj, options.m)  # step 3
-            cs = curve_speed(model, curve, options.knots)  # steps 6-7
+            # Steps 6-7 on the same corner in a canonical pose (apex at the origin, arriving
+            # along +x): the speed depends only on (turn, r, m), and the knot march, which
+            # is not continuous in kappa, then gives the same knots wherever the corner is.
+            canonical = Bezier5.corner(
+                (-r, 0.0), (0.0, 0.0), (r * math.cos(turn), r * math.sin(turn)), options.m
+            )
+            cs = (
+                curves.get(canonical, turn, r, options.m, options.knots)
+                if curves is not None
+                else curve_speed(model, canonical, options.knots)
+            )
             sd_c = min(v_i / d0, v_j / d0, cs.sd)  # step 5-7
             v_c = sd_c * d0  # step 8
             if v_c <= V_EPS:

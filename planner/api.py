@@ -11,6 +11,7 @@ import numpy as np
 
 from .algorithm1 import V_EPS, fold
 from .braking import brake
+from .curve_speed import CurveSpeedCache
 from .errors import WaypointError
 from .model import DiffDriveModel
 from .options import DEFAULT_R, PlanOptions, StartState
@@ -32,6 +33,7 @@ class Planner:
         self.robot = robot
         self.model = DiffDriveModel(robot)
         self.line_limits = line_limits(self.model)
+        self.curve_cache = CurveSpeedCache(self.model)
 
     # ------------------------------------------------------------------ plan
     def plan(
@@ -55,6 +57,7 @@ class Planner:
             route[1:],
             options,
             self.line_limits,
+            self.curve_cache,
         )
         if options.mode == "optimal":
             from .optimal import retime

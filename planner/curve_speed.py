@@ -17,6 +17,8 @@ the limits hold exactly; :attr:`CurveSpeed.spline_correction` reports by how muc
 
 from __future__ import annotations
 
+import threading
+from collections import OrderedDict
 from dataclasses import dataclass
 
 import numpy as np
@@ -194,3 +196,44 @@ def _parabola_min(values: np.ndarray) -> float:
         if denom > 0.0:
             best = min(best, float(y1 - 0.125 * (y0 - y2) ** 2 / denom))
     return best
+
+
+class CurveSpeedCache:
+    """:func:`curve_speed` results by corner shape, for one robot.
+
+    The curve of eq. 8 is fixed up to a rigid motion by the signed turn angle, r and m, and
+    so are |f'|, kappa and kappa' along it (they are invariant under rotations and
+    translations): online replanning meets the same corner again and again (each new
+    way-point replans the corner it is heading for), and its speed is looked up instead of
+    recomputed.  Bounded (least recently used out) and thread-safe.
+    """
+
+    def __init__(self, model: DiffDriveModel, size: int = 256) -> None:
+        self.model = model
+        self.size = size
+        self._items: OrderedDict[tuple, CurveSpeed] = OrderedDict()
+        self._lock = threading.Lock()
+        self.hits = 0
+        self.misses = 0
+
+    def get(
+        self, curve: Bezier5, turn: float, r: float, m: int, rule: KnotRule | None = None
+    ) -> CurveSpeed:
+        key = (round(turn, 12), round(r, 12), m, rule)
+        with self._lock:
+            found = self._items.get(key)
+            if found is not None:
+                self._items.move_to_end(key)
+                self.hits += 1
+                return found
+        result = curve_speed(self.model, curve, rule)
+        with self._lock:
+            self.misses += 1
+            self._items[key] = result
+            while len(self._items) > self.size:
+                self._items.popitem(last=False)
+        return result
+
+    def clear(self) -> None:
+        with self._lock:
+            self._items.clear()

@@ -315,3 +315,32 @@ def test_metrics_match_an_independent_integral() -> None:
     r_tau = np.max(np.abs(tau) / MODEL.tau_max, axis=1)
     rbar = np.trapezoid(np.maximum(r_v, r_tau), smp.t) / traj.duration
     assert traj.metrics().rbar_p == pytest.approx(rbar, abs=2e-4)
+
+
+@settings(max_examples=25, deadline=None)
+@given(turn=st.floats(5, 170), r=st.floats(0.02, 0.5), m=st.integers(3, 5),
+       yaw=st.floats(-math.pi, math.pi), dx=st.floats(-5, 5), dy=st.floats(-5, 5))
+def test_curve_speed_depends_on_the_shape_only(turn, r, m, yaw, dx, dy) -> None:
+    """(turn, r, m) fix a corner's speed: what the planner's canonical pose and its curve
+    cache rely on.  The knot march is not continuous in kappa, so the paper's spline value
+    may move by rounding; the checked speed stays within the true limits of the shape."""
+    base = corner(turn, r, m)
+    rot = np.array([[math.cos(yaw), -math.sin(yaw)], [math.sin(yaw), math.cos(yaw)]])
+    moved = Bezier5(base.control_points @ rot.T + [dx, dy])
+    a, b = curve_speed(MODEL, base), curve_speed(MODEL, moved)
+    brute = brute_force_sd(base, 20_001)
+    assert b.sd == pytest.approx(a.sd, rel=5e-3)
+    assert max(a.sd, b.sd) <= brute * (1 + 5e-4)
+
+
+def test_curve_cache_gives_the_uncached_plan() -> None:
+    fresh = Planner(ROBOT)
+    a = fresh.plan(StartState(), [[0.5, 0.0], [0.8, 0.4], [0.2, 0.9]])
+    b = fresh.plan(StartState((3.0, -1.0), 0.4, 0.0),
+                   (np.array([[0.5, 0.0], [0.8, 0.4], [0.2, 0.9]]) @ np.array(
+                       [[math.cos(0.4), math.sin(0.4)], [-math.sin(0.4), math.cos(0.4)]]))
+                   + [3.0, -1.0])
+    assert fresh.curve_cache.hits >= 2
+    assert b.duration == pytest.approx(a.duration, rel=1e-9)
+    t = np.linspace(0, a.duration, 50)
+    np.testing.assert_allclose(b.sample(t).qd, a.sample(t).qd, atol=1e-9)
