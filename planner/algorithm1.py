@@ -24,6 +24,7 @@ immaterial); each line segment is parametrised from its start junction to its en
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -90,8 +91,12 @@ def fold(
     options: PlanOptions,
     lim: LineLimits,
     curves: CurveSpeedCache | None = None,
+    radii: Sequence[float | None] | None = None,
 ) -> tuple[list[TimedSegment], dict[str, Any]]:
     """Segments (not yet re-timed) from the start through every target, and diagnostics.
+
+    ``radii[k]``, where given, is the corner distance r at targets[k] instead of the
+    options' one (clipped to the room there, never an error).
 
     ``targets`` are the way-points after the start, collinear points already merged; a
     moving start must face targets[0] (the caller inserts a corner ahead otherwise).
@@ -119,7 +124,7 @@ def fold(
             continue
         seg_line, seg_curve, info = _corner(
             model, lim, state, p, q, v_next_end, last, options, k == 0 and speed > V_EPS, k,
-            turn, curves,
+            turn, curves, radii[k] if radii is not None and k < len(radii) else None,
         )
         if seg_line.geometry.length > MIN_LINE:  # curves may meet back to back (kappa = 0)
             segs.append(seg_line)
@@ -174,6 +179,7 @@ def _corner(
     k: int,
     turn: float,
     curves: CurveSpeedCache | None,
+    r_corner: float | None = None,
 ) -> tuple[TimedSegment, TimedSegment, dict[str, Any]]:
     """Steps 1-9 of Algorithm 1 for the corner at p (the robot on the line state.a -> p)."""
     ax, ay = float(state.a[0]), float(state.a[1])
@@ -186,7 +192,9 @@ def _corner(
     # Half of the outgoing line stays for the next corner or for stopping at the goal; from
     # rest half of the incoming line stays for speeding up.
     room = min(l_in if state.v_a > V_EPS else 0.5 * l_in, 0.5 * l_out)
-    if options.r is not None and options.r > room * (1.0 + 1e-12) and not moving_first:
+    if r_corner is not None:
+        r_wanted = r_corner
+    elif options.r is not None and options.r > room * (1.0 + 1e-12) and not moving_first:
         # While moving, the room on the current line shrinks with time: clip, don't fail.
         raise PathParameterError(
             f"r = {options.r:g} m is too large for the corner at way-point {k} "
@@ -194,7 +202,9 @@ def _corner(
             "way-points and corners",
             field="r",
         )
-    r = min(options.r if options.r is not None else DEFAULT_R, room)
+    else:
+        r_wanted = options.r if options.r is not None else DEFAULT_R
+    r = min(r_wanted, room)
     backoffs = 0
     # Step 1 needs the TVP from rest on f_{n+1}; its feasibility to v_final is checked once.
     if v_next_end > 0.0 and v_next_end * v_next_end > 2.0 * lim.accel * l_out + 1e-12:

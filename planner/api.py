@@ -41,8 +41,15 @@ class Planner:
         start: StartState,
         points: Sequence[Sequence[float]] | np.ndarray,
         options: PlanOptions | None = None,
+        *,
+        radii: Sequence[float | None] | None = None,
     ) -> Trajectory:
-        """Trajectory from ``start`` through ``points`` (the last is the goal)."""
+        """Trajectory from ``start`` through ``points`` (the last is the goal).
+
+        ``radii`` optionally sets the corner distance r per corner of the route (the
+        way-points as in ``info["route"][1:]``; None keeps the default), see
+        :mod:`planner.corners`.
+        """
         t0 = time.perf_counter()
         options = options or PlanOptions()
         options.validate()
@@ -58,6 +65,7 @@ class Planner:
             options,
             self.line_limits,
             self.curve_cache,
+            radii,
         )
         if options.mode == "optimal":
             from .optimal import retime
