@@ -38,7 +38,7 @@ from .path import Bezier5, Line, Rotation, wrap_angle
 from .profile import PhaseProfile
 from .segment_limits import LineLimits, segment_limits
 from .trajectory import TimedSegment
-from .tvp import AccelLimits, TVPInfeasibleError, constant_speed, plan_tvp
+from .tvp import AccelLimits, TVPInfeasibleError, constant_speed, plan_scurve, plan_tvp
 from .waypoints import turn_angle
 
 V_EPS = 1e-9  # [m/s] below this the robot is at rest
@@ -54,8 +54,18 @@ class FoldState:
     v_a: float
 
 
-def _line_profile(lim: LineLimits, line: Line, v0: float, v1: float) -> PhaseProfile:
-    """TVP on a line in its own parameter (sd = v / length)."""
+def _line_jerk(model: DiffDriveModel, options: PlanOptions) -> float | None:
+    """The wheel jerk limit as a linear jerk on lines [m/s^3] (both wheels turn alike)."""
+    if options.wheel_jerk_max is None:
+        return None
+    return options.wheel_jerk_max * model.robot.wheel_radius
+
+
+def _line_profile(
+    lim: LineLimits, line: Line, v0: float, v1: float, jerk: float | None = None
+) -> PhaseProfile:
+    """TVP on a line in its own parameter (sd = v / length); jerk-limited ramps when
+    ``jerk`` [m/s^3] is given."""
     length = line.length
     if length <= MIN_LINE:
         if abs(v0 - v1) > 1e-9:
@@ -64,6 +74,8 @@ def _line_profile(lim: LineLimits, line: Line, v0: float, v1: float) -> PhasePro
             )
         return PhaseProfile.from_phases(0.0, 0.0, [])
     acc = AccelLimits(lim.accel / length, lim.decel(v1) / length, lim.v_max / length)
+    if jerk is not None:
+        return plan_scurve(1.0, v0 / length, v1 / length, acc, jerk / length)
     return plan_tvp(1.0, v0 / length, v1 / length, acc)
 
 
@@ -75,10 +87,20 @@ def tvp_speed_at(lim: LineLimits, v0: float, v1: float, length: float, x: float)
 
 
 def rotation_segment(
-    model: DiffDriveModel, position: np.ndarray, yaw0: float, angle: float, target: int
+    model: DiffDriveModel,
+    position: np.ndarray,
+    yaw0: float,
+    angle: float,
+    target: int,
+    wheel_jerk: float | None = None,
 ) -> TimedSegment:
     rot = Rotation((float(position[0]), float(position[1])), float(yaw0), float(angle))
-    prof = plan_tvp(1.0, 0.0, 0.0, segment_limits(model, rot, 0.0))
+    limits = segment_limits(model, rot, 0.0)
+    if wheel_jerk is None:
+        prof = plan_tvp(1.0, 0.0, 0.0, limits)
+    else:  # wheel speeds are +-(L |angle| / R) sd
+        scale = model.robot.half_track * abs(angle) / model.robot.wheel_radius
+        prof = plan_scurve(1.0, 0.0, 0.0, limits, wheel_jerk / scale)
     return TimedSegment(rot, prof, 0.0, target)
 
 
@@ -111,7 +133,9 @@ def fold(
         if heading is not None:
             turn = float(wrap_angle(first_yaw - heading))
             if abs(turn) > ANGLE_EPS:
-                segs.append(rotation_segment(model, state.a, heading, turn, 0))
+                segs.append(
+                    rotation_segment(model, state.a, heading, turn, 0, options.wheel_jerk_max)
+                )
     n = len(targets)
     for k in range(n - 1):
         p, q = targets[k], targets[k + 1]
@@ -119,12 +143,23 @@ def fold(
         v_next_end = options.v_final if last else 0.0
         turn = turn_angle(state.a, p, q)
         if abs(turn) > options.pivot_angle:
-            segs.extend(_pivot(model, lim, state, p, turn, k))
+            segs.extend(_pivot(model, lim, state, p, turn, k, options))
             corners.append({"index": k, "type": "pivot", "turn": turn})
             continue
         seg_line, seg_curve, info = _corner(
-            model, lim, state, p, q, v_next_end, last, options, k == 0 and speed > V_EPS, k,
-            turn, curves, radii[k] if radii is not None and k < len(radii) else None,
+            model,
+            lim,
+            state,
+            p,
+            q,
+            v_next_end,
+            last,
+            options,
+            k == 0 and speed > V_EPS,
+            k,
+            turn,
+            curves,
+            radii[k] if radii is not None and k < len(radii) else None,
         )
         if seg_line.geometry.length > MIN_LINE:  # curves may meet back to back (kappa = 0)
             segs.append(seg_line)
@@ -132,7 +167,7 @@ def fold(
         corners.append(info)
     final = Line(tuple(state.a), tuple(targets[-1]))
     try:
-        prof = _line_profile(lim, final, state.v_a, options.v_final)
+        prof = _line_profile(lim, final, state.v_a, options.v_final, _line_jerk(model, options))
     except TVPInfeasibleError as exc:
         if exc.needs_decel:
             raise InfeasibleError(
@@ -150,17 +185,23 @@ def fold(
 
 
 def _pivot(
-    model: DiffDriveModel, lim: LineLimits, state: FoldState, p: np.ndarray, turn: float, k: int
+    model: DiffDriveModel,
+    lim: LineLimits,
+    state: FoldState,
+    p: np.ndarray,
+    turn: float,
+    k: int,
+    options: PlanOptions,
 ) -> list[TimedSegment]:
     line = Line(tuple(state.a), tuple(p))
     try:
-        prof = _line_profile(lim, line, state.v_a, 0.0)
+        prof = _line_profile(lim, line, state.v_a, 0.0, _line_jerk(model, options))
     except TVPInfeasibleError as exc:
         raise InfeasibleError(
             f"cannot stop at way-point {k} to turn in place ({turn:.3f} rad)", field="points"
         ) from exc
     out = [TimedSegment(line, prof, 0.0, k)]
-    out.append(rotation_segment(model, p, line.yaw, turn, k + 1))
+    out.append(rotation_segment(model, p, line.yaw, turn, k + 1, options.wheel_jerk_max))
     state.a = np.asarray(p, dtype=float)
     state.v_a = 0.0
     return out
@@ -206,6 +247,7 @@ def _corner(
         r_wanted = options.r if options.r is not None else DEFAULT_R
     r = min(r_wanted, room)
     backoffs = 0
+    jerk = _line_jerk(model, options)
     # Step 1 needs the TVP from rest on f_{n+1}; its feasibility to v_final is checked once.
     if v_next_end > 0.0 and v_next_end * v_next_end > 2.0 * lim.accel * l_out + 1e-12:
         raise InfeasibleError(
@@ -241,9 +283,9 @@ def _corner(
             v_c = sd_c * d0  # step 8
             if v_c <= V_EPS:
                 raise TVPInfeasibleError("no speed left for the curve", needs_decel=True)
-            prof = _line_profile(lim, line, state.v_a, v_c)  # step 9
+            prof = _line_profile(lim, line, state.v_a, v_c, jerk)  # step 9
         except TVPInfeasibleError as exc:
-            if not exc.needs_decel:
+            if not exc.needs_decel and jerk is None:
                 raise InfeasibleError(str(exc)) from exc
             r *= options.r_backoff
             backoffs += 1

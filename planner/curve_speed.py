@@ -29,7 +29,7 @@ from .spline import CubicSpline, KnotRule, curvature_knots
 
 DENSE_POINTS = 129
 _DENSE = np.linspace(0.0, 1.0, DENSE_POINTS)
-_UNIT = np.linspace(0.0, 1.0, 33)  # zoom grid
+_UNIT = np.linspace(0.0, 1.0, 65)  # zoom grid
 
 
 def first_violation_speed(b: np.ndarray, c: np.ndarray, tau: np.ndarray) -> np.ndarray:
@@ -88,8 +88,8 @@ def curve_speed(model: DiffDriveModel, curve: Bezier5, rule: KnotRule | None = N
     kin_d, dyn_d, _, _ = _limits(model, z1_d, z2_d)
     # The true functions near their dense-grid minima are evaluated in the same call as the
     # knots (one evaluation of the curve instead of three).
-    zoom_kin = _bracket(dense, kin_d)
-    zoom_dyn = _bracket(dense, dyn_d)
+    zoom_kin = _brackets(dense, kin_d)
+    zoom_dyn = _brackets(dense, dyn_d)
     nk = len(knots)
     z1_a, z2_a = curve.zeta(np.concatenate((knots, zoom_kin, zoom_dyn)))
     kin_a, dyn_a, b_a, c_a = _limits(model, z1_a, z2_a)
@@ -130,8 +130,8 @@ def curve_speed(model: DiffDriveModel, curve: Bezier5, rule: KnotRule | None = N
 
     # Check against the true functions: the zoomed minima, refined by a parabola.
     nz = len(zoom_kin)
-    sd_true_kin = min(float(kin_d.min()), _parabola_min(kin_a[nk : nk + nz]))
-    sd_true_dyn = min(float(dyn_d.min()), _parabola_min(dyn_a[nk + nz :]))
+    sd_true_kin = min(float(kin_d.min()), _zoomed_min(kin_a[nk : nk + nz]))
+    sd_true_dyn = min(float(dyn_d.min()), _zoomed_min(dyn_a[nk + nz :]))
     # A hair below the kinematic minimum, so that rounding never lifts a wheel above qd_max.
     sd = min(sd_paper, sd_true_kin * (1.0 - 1e-9), sd_true_dyn)
     return CurveSpeed(
@@ -179,11 +179,25 @@ def _limits(
     return kin, dyn, b, c
 
 
-def _bracket(grid: np.ndarray, values: np.ndarray) -> np.ndarray:
-    """A finer grid over the two grid intervals around the smallest value."""
-    k = int(np.argmin(values))
-    lo, hi = grid[max(k - 1, 0)], grid[min(k + 1, len(grid) - 1)]
-    return lo + (hi - lo) * _UNIT
+def _brackets(grid: np.ndarray, values: np.ndarray, count: int = 2) -> np.ndarray:
+    """Finer grids over the four grid intervals around each of the ``count`` smallest local
+    minima of ``values`` (a narrow dip can hide next to a node that is not the smallest,
+    and the two ends of a curve often tie)."""
+    inner = (values[1:-1] <= values[:-2]) & (values[1:-1] <= values[2:])
+    candidates = np.concatenate(
+        ([0] if values[0] <= values[1] else [], np.nonzero(inner)[0] + 1,
+         [len(values) - 1] if values[-1] <= values[-2] else [])
+    ).astype(int)
+    best = candidates[np.argsort(values[candidates], kind="stable")[:count]]
+    best = np.concatenate((best, np.repeat(best[-1:], count - len(best))))  # fixed size
+    lo = grid[np.maximum(best - 2, 0)]
+    hi = grid[np.minimum(best + 2, len(grid) - 1)]
+    return (lo[:, None] + (hi - lo)[:, None] * _UNIT[None, :]).ravel()
+
+
+def _zoomed_min(values: np.ndarray) -> float:
+    """Smallest value over the zoom grids of :func:`_brackets`, each parabola-refined."""
+    return min(_parabola_min(part) for part in values.reshape(-1, len(_UNIT)))
 
 
 def _parabola_min(values: np.ndarray) -> float:

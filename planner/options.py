@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 from .errors import ModeError, PathParameterError, WaypointError
 from .spline import KnotRule
 
-MODES = ("paper",)
+MODES = ("paper", "optimal")
 DEFAULT_R = 0.1  # [m] corner distance when none is given (clipped to the room available)
 
 
@@ -53,6 +53,8 @@ class PlanOptions:
     final_heading: yaw at the goal; a way-point is inserted before the goal (Fig. 4b).
     v_final: speed at the goal [m/s].
     pivot_angle: turns sharper than this stop at the way-point and rotate in place.
+    wheel_jerk_max: a wheel jerk limit [rad/s^3]: the ramps on lines and rotations become
+       jerk-limited (wheel accelerations continuous there); None keeps the paper's TVP.
     """
 
     mode: str = "paper"
@@ -65,6 +67,7 @@ class PlanOptions:
     r_backoff: float = 0.7
     r_min: float = 1e-4
     knots: KnotRule = field(default_factory=KnotRule)
+    wheel_jerk_max: float | None = None  # [rad/s^3] None: no jerk limit (the paper's TVP)
 
     def validate(self) -> None:
         if not isinstance(self.mode, str) or self.mode not in MODES:
@@ -99,5 +102,15 @@ class PlanOptions:
             raise PathParameterError("pivot_angle must be in (0, pi]", field="pivot_angle")
         if not 0.0 < self.r_backoff < 1.0:
             raise PathParameterError("r_backoff must be in (0, 1)", field="r_backoff")
+        if self.wheel_jerk_max is not None and (
+            isinstance(self.wheel_jerk_max, bool)
+            or not isinstance(self.wheel_jerk_max, int | float)
+            or not math.isfinite(self.wheel_jerk_max)
+            or self.wheel_jerk_max <= 0.0
+        ):
+            raise PathParameterError(
+                f"wheel_jerk_max must be a finite number > 0, got {self.wheel_jerk_max!r}",
+                field="wheel_jerk_max",
+            )
         if self.approach_distance is not None and not self.approach_distance > 0.0:
             raise PathParameterError("approach_distance must be > 0", field="approach_distance")

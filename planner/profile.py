@@ -1,8 +1,10 @@
-"""Timing laws along one segment: piecewise-constant pseudo-acceleration phases.
+"""Timing laws along one segment: phases of constant pseudo-jerk.
 
-A phase starts at time t_k (relative to the segment start) at (s_k, sd_k) and has a constant
-sdd_k, so s(t) = s_k + sd_k tau + sdd_k tau^2 / 2 with tau = t - t_k.  A trapezoidal
-velocity profile (eq. 21-23) has up to three phases; a constant pseudovelocity (eq. 24) one.
+A phase starts at time t_k (relative to the segment start) at (s_k, sd_k, sdd_k) and has a
+constant jerk j_k (zero unless a jerk limit is asked for), so with tau = t - t_k
+    s(t) = s_k + sd_k tau + sdd_k tau^2 / 2 + j_k tau^3 / 6.
+A trapezoidal velocity profile (eq. 21-23) has up to three phases of constant sdd; a
+constant pseudovelocity (eq. 24) one; a jerk-limited ramp three.
 """
 
 from __future__ import annotations
@@ -15,51 +17,71 @@ import numpy as np
 
 @dataclass(frozen=True, eq=False)
 class PhaseProfile:
-    """Phases of constant pseudo-acceleration; times are relative to the segment start."""
+    """Phases of constant jerk; times are relative to the segment start."""
 
     t: np.ndarray  # (P+1,) phase boundaries, t[0] = 0
     s: np.ndarray  # (P,) s at each phase start
     sd: np.ndarray  # (P,) sd at each phase start
-    sdd: np.ndarray  # (P,) constant sdd of each phase
+    sdd: np.ndarray  # (P,) sdd at each phase start
+    sddd: np.ndarray | None = None  # (P,) constant jerk of each phase; None: all zero
 
     def __post_init__(self) -> None:
-        for name in ("t", "s", "sd", "sdd"):
+        if self.sddd is None:
+            object.__setattr__(self, "sddd", np.zeros(len(np.atleast_1d(self.s))))
+        for name in ("t", "s", "sd", "sdd", "sddd"):
             arr = np.array(getattr(self, name), dtype=float)
             arr.setflags(write=False)
             object.__setattr__(self, name, arr)
         object.__setattr__(self, "t_list", self.t.tolist())
 
     @classmethod
-    def from_phases(cls, s0: float, sd0: float, phases: list[tuple[float, float]]) -> PhaseProfile:
-        """Build from (duration, sdd) pairs, dropping empty ones."""
-        t, s, sd, sdd = [0.0], [], [], []
+    def from_phases(cls, s0: float, sd0: float, phases: list[tuple[float, ...]]) -> PhaseProfile:
+        """Build from (duration, sdd) or (duration, sdd_start, jerk) tuples, dropping empty
+        ones."""
+        t, s, sd, sdd, jerk = [0.0], [], [], [], []
         cur_s, cur_sd = s0, sd0
-        for duration, acc in phases:
+        for phase in phases:
+            duration, acc = phase[0], phase[1]
+            j = phase[2] if len(phase) > 2 else 0.0
             if duration <= 0.0:
                 continue
             s.append(cur_s)
             sd.append(cur_sd)
             sdd.append(acc)
-            cur_s += cur_sd * duration + 0.5 * acc * duration * duration
-            cur_sd += acc * duration
+            jerk.append(j)
+            d2 = duration * duration
+            cur_s += cur_sd * duration + 0.5 * acc * d2 + j * d2 * duration / 6.0
+            cur_sd += acc * duration + 0.5 * j * d2
             t.append(t[-1] + duration)
         if not s:  # a zero-duration profile: keep one empty phase
-            s, sd, sdd = [s0], [sd0], [0.0]
+            s, sd, sdd, jerk = [s0], [sd0], [0.0], [0.0]
             t.append(0.0)
-        return cls(np.array(t), np.array(s), np.array(sd), np.array(sdd))
+        return cls(np.array(t), np.array(s), np.array(sd), np.array(sdd), np.array(jerk))
+
+    @property
+    def has_jerk(self) -> bool:
+        return bool(np.any(self.sddd != 0.0))
 
     @property
     def duration(self) -> float:
         return float(self.t[-1])
 
+    def _end(self) -> tuple[float, float, float]:
+        tau = self.t[-1] - self.t[-2]
+        s0, v0, a0, j = self.s[-1], self.sd[-1], self.sdd[-1], self.sddd[-1]
+        return (
+            float(s0 + v0 * tau + 0.5 * a0 * tau * tau + j * tau**3 / 6.0),
+            float(v0 + a0 * tau + 0.5 * j * tau * tau),
+            float(a0 + j * tau),
+        )
+
     @property
     def s_end(self) -> float:
-        tau = self.t[-1] - self.t[-2]
-        return float(self.s[-1] + self.sd[-1] * tau + 0.5 * self.sdd[-1] * tau * tau)
+        return self._end()[0]
 
     @property
     def sd_end(self) -> float:
-        return float(self.sd[-1] + self.sdd[-1] * (self.t[-1] - self.t[-2]))
+        return self._end()[1]
 
     def evaluate(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(s, sd, sdd) at times t (relative to the segment start, clipped to it)."""
@@ -67,36 +89,67 @@ class PhaseProfile:
         t = np.minimum(np.maximum(np.asarray(t, dtype=float), 0.0), self.t[-1])
         k = np.minimum(np.maximum(np.searchsorted(self.t, t, side="right") - 1, 0), len(self.s) - 1)
         tau = t - self.t[k]
-        sdd = self.sdd[k]
-        sd = self.sd[k] + sdd * tau
-        s = self.s[k] + self.sd[k] * tau + 0.5 * sdd * tau * tau
+        j = self.sddd[k]
+        a0 = self.sdd[k]
+        sdd = a0 + j * tau
+        sd = self.sd[k] + (a0 + 0.5 * j * tau) * tau
+        s = self.s[k] + (self.sd[k] + (0.5 * a0 + j * tau / 6.0) * tau) * tau
         return s, sd, sdd
+
+    def scalar(self, tau: float) -> tuple[float, float, float]:
+        """(s, sd, sdd) at one time, without numpy (the replanning hot path)."""
+        tl = self.t_list
+        p = len(self.s) - 1
+        while p > 0 and tl[p] > tau:
+            p -= 1
+        dt = tau - tl[p]
+        a0, j = float(self.sdd[p]), float(self.sddd[p])
+        s = float(self.s[p]) + (float(self.sd[p]) + (0.5 * a0 + j * dt / 6.0) * dt) * dt
+        return s, float(self.sd[p]) + (a0 + 0.5 * j * dt) * dt, a0 + j * dt
+
+    def _pieces(self, lo_t: float, hi_t: float) -> list[tuple[float, float, float]]:
+        """(duration, sdd at its start, jerk) of the phases cut to [lo_t, hi_t]."""
+        out = []
+        for k in range(len(self.s)):
+            lo, hi = max(self.t[k], lo_t), min(self.t[k + 1], hi_t)
+            if hi > lo:
+                a0 = float(self.sdd[k] + self.sddd[k] * (lo - self.t[k]))
+                out.append((hi - lo, a0, float(self.sddd[k])))
+        return out
 
     def truncated(self, t_from: float) -> PhaseProfile:
         """The same motion from time t_from on, re-based to start at 0."""
         t_from = min(max(float(t_from), 0.0), self.duration)
         s0, sd0, _ = self.evaluate(np.array([t_from]))
-        phases = []
-        for k in range(len(self.s)):
-            lo, hi = max(self.t[k], t_from), self.t[k + 1]
-            if hi > lo:
-                phases.append((hi - lo, float(self.sdd[k])))
-        return PhaseProfile.from_phases(float(s0[0]), float(sd0[0]), phases)
+        return PhaseProfile.from_phases(
+            float(s0[0]), float(sd0[0]), self._pieces(t_from, self.duration)
+        )
+
+    def until(self, t_cut: float) -> PhaseProfile:
+        """The same motion up to time t_cut."""
+        return PhaseProfile.from_phases(
+            float(self.s[0]), float(self.sd[0]), self._pieces(0.0, float(t_cut))
+        )
 
     def to_dict(self) -> dict[str, Any]:
-        return {
+        doc = {
             "type": "phases",
             "t": self.t.tolist(),
             "s": self.s.tolist(),
             "sd": self.sd.tolist(),
             "sdd": self.sdd.tolist(),
         }
+        if self.has_jerk:
+            doc["sddd"] = self.sddd.tolist()
+        return doc
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> PhaseProfile:
+        jerk = data.get("sddd")
         return cls(
             np.asarray(data["t"], dtype=float),
             np.asarray(data["s"], dtype=float),
             np.asarray(data["sd"], dtype=float),
             np.asarray(data["sdd"], dtype=float),
+            None if jerk is None else np.asarray(jerk, dtype=float),
         )

@@ -185,12 +185,7 @@ class Trajectory:
         t = min(max(float(t), 0.0), self.duration)
         k = min(bisect.bisect_right(self._starts_list, t) - 1, len(self.segments) - 1)
         seg = self.segments[max(k, 0)]
-        prof = seg.profile
-        tau = t - seg.t_start
-        p = min(max(bisect.bisect_right(prof.t_list, tau) - 1, 0), len(prof.s) - 1)
-        dt = tau - prof.t_list[p]
-        s = float(prof.s[p] + prof.sd[p] * dt + 0.5 * prof.sdd[p] * dt * dt)
-        sd = float(prof.sd[p] + prof.sdd[p] * dt)
+        s, sd, _ = seg.profile.scalar(t - seg.t_start)
         ss = np.array([s])
         pos = seg.geometry.position(ss)[0]
         yaw = float(seg.geometry.heading(ss)[0])
@@ -233,15 +228,7 @@ class Trajectory:
             if seg.t_end <= t:
                 out.append(seg)
                 continue
-            cut = t - seg.t_start
-            phases = []
-            for k in range(len(seg.profile.s)):
-                hi = min(seg.profile.t[k + 1], cut)
-                if hi > seg.profile.t[k]:
-                    phases.append((hi - seg.profile.t[k], float(seg.profile.sdd[k])))
-            prof = PhaseProfile.from_phases(
-                float(seg.profile.s[0]), float(seg.profile.sd[0]), phases
-            )
+            prof = seg.profile.until(t - seg.t_start)
             out.append(TimedSegment(seg.geometry, prof, seg.t_start, seg.target, seg.corner_r))
             break
         return tuple(out)

@@ -123,3 +123,61 @@ def constant_speed(length: float, sd: float, s0: float = 0.0) -> PhaseProfile:
     if sd <= 0.0:
         raise ValueError("constant pseudovelocity must be positive")
     return PhaseProfile.from_phases(s0, sd, [(length / sd, 0.0)])
+
+
+def _ramp(v_from: float, v_to: float, acc: float, jerk: float) -> tuple[float, list]:
+    """Jerk-limited ramp of sd from v_from to v_to at |sdd| <= acc, |sddd| <= jerk:
+    (distance, phases).  It is point-symmetric about its middle, so its distance is the mean
+    speed times its duration."""
+    dv = v_to - v_from
+    if abs(dv) <= 1e-15:
+        return 0.0, []
+    sign = 1.0 if dv > 0.0 else -1.0
+    dv = abs(dv)
+    if dv >= acc * acc / jerk:  # reaches the acceleration limit
+        t_j = acc / jerk
+        t_c = dv / acc - t_j
+        phases = [(t_j, 0.0, sign * jerk), (t_c, sign * acc, 0.0), (t_j, sign * acc, -sign * jerk)]
+        duration = dv / acc + t_j
+    else:
+        a_pk = math.sqrt(dv * jerk)
+        t_j = a_pk / jerk
+        phases = [(t_j, 0.0, sign * jerk), (t_j, sign * a_pk, -sign * jerk)]
+        duration = 2.0 * t_j
+    return 0.5 * (v_from + v_to) * duration, phases
+
+
+def plan_scurve(
+    length: float, sd0: float, sdf: float, limits: AccelLimits, jerk: float, s0: float = 0.0
+) -> PhaseProfile:
+    """The TVP of :func:`plan_tvp` with jerk-limited ramps (|sddd| <= jerk): sdd is
+    continuous and stays within [-decel, accel], so the torque bounds of eq. 23 still hold.
+    The peak speed is the largest one whose two ramps fit in ``length`` (bisection)."""
+    a, d, top = limits.accel, limits.decel, limits.sd_max
+    sd0, sdf = min(sd0, top), min(sdf, top)
+
+    def need(vp: float) -> float:
+        return _ramp(sd0, vp, a, jerk)[0] + _ramp(vp, sdf, d, jerk)[0]
+
+    low = max(sd0, sdf)
+    tol = 1e-9 * max(1.0, length)
+    if need(low) > length + tol:
+        raise TVPInfeasibleError(
+            f"jerk-limited ramps from {sd0:.6g} to {sdf:.6g} need more than {length:.6g}",
+            needs_decel=sd0 > sdf,
+        )
+    if need(top) <= length:
+        vp = top
+    else:
+        lo, hi = low, top
+        for _ in range(60):
+            mid = 0.5 * (lo + hi)
+            if need(mid) <= length:
+                lo = mid
+            else:
+                hi = mid
+        vp = lo
+    up = _ramp(sd0, vp, a, jerk)
+    down = _ramp(vp, sdf, d, jerk)
+    cruise = max(length - up[0] - down[0], 0.0) / vp if vp > 0.0 else 0.0
+    return PhaseProfile.from_phases(s0, sd0, up[1] + [(cruise, 0.0, 0.0)] + down[1])
