@@ -29,7 +29,7 @@ from .spline import CubicSpline, KnotRule, curvature_knots
 
 DENSE_POINTS = 129
 _DENSE = np.linspace(0.0, 1.0, DENSE_POINTS)
-_UNIT = np.linspace(0.0, 1.0, 65)  # zoom grid
+_UNIT = np.linspace(0.0, 1.0, 33)  # zoom grid
 
 
 def first_violation_speed(b: np.ndarray, c: np.ndarray, tau: np.ndarray) -> np.ndarray:
@@ -179,17 +179,15 @@ def _limits(
     return kin, dyn, b, c
 
 
-def _brackets(grid: np.ndarray, values: np.ndarray, count: int = 2) -> np.ndarray:
-    """Finer grids over the four grid intervals around each of the ``count`` smallest local
-    minima of ``values`` (a narrow dip can hide next to a node that is not the smallest,
-    and the two ends of a curve often tie)."""
-    inner = (values[1:-1] <= values[:-2]) & (values[1:-1] <= values[2:])
-    candidates = np.concatenate(
-        ([0] if values[0] <= values[1] else [], np.nonzero(inner)[0] + 1,
-         [len(values) - 1] if values[-1] <= values[-2] else [])
-    ).astype(int)
-    best = candidates[np.argsort(values[candidates], kind="stable")[:count]]
-    best = np.concatenate((best, np.repeat(best[-1:], count - len(best))))  # fixed size
+def _brackets(grid: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """Finer grids over the four grid intervals around the smallest value and around the
+    smallest one away from it (a narrow dip can hide next to a node that is not the
+    smallest, and the two ends of a curve often tie)."""
+    k1 = int(np.argmin(values))
+    rest = values.copy()
+    rest[max(k1 - 4, 0) : k1 + 5] = np.inf
+    k2 = int(np.argmin(rest))
+    best = np.array([k1, k2])
     lo = grid[np.maximum(best - 2, 0)]
     hi = grid[np.minimum(best + 2, len(grid) - 1)]
     return (lo[:, None] + (hi - lo)[:, None] * _UNIT[None, :]).ravel()
