@@ -36,6 +36,8 @@ EXIT_UNREACHABLE = 4
 CASES = ("I", "II", "III")
 PAPER_RBAR_P = {"I": 0.666, "II": 0.682, "III": 0.689}  # the paper's Rbar_p of Cases I-III
 DEFAULT_TIMEOUT = 5.0  # [s] Zenoh get timeout
+MAX_PLAN_DURATION = 600.0  # [s] default --max-duration of 'twr plan'
+MAX_RATE = 10_000.0  # [Hz] largest --rate of 'twr plan'
 NOT_RUNNING_HINT = (
     "hint: are the services running? start them with 'twr up' (and check --connect)"
 )
@@ -140,9 +142,12 @@ def cmd_plan(args: argparse.Namespace) -> int:
     from planner.scenario import run_scenario
 
     rate = _finite(args.rate, "--rate")
-    if rate is None or rate < 0.0:
-        raise CliError(f"--rate must be >= 0 (0: no samples), got {args.rate!r}",
-                       code="invalid_argument", field="rate")
+    if rate is None or not 0.0 <= rate <= MAX_RATE:
+        raise CliError(f"--rate must be in [0, {MAX_RATE:g}] (0: no samples), got "
+                       f"{args.rate!r}", code="invalid_argument", field="rate")
+    if not args.max_duration > 0.0 or not math.isfinite(args.max_duration):
+        raise CliError(f"--max-duration must be a finite number > 0, got {args.max_duration!r}",
+                       code="invalid_argument", field="max-duration")
     for opt in ("start_heading", "start_speed", "final_heading", "final_speed", "r"):
         _finite(getattr(args, opt), "--" + opt.replace("_", "-"))
     robot = planner.load_robot(args.robot)
@@ -163,6 +168,13 @@ def cmd_plan(args: argparse.Namespace) -> int:
         )
         traj = planner.Planner(robot).plan(start, points[1:], options)
         label = f"{len(points) - 1} way-point(s)"
+        if not traj.duration <= args.max_duration:
+            # Metrics and exports cost memory in proportion to the duration.
+            raise CliError(
+                f"--waypoints: the plan would last {float(traj.duration):.1f} s, more than "
+                f"--max-duration {args.max_duration:g} s", code="plan_too_long",
+                exit_code=EXIT_REJECTED, field="waypoints",
+            )
     else:
         if args.case is not None:
             case = args.case
@@ -721,7 +733,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--m", type=int, default=None, metavar="INT",
                    help="Bezier parameter m > 2 of eq. 8 (default 3)")
     p.add_argument("--rate", type=float, default=100.0, metavar="HZ",
-                   help="sample rate of the exported samples (default 100; 0: none)")
+                   help="sample rate of the exported samples (default 100; 0: none; "
+                   f"at most {MAX_RATE:g})")
+    p.add_argument("--max-duration", type=float, default=MAX_PLAN_DURATION, metavar="S",
+                   help="refuse plans longer than this many seconds (default "
+                   f"{MAX_PLAN_DURATION:g}); metrics and exports cost memory per second")
     p.add_argument("--robot", default=None, metavar="FILE.toml",
                    help="robot parameter file (default: the shipped burger.toml)")
     p.add_argument("--out", default=None, metavar="FILE",

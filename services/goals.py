@@ -9,7 +9,8 @@ Pure parsing and validation, no Zenoh.  Accepted forms::
 
 Every key but ``points`` is optional.  Limits: the payload is refused above
 :data:`services.wire.MAX_PAYLOAD_BYTES` bytes *before* it is parsed, and a goal has at
-most :data:`MAX_POINTS` (1000) way-points and at least one.  Every problem raises a
+most :data:`MAX_POINTS` (1000) way-points and at least one, each coordinate within
+:data:`MAX_COORDINATE` (1e6 m) of the origin.  Every problem raises a
 :class:`GoalError` whose ``code`` is stable on the wire, whose ``field`` names the offending
 field (``points[2][1]``, ``heading``, ...) and whose message says what was wrong, e.g.
 ``points[2][1] must be a finite number, got nan``.  Unknown keys are refused by name.
@@ -22,6 +23,7 @@ planner core, which raises its own errors.
 from __future__ import annotations
 
 import math
+import reprlib
 from dataclasses import dataclass
 from typing import Any
 
@@ -29,6 +31,9 @@ from .wire import MAX_PAYLOAD_BYTES, DecodeError, decode
 
 MAX_POINTS = 1000
 """Largest number of way-points in one goal."""
+
+MAX_COORDINATE = 1e6
+"""Largest absolute way-point coordinate [m] (the planner core's workspace limit)."""
 
 MAX_ID_LENGTH = 200
 """Longest client ``id`` string."""
@@ -112,8 +117,10 @@ def goal_from_value(value: Any) -> Goal:
     for key in value:
         if not isinstance(key, str) or (key not in GOAL_KEYS and key not in POINT_KEYS):
             allowed = ", ".join(sorted(GOAL_KEYS | POINT_KEYS))
+            # The field is the key itself; an empty or non-string key is named by its repr.
+            name = key if isinstance(key, str) and key else repr(key)
             raise GoalError(
-                "unknown_key", f"unknown key {key!r} in goal (allowed: {allowed})", str(key)
+                "unknown_key", f"unknown key {key!r} in goal (allowed: {allowed})", name
             )
     has_xy = any(k in value for k in POINT_KEYS)
     if "points" in value:
@@ -126,10 +133,7 @@ def goal_from_value(value: Any) -> Goal:
         for k in ("x", "y"):
             if k not in value:
                 raise GoalError("invalid_goal", f"single-point goal is missing '{k}'", k)
-        points = (
-            (_number(value["x"], "x", "invalid_waypoints"),
-             _number(value["y"], "y", "invalid_waypoints")),
-        )
+        points = ((_coordinate(value["x"], "x"), _coordinate(value["y"], "y")),)
     else:
         raise GoalError("invalid_goal", "goal has no 'points' (nor 'x' and 'y')", "points")
 
@@ -179,10 +183,16 @@ def goal_from_value(value: Any) -> Goal:
 
 
 # ---------------------------------------------------------------------------- helpers
+_REPR = reprlib.Repr()
+_REPR.maxlevel, _REPR.maxlist, _REPR.maxtuple, _REPR.maxdict = 3, 4, 4, 4
+_REPR.maxstring = _REPR.maxother = _REPR.maxlong = 30
+
+
 def _describe(value: Any) -> str:
+    # reprlib: bounded work and depth whatever the value (deeply nested or huge lists).
     if isinstance(value, float):
         return repr(value)
-    text = repr(value)
+    text = _REPR.repr(value)
     if len(text) > 40:
         text = text[:37] + "..."
     return f"{type(value).__name__} {text}"
@@ -235,8 +245,15 @@ def _points(value: Any, field: str) -> tuple[tuple[float, float], ...]:
             raise GoalError(
                 "invalid_waypoints", f"{name} must be a pair [x, y], got {_describe(item)}", name
             )
-        out.append(
-            (_number(item[0], f"{name}[0]", "invalid_waypoints"),
-             _number(item[1], f"{name}[1]", "invalid_waypoints"))
-        )
+        out.append((_coordinate(item[0], f"{name}[0]"), _coordinate(item[1], f"{name}[1]")))
     return tuple(out)
+
+
+def _coordinate(value: Any, field: str) -> float:
+    out = _number(value, field, "invalid_waypoints")
+    if abs(out) > MAX_COORDINATE:
+        raise GoalError(
+            "invalid_waypoints",
+            f"{field} = {out:g} m is beyond the workspace limit of {MAX_COORDINATE:g} m", field,
+        )
+    return out

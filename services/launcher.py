@@ -40,6 +40,8 @@ from typing import Any
 
 import zenoh
 
+from services.security import SecureDir
+from services.security import ensure as ensure_secure_dir
 from services.wire import DEFAULT_PREFIX
 from services.zenoh_flags import DEFAULT_ROUTER, add_zenoh_args, make_config
 
@@ -69,6 +71,8 @@ class StackOptions:
     router: bool = True  # False: use an existing router at ``connect``
     services: tuple[str, ...] = SERVICES
     robots: int = 1
+    robot_ids_list: list[str] | None = None  # simulator hosts these ids instead of r1..rN
+    planner_robots: str | None = None  # planner's --robots key chunk (a shard), e.g. 'a$*'
     prefix: str = DEFAULT_PREFIX
     robot_file: str | None = None
     time_scale: float | None = None
@@ -78,6 +82,8 @@ class StackOptions:
     config_file: str | None = None  # zenoh config file for planner/simulator/monitor
     router_config: str | None = None  # zenoh config file for the router
     cfg: list[str] = field(default_factory=list)  # --cfg KEY:VALUE for every process
+    secure: str | None = None  # security directory (services/security.py, docs/SECURITY.md)
+    tls: bool = False  # with ``secure``: generate TLS files (also implied by a tls/ endpoint)
     multicast: bool = True
     ready_timeout: float = 60.0
     stop_timeout: float = 10.0
@@ -96,7 +102,20 @@ class StackOptions:
         return [_connectable(ep) for ep in self.listen]
 
     def robot_ids(self) -> list[str]:
+        if self.robot_ids_list:
+            return list(self.robot_ids_list)
         return [f"r{i}" for i in range(1, self.robots + 1)]
+
+    def service_config(self, name: str) -> str | None:
+        """The zenoh config file of a child (``router`` included) or of the launcher."""
+        if self.secure:
+            sd = SecureDir(Path(self.secure))
+            return str(sd.router if name == "router" else sd.client(name))
+        return self.router_config if name == "router" else self.config_file
+
+    def wants_tls(self) -> bool:
+        return self.tls or any(ep.startswith("tls/") for ep in [*self.listen,
+                                                                 *(self.connect or [])])
 
 
 def _connectable(ep: str) -> str:
@@ -122,8 +141,6 @@ def command_lines(opts: StackOptions) -> dict[str, list[str]]:
     client = ["--mode", opts.mode]
     for ep in opts.endpoints():
         client += ["--connect", ep]
-    if opts.config_file:
-        client += ["--config", opts.config_file]
     shared = ["--prefix", opts.prefix]
     if opts.robot_file:
         shared += ["--robot-file", opts.robot_file]
@@ -133,19 +150,27 @@ def command_lines(opts: StackOptions) -> dict[str, list[str]]:
         router = [*py, opts.modules["router"]]
         for ep in opts.listen:
             router += ["--listen", ep]
-        if opts.router_config:
-            router += ["--config", opts.router_config]
+        if opts.service_config("router"):
+            router += ["--config", str(opts.service_config("router"))]
         argvs["router"] = router + common
     for name in opts.services:
-        argv = [*py, opts.modules[name], *client, *common, *shared]
+        conf = opts.service_config(name)
+        argv = [*py, opts.modules[name], *client, *(["--config", conf] if conf else []),
+                *common, *shared]
         if name == "simulator":
-            argv += ["--robots", str(opts.robots)]
+            if opts.robot_ids_list:
+                for rid in opts.robot_ids_list:
+                    argv += ["--robot-id", rid]
+            else:
+                argv += ["--robots", str(opts.robots)]
             if opts.time_scale is not None:
                 argv += ["--time-scale", repr(float(opts.time_scale))]
             if opts.gui:
                 argv.append("--gui")
         elif name == "monitor":
             argv += ["--db", os.path.abspath(opts.db)]
+        elif name == "planner" and opts.planner_robots:
+            argv += ["--robots", opts.planner_robots]
         argvs[name] = argv + list(opts.extra_args.get(name, []))
     return argvs
 
@@ -313,6 +338,10 @@ class Stack:
             raise StackError("--robots must be at least 1")
         env = dict(os.environ if opts.env is None else opts.env)
         env["PYTHONUNBUFFERED"] = "1"
+        if opts.secure:
+            sd = ensure_secure_dir(opts.secure, tls=opts.wants_tls(), prefix=opts.prefix)
+            self.say(f"secure mode: configs and credentials in {sd.root}"
+                     f"{' (TLS)' if sd.tls else ''}")
         argvs = command_lines(opts)
         if "router" in argvs:
             self._spawn("router", argvs.pop("router"), env)
@@ -335,7 +364,7 @@ class Stack:
         """Open the launcher's own client session on the router (retrying until it is up)."""
         opts = self.options
         conf_args: dict[str, Any] = dict(
-            mode="client", connect=self.endpoints, config_file=opts.config_file,
+            mode="client", connect=self.endpoints, config_file=opts.service_config("launcher"),
             extra=opts.cfg, multicast=opts.multicast,
         )
         deadline = time.monotonic() + opts.ready_timeout
@@ -467,8 +496,19 @@ def add_up_arguments(parser: argparse.ArgumentParser) -> None:
                          f"(default {DEFAULT_ROUTER})")
     up.add_argument("--router-config", metavar="FILE", default=None,
                     help="zenoh config file for the router (--config goes to the services)")
+    up.add_argument("--secure", metavar="DIR", default=None,
+                    help="user/password authentication and access control: configs and "
+                    "credentials in DIR, generated if missing (docs/SECURITY.md)")
+    up.add_argument("--tls", action="store_true",
+                    help="with --secure: generate TLS files; listen on tls/... endpoints")
     up.add_argument("--robots", type=int, default=1, metavar="N",
                     help="number of simulated robots, ids r1..rN (default 1)")
+    up.add_argument("--robot-ids", default=None, metavar="LIST",
+                    help="comma-separated robot ids for the simulator instead of r1..rN "
+                         "(e.g. a1,a2 on machine A of a fleet)")
+    up.add_argument("--planner-robots", default=None, metavar="KEYEXPR",
+                    help="robots the planner serves, one key chunk (default '*'; a shard: "
+                         "'a$*' serves a1, a2, ...)")
     up.add_argument("--prefix", default=DEFAULT_PREFIX, help="key prefix (default twr)")
     up.add_argument("--robot-file", default=None, metavar="FILE", help="robot parameter file")
     up.add_argument("--time-scale", type=float, default=None, metavar="X",
@@ -494,6 +534,9 @@ def options_from_args(args: argparse.Namespace) -> StackOptions:
         router=not args.no_router,
         services=services,
         robots=args.robots,
+        robot_ids_list=[r.strip() for r in args.robot_ids.split(",") if r.strip()]
+        if args.robot_ids else None,
+        planner_robots=args.planner_robots,
         prefix=args.prefix,
         robot_file=args.robot_file,
         time_scale=args.time_scale,
@@ -503,6 +546,8 @@ def options_from_args(args: argparse.Namespace) -> StackOptions:
         config_file=args.zenoh_config,
         router_config=args.router_config,
         cfg=list(args.zenoh_cfg),
+        secure=args.secure,
+        tls=args.tls,
         multicast=not args.zenoh_no_multicast,
         ready_timeout=args.ready_timeout,
         stop_timeout=args.stop_timeout,
@@ -534,6 +579,9 @@ def run_up(args: argparse.Namespace) -> int:
     Exit codes: 0 clean stop; 1 a child died or did not stop cleanly; 2 bad options or a
     service did not come up.
     """
+    if args.tls and not args.secure:
+        print("twr up: --tls needs --secure DIR", file=sys.stderr)
+        return 2
     if args.no_router and args.zenoh_listen:
         print("twr up: --listen makes no sense with --no-router (use --connect)",
               file=sys.stderr)

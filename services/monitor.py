@@ -540,8 +540,9 @@ class MonitorCore:
         plan_id = _opt_str(msg.get("plan_id"))
         t = _opt_num(msg.get("t"))
         with self._lock:
-            robot = self._robot(robot_name)
             if etype in ("plan_rejected", "error"):
+                # Not a robot entry (nor a liveliness token): rejections also come for robot
+                # ids that nobody serves (any key a client puts to), an unbounded set.
                 err = msg.get("error") if isinstance(msg.get("error"), dict) else {}
                 self.store.add_rejection(
                     {
@@ -556,6 +557,7 @@ class MonitorCore:
                     }
                 )
                 return
+            robot = self._robot(robot_name)
             if etype == "plan_accepted":
                 if plan_id is None:
                     raise ValueError("plan_accepted without plan_id")

@@ -34,9 +34,12 @@ from __future__ import annotations
 
 import argparse
 import bisect
+import collections
 import contextlib
 import logging
 import math
+import multiprocessing
+import os
 import queue
 import secrets
 import signal
@@ -44,6 +47,7 @@ import sys
 import threading
 import time
 import traceback
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -51,7 +55,7 @@ import numpy as np
 import zenoh
 
 import planner
-from planner.errors import PlannerError
+from planner.errors import PlannerError, WaypointError
 
 from .goals import Goal, GoalError, decode_payload, goal_from_value
 from .wire import (
@@ -69,6 +73,15 @@ from .zenoh_flags import add_zenoh_args, config_from_args
 SERVICE = "planner"
 WILDCARD_CHARS = ("*", "$")
 FOLLOWUP_DELAY = 0.002  # [s] after a first reference, see PlannerService._later
+MAX_PLAN_DURATION = 300.0  # [s] longer plans are refused (their documents cost O(duration))
+AT_START = 1e-3  # [m] leading way-points this close to an idle robot are dropped
+STOP_KEYS = frozenset({"id"})  # the only key a stop payload may carry (docs/WIRE.md)
+REF_BLOCK = 1.0  # [s] of plan sampled at once for the streamed windows (see _ref_samples)
+DOC_RATE = 100.0  # [Hz] samples of the trajectory document
+DOC_TIMEOUT = 60.0  # [s] a document the worker has not built by then is built here
+MAX_LEAD = 0.1  # [s] the adaptive lead of a replan (PlannerService._lead) stays below this
+LEAD_MARGIN = 1.5  # the adaptive lead is this times the recent slowest planning wall time
+SLOW_DECAY = 0.9  # per plan, of that recent slowest planning time
 
 
 # ============================================================================ settings
@@ -80,6 +93,8 @@ class Settings:
     preview: float = 0.25
     publish_rate: float = 50.0
     lead: float = 0.02
+    max_duration: float = MAX_PLAN_DURATION
+    doc_workers: int = 1  # processes building trajectory documents; 0: the follow-up thread
 
     @property
     def dt(self) -> float:
@@ -120,6 +135,7 @@ class ActivePlan:
     last_segment: int = -1
     seg_starts: list[float] | None = None
     announced: bool = False  # plan_accepted (or stopped) is out: later events may follow
+    ref_cache: tuple[int, list, list, list] | None = None  # (k0, qd, qdd, tau) sampled ahead
 
 
 @dataclass
@@ -134,6 +150,7 @@ class RobotEntry:
     plan: ActivePlan | None = None
     seq: int = 0
     counter: int = 0
+    installed: str | None = None  # plan_id of the last plan streamed to the robot
 
 
 @dataclass
@@ -172,9 +189,13 @@ class PlannerService:
         robot: planner.RobotParams,
         settings: Settings,
         log: logging.Logger | None = None,
+        doc_pool: ProcessPoolExecutor | None = None,
     ) -> None:
+        self._doc_pool = doc_pool  # made before the session by main() (make_doc_pool)
         self.session = session
         self.robot = robot
+        # One core planner per service: it keeps the robot's constants and its corner cache.
+        self.core = planner.Planner(robot)
         self.settings = settings
         self.log = log or logging.getLogger("twr.planner")
         self.epoch = secrets.token_hex(4)
@@ -185,6 +206,8 @@ class PlannerService:
         self._thread: threading.Thread | None = None
         self._followups: queue.Queue = queue.Queue()
         self._worker: threading.Thread | None = None
+        self._docs: DocumentQueue | None = None
+        self._slow_planning = 0.0  # [s] decaying maximum of recent planning wall times
 
     # ------------------------------------------------------------------ lifecycle
     def __enter__(self) -> PlannerService:
@@ -211,6 +234,9 @@ class PlannerService:
         self._worker = threading.Thread(target=self._followup_loop, name="twr-followup",
                                         daemon=True)
         self._worker.start()
+        if s.doc_workers > 0:
+            self._docs = DocumentQueue(s.doc_workers, self._later, self._superseded, self.log,
+                                       self._doc_pool)
         self.log.info(
             "planner epoch %s serving %s (ref %.0f Hz, preview %.3f s, publish %.0f Hz, "
             "lead %.3f s)", self.epoch, s.key("*"), s.ref_rate, s.preview, s.publish_rate, s.lead,
@@ -220,6 +246,8 @@ class PlannerService:
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=2.0)
+        if self._docs is not None:
+            self._docs.close()
         if self._worker is not None:
             self._followups.put(None)
             self._worker.join(timeout=2.0)
@@ -304,8 +332,7 @@ class PlannerService:
         s = self.settings
         k0 = min(max(k0, 0), ap.n_last)
         k1 = min(k0 + s.window - 1, ap.n_last)
-        t_rel = np.arange(k0, k1 + 1, dtype=float) * s.dt
-        smp = ap.traj.sample(t_rel)
+        qd, qdd, tau = self._ref_samples(ap, k0, k1)
         entry.seq += 1
         hold = k1 >= ap.n_last
         msg = {
@@ -315,18 +342,57 @@ class PlannerService:
             "seq": entry.seq,
             "t0": ap.t0 + k0 * s.dt,
             "dt": s.dt,
-            "qd": np.asarray(smp.qd, dtype=float).tolist(),
-            "qdd": np.asarray(smp.qdd, dtype=float).tolist(),
-            "tau_ff": np.asarray(smp.tau, dtype=float).tolist(),
+            "qd": qd,
+            "qdd": qdd,
+            "tau_ff": tau,
             "hold": hold,
         }
         entry.pub_ref.put(encode(msg, MSGPACK))
         ap.next_k = k0
         ap.hold_sent = hold
 
+    def _ref_samples(self, ap: ActivePlan, k0: int, k1: int) -> tuple[list, list, list]:
+        """(qd, qdd, tau) of samples ``k0..k1`` on the dt grid, as lists of pairs.
+
+        The stream asks for overlapping windows 50 times a second; one ``sample`` call costs
+        about the same for 50 or 200 samples, so the plan is sampled REF_BLOCK seconds at a
+        time and the windows are slices of that block.  The first window of a plan (on the
+        way to the robot, the cache still empty) is sampled alone."""
+        c = ap.ref_cache
+        if c is None or k0 < c[0] or k1 >= c[0] + len(c[1]):
+            s = self.settings
+            n = s.window if c is None else max(s.window, round(REF_BLOCK * s.ref_rate))
+            kb = max(k1, min(k0 + n - 1, ap.n_last))
+            smp = ap.traj.sample(np.arange(k0, kb + 1, dtype=float) * s.dt)
+            c = (k0, np.asarray(smp.qd, dtype=float).tolist(),
+                 np.asarray(smp.qdd, dtype=float).tolist(),
+                 np.asarray(smp.tau, dtype=float).tolist())
+            ap.ref_cache = c
+        i, j = k0 - c[0], k1 - c[0] + 1
+        return c[1][i:j], c[2][i:j], c[3][i:j]
+
+    def _planned_in(self, seconds: float) -> None:
+        """Record how long a plan took (wall time, waits for the CPU and the GIL included)."""
+        self._slow_planning = max(seconds, SLOW_DECAY * self._slow_planning)
+
+    def _lead(self) -> float:
+        """How far ahead of the estimated sim time a replan switches: ``--lead``, or more
+        while recent plans took longer than that (a loaded machine), so that the new plan's
+        first samples are still ahead of the robot when they arrive (docs/WIRE.md
+        ``late_refs``)."""
+        return max(self.settings.lead, min(MAX_LEAD, LEAD_MARGIN * self._slow_planning))
+
+    def _superseded(self, robot: str, plan_id: str) -> bool:
+        """Whether another plan was streamed to ``robot`` after ``plan_id``."""
+        with self.lock:
+            entry = self.robots.get(robot)
+            return entry is not None and entry.installed not in (None, plan_id)
+
     def _new_plan_id(self, entry: RobotEntry) -> str:
+        # The epoch makes ids unique across planner restarts: a restarted planner's plans
+        # never merge with the old ones (monitor records, the simulator's state plan_id).
         entry.counter += 1
-        return f"{entry.name}-{entry.counter:06d}"
+        return f"{entry.name}-{self.epoch}-{entry.counter:06d}"
 
     def _n_last(self, duration: float) -> int:
         return max(0, math.ceil(duration / self.settings.dt - 1e-9))
@@ -342,12 +408,16 @@ class PlannerService:
         return planner.PlanOptions(**kw)
 
     def _summary(self, entry: RobotEntry, plan_id: str, traj: Any, t0: float,
-                 goal: Goal | None) -> dict[str, Any]:
-        try:
-            rbar_p = float(traj.metrics().rbar_p)
-        except Exception:
-            self.log.error("metrics() failed for %s:\n%s", plan_id, traj_error())
-            rbar_p = None
+                 goal: Goal | None, doc: DocResult | None = None) -> dict[str, Any]:
+        rbar_p: float | None = None
+        if doc is not None:  # built by the document worker (metrics None: skipped)
+            if doc.metrics is not None and doc.metrics.get("rbar_p") is not None:
+                rbar_p = float(doc.metrics["rbar_p"])
+        else:
+            try:
+                rbar_p = float(traj.metrics().rbar_p)
+            except Exception:
+                self.log.error("metrics() failed for %s:\n%s", plan_id, traj_error())
         summary: dict[str, Any] = {
             "plan_id": plan_id,
             "robot": entry.name,
@@ -377,26 +447,36 @@ class PlannerService:
                     "robot",
                 )
             now = entry.state.sim_now(time.time())
+            began = time.monotonic()
             opts = self._options(goal)
             points = [list(p) for p in goal.points]
             current = entry.plan
             replaces = None
             if current is not None:
-                k_sw = math.ceil((now + s.lead - current.t0) / s.dt - 1e-9)
+                k_sw = math.ceil((now + self._lead() - current.t0) / s.dt - 1e-9)
                 k_sw = max(k_sw, 0)
                 t_rel = k_sw * s.dt
                 if t_rel >= current.traj.duration:
                     current = None  # finished: plan from the measured pose
             try:
                 if current is not None:
-                    traj = planner.replan(current.traj, t_rel, points, opts, append=goal.append)
+                    traj = self.core.replan(current.traj, t_rel, points, opts, append=goal.append)
                     t0 = current.t0 + t_rel
                     replaces = current.plan_id
                 else:
                     x, y, yaw = entry.state.pose
+                    # Way-points within the measurement noise of the robot are where it is
+                    # (a goal 1e-6 m away must not make it turn towards the noise).
+                    while points and math.hypot(points[0][0] - x, points[0][1] - y) < AT_START:
+                        points.pop(0)
+                    if not points:
+                        raise WaypointError(
+                            f"points: every way-point is within {AT_START * 1e3:g} mm of the "
+                            "robot's position: nothing to do", field="points")
                     start = planner.StartState(position=(x, y), heading=yaw, speed=0.0)
-                    traj = planner.plan(self.robot, start, points, opts)
-                    t0 = now + s.lead
+                    traj = self.core.plan(start, points, opts)
+                    # A robot at rest can start at any time: from the clock after planning.
+                    t0 = entry.state.sim_now(time.time()) + s.lead
             except PlannerError as exc:
                 raise RequestError(
                     getattr(exc, "code", "planner_error"), str(exc),
@@ -417,6 +497,13 @@ class PlannerService:
                     "internal_error", f"internal error in the planner: "
                     f"{type(exc).__name__}: {exc}", None,
                 ) from exc
+            self._planned_in(time.monotonic() - began)
+            if not traj.duration <= s.max_duration:
+                raise RequestError(
+                    "plan_too_long",
+                    f"points: the plan would last {float(traj.duration):.1f} s, more than the "
+                    f"limit of {s.max_duration:g} s (split the goal)", "points", "plan_rejected",
+                )
             plan_id = self._new_plan_id(entry)
             timing: dict[str, float | None] = {
                 "wall_received": wall_received, "wall_accepted": time.time(),
@@ -427,18 +514,20 @@ class PlannerService:
                                plan=ActivePlan(plan_id, traj, t0, 0, "goal", {}))
             ap = ActivePlan(plan_id, traj, t0, self._n_last(traj.duration), "goal", {})
             entry.plan = ap
+            entry.installed = plan_id
             self._publish_window(entry, ap, 0)
             timing["wall_first_ref"] = time.time()
         return Outcome(summary={}, plan=ap, traj=traj, replaces=replaces, timing=timing)
 
-    def _finish(self, robot: str, goal: Goal, out: Outcome, encoding: str) -> dict[str, Any]:
+    def _finish(self, robot: str, goal: Goal, out: Outcome, encoding: str,
+                doc: DocResult | None = None) -> dict[str, Any]:
         """After the first reference: summary, trajectory message, events."""
         with self.lock:
             entry = self.robots.get(robot)
         assert out.plan is not None
         if entry is None:
             raise RequestError("unknown_robot", f"robot {robot!r} disappeared", "robot")
-        summary = self._summary(entry, out.plan.plan_id, out.traj, out.plan.t0, goal)
+        summary = self._summary(entry, out.plan.plan_id, out.traj, out.plan.t0, goal, doc)
         out.plan.summary = summary
         if not goal.execute:
             summary["execute"] = False
@@ -457,13 +546,17 @@ class PlannerService:
         return summary
 
     def _publish_trajectory(self, robot: str, plan_id: str, traj: Any, t0: float,
-                            timing: dict[str, float | None]) -> None:
-        """The whole accepted plan on ``trajectory`` (the core's document + our fields)."""
+                            timing: dict[str, float | None], doc: DocResult | None = None
+                            ) -> None:
+        """The whole accepted plan on ``trajectory`` (the core's document + our fields);
+        ``doc`` is the document worker's result (nothing is sent when it skipped the plan)."""
+        if doc is not None and doc.payload is None:
+            return
         with self.lock:
             entry = self.robots.get(robot)
-        doc = traj.to_dict(sample_rate=100.0)
-        doc.update({"plan_id": plan_id, "t0": t0, "timing": timing})
-        payload = encode(doc, JSON)
+        payload = (doc.payload if doc is not None
+                   else build_document(traj, plan_id, t0, timing).payload)
+        assert payload is not None
         if entry is not None:
             entry.pub_traj.put(payload)
         else:
@@ -509,12 +602,17 @@ class PlannerService:
                 self.log.error("follow-up failed:\n%s", traceback.format_exc())
             del item, job, args  # a Query is finalised when its last reference goes
 
-    def _finish_put(self, robot: str, goal: Goal, out: Outcome, encoding: str) -> None:
+    def _finish_put(self, robot: str, goal: Goal, out: Outcome, encoding: str,
+                    doc: DocResult | None = None) -> None:
+        if (doc is None and goal.execute and out.plan is not None and self._docs is not None
+                and self._docs.add(robot, out.plan.plan_id, out.traj, out.plan.t0, out.timing,
+                                   lambda d: (robot, goal, out, encoding, d), self._finish_put)):
+            return  # back here with the document worker's result
         try:
-            self._finish(robot, goal, out, encoding)
+            self._finish(robot, goal, out, encoding, doc)
             if goal.execute and out.plan is not None:
                 self._publish_trajectory(robot, out.plan.plan_id, out.traj, out.plan.t0,
-                                         out.timing)
+                                         out.timing, doc)
         except RequestError as exc:
             self._event(robot, exc.event_type, exc.body(), encoding=encoding)
         except Exception:
@@ -570,7 +668,7 @@ class PlannerService:
                 return
             with self.lock:
                 self._entry(robot).state = state
-        except (DecodeError, KeyError, TypeError, ValueError, IndexError):
+        except (DecodeError, KeyError, TypeError, ValueError, IndexError, OverflowError):
             self.log.debug("ignored malformed state on %s", sample.key_expr, exc_info=True)
         except Exception:
             self.log.error("state callback failed:\n%s", traceback.format_exc())
@@ -629,22 +727,29 @@ class PlannerService:
         wall_received = time.time()
         robot = self._robot_from_key(str(sample.key_expr))
         encoding = JSON
+        problem: RequestError | None = None
         try:
             raw = sample.payload.to_bytes()
-            if raw.strip():
-                try:
-                    _, encoding = decode_payload(raw)
-                except GoalError:
-                    encoding = JSON  # any payload is a stop
+            try:
+                encoding = check_stop_payload(raw)
+            except RequestError as exc:
+                problem = exc  # reported, but a stop is never refused on its form
+                encoding = exc.encoding
             self.handle_stop(robot, wall_received, encoding)
-        except RequestError as exc:
+        except RequestError as exc:  # unknown robot: that one error says it all
+            problem = None
             if robot is not None:
                 self._event(robot, exc.event_type, exc.body(), encoding=encoding)
         except Exception:
+            problem = None
             self.log.error("stop callback failed:\n%s", traceback.format_exc())
             if robot is not None:
                 self._event(robot, "error", error_body(
                     "internal_error", f"internal error: {traj_error()}", None), encoding=encoding)
+        if problem is not None and robot is not None:
+            body = problem.body()
+            body["stop"] = "applied"
+            self._event(robot, "error", body, encoding=encoding)
 
     def handle_stop(self, robot: str | None, wall_received: float, encoding: str = JSON) -> None:
         s = self.settings
@@ -666,13 +771,14 @@ class PlannerService:
                     halt = None
                 else:
                     try:
-                        halt = planner.stop(current.traj, t_rel)
+                        halt = self.core.stop(current.traj, t_rel)
                     except PlannerError as exc:
                         raise RequestError(exc.code, str(exc), exc.field, "error") from exc
                     plan_id = self._new_plan_id(entry)
                     ap = ActivePlan(plan_id, halt, current.t0 + t_rel,
                                     self._n_last(halt.duration), "stop", {}, announced=True)
                     entry.plan = ap
+                    entry.installed = plan_id
                     self._publish_window(entry, ap, 0)
                     timing = {"wall_received": wall_received, "wall_accepted": time.time(),
                               "wall_first_ref": time.time()}
@@ -681,8 +787,10 @@ class PlannerService:
                             "duration": float(halt.duration), "t_end": ap.t0 + halt.duration}
         self._event(str(robot), "stopped", body, encoding=encoding, sim_t=now)
         if halt is not None:
-            self._later(self._publish_trajectory, str(robot), body["plan_id"], halt,
-                        body["t0"], timing)
+            args = (str(robot), body["plan_id"], halt, body["t0"], timing)
+            if self._docs is None or not self._docs.add(
+                    *args, lambda d: (*args, d), self._publish_trajectory):
+                self._later(self._publish_trajectory, *args)
 
     def _on_simulator_alive(self, sample: zenoh.Sample) -> None:
         try:
@@ -779,6 +887,190 @@ class PlannerService:
                 self._thread.start()
 
 
+# ============================================================================ documents
+@dataclass
+class DocResult:
+    """A trajectory document built for one plan: its metrics and its encoded JSON; both
+    None when the plan was replaced before its turn came (nothing is published then)."""
+
+    metrics: dict[str, Any] | None
+    payload: bytes | None
+
+
+def build_document(traj: Any, plan_id: str, t0: float,
+                   timing: dict[str, float | None]) -> DocResult:
+    """The ``trajectory`` message of a plan (in the document worker, or in-process)."""
+    doc = traj.to_dict(sample_rate=DOC_RATE)
+    doc.update({"plan_id": plan_id, "t0": t0, "timing": timing})
+    return DocResult(doc.get("metrics"), encode(doc, JSON))
+
+
+def _doc_worker_init() -> None:
+    # Documents are best effort: the simulators, the planner's streaming and the planning
+    # itself come first on the CPU.  The planner stops its workers itself.
+    with contextlib.suppress(OSError):
+        os.nice(10)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)  # not the forked planner's handler
+    parent = os.getppid()
+
+    def orphaned() -> None:  # a planner killed with SIGKILL leaves no worker behind
+        while os.getppid() == parent:
+            time.sleep(0.5)
+        os._exit(0)
+
+    threading.Thread(target=orphaned, name="twr-docs-parent", daemon=True).start()
+
+
+class DocumentQueue:
+    """Builds trajectory documents (and the metrics of plan summaries) in worker processes.
+
+    A document costs O(plan duration) (samples at 100 Hz, metrics at 2 kHz, JSON): hundreds
+    of ms of one core, holding the GIL for most of it, for a plan of a few tens of seconds.
+    In the planner's process that stalls the streaming and the planning of every robot;
+    here it runs in ``workers`` processes at a lower priority.  One job per robot is built
+    at a time; a plan replaced by a newer one before its turn gets no document
+    (``DocResult(None, None)``): under load the newest plan of every robot wins.
+    Each job's ``then(result)`` runs in the service's follow-up thread via ``later``.
+    """
+
+    def __init__(self, workers: int, later: Any, superseded: Any,
+                 log: logging.Logger, pool: ProcessPoolExecutor | None = None) -> None:
+        self._later = later
+        self._superseded = superseded
+        self.log = log
+        self._cond = threading.Condition()
+        self._pending: dict[str, list[tuple[Any, ...]]] = {}
+        self._order: collections.deque[str] = collections.deque()
+        self._busy: set[str] = set()
+        self._closed = False
+        self._pool: ProcessPoolExecutor | None = pool or make_doc_pool(workers, "spawn")
+        # Until a worker answers (a spawned one imports numpy and the planner first: seconds
+        # on a busy machine), documents are built here as before.
+        self._ready = self._pool.submit(int)
+        self._threads = [threading.Thread(target=self._loop, name=f"twr-docs-{i}", daemon=True)
+                         for i in range(workers)]
+        for t in self._threads:
+            t.start()
+
+    def add(self, robot: str, plan_id: str, traj: Any, t0: float,
+            timing: dict[str, float | None], args_of: Any, then: Any) -> bool:
+        """Queue a document; ``then(*args_of(result))`` follows.  False when closed."""
+        with self._cond:
+            if self._closed or self._pool is None:
+                return False
+            if robot not in self._pending:
+                self._pending[robot] = []
+                self._order.append(robot)
+            self._pending[robot].append((plan_id, traj, t0, dict(timing), args_of, then))
+            self._cond.notify()
+        return True
+
+    def _next(self) -> tuple[str, list[tuple[Any, ...]]] | None:
+        """The jobs of the first robot in line whose jobs nobody builds (under _cond)."""
+        for robot in self._order:
+            if robot not in self._busy:
+                self._order.remove(robot)
+                self._busy.add(robot)
+                return robot, self._pending.pop(robot)
+        return None
+
+    def _loop(self) -> None:
+        while True:
+            with self._cond:
+                picked = None
+                while not self._closed and (picked := self._next()) is None:
+                    self._cond.wait()
+                if picked is None:
+                    return
+            robot, jobs = picked
+            try:
+                for plan_id, traj, t0, timing, args_of, then in jobs:
+                    self._later(then, *args_of(self._build(robot, plan_id, traj, t0, timing)))
+            finally:
+                with self._cond:
+                    self._busy.discard(robot)
+                    self._cond.notify_all()
+
+    def _build(self, robot: str, plan_id: str, traj: Any, t0: float,
+               timing: dict[str, float | None]) -> DocResult:
+        if self._superseded(robot, plan_id):
+            return DocResult(None, None)
+        try:
+            pool = self._pool
+            if pool is None:
+                raise RuntimeError("document workers closed")
+            if self._ready.done():
+                return pool.submit(build_document, traj, plan_id, t0, timing).result(
+                    DOC_TIMEOUT)
+        except Exception:
+            self.log.warning("document worker failed for %s; building it here:\n%s",
+                             plan_id, traceback.format_exc())
+        try:
+            return build_document(traj, plan_id, t0, timing)
+        except Exception:
+            self.log.error("cannot build the document of %s:\n%s", plan_id,
+                           traceback.format_exc())
+            return DocResult(None, None)
+
+    def close(self) -> None:
+        with self._cond:
+            self._closed = True
+            self._cond.notify_all()
+        for t in self._threads:
+            t.join(timeout=2.0)
+        if self._pool is not None:
+            self._pool.shutdown(wait=False, cancel_futures=True)
+            self._pool = None
+
+
+def make_doc_pool(workers: int, method: str = "fork") -> ProcessPoolExecutor:
+    """The document workers.  ``main`` forks them before it opens the Zenoh session (no
+    threads to copy yet; the children start at once with the planner already imported)."""
+    pool = ProcessPoolExecutor(max_workers=max(1, workers),
+                               mp_context=multiprocessing.get_context(method),
+                               initializer=_doc_worker_init)
+    if method == "fork":
+        # Fork every worker now, before any thread exists (ProcessPoolExecutor starts them
+        # on demand otherwise).
+        for fut in [pool.submit(time.sleep, 0.05) for _ in range(max(1, workers))]:
+            fut.result()
+    return pool
+
+
+def check_stop_payload(raw: bytes) -> str:
+    """The encoding of a well-formed stop payload; raises RequestError for a bad one.
+
+    Well-formed (docs/WIRE.md): empty or blank, JSON/msgpack ``null``, or an object whose only
+    key is ``id`` (a string of at most 200 characters).  The caller stops the robot anyway
+    and reports a bad payload with an ``error`` event: a stop is never refused on its form.
+    """
+    if not raw.strip():
+        return JSON
+    try:
+        value, encoding = decode_payload(raw)
+    except GoalError as exc:
+        raise RequestError(exc.code, exc.message, exc.field) from exc
+    err = None
+    if value is None:
+        return encoding
+    if not isinstance(value, dict):
+        err = ("invalid_stop", "stop payload must be empty or an object such as {} or "
+               f'{{"id": "..."}}, got {type(value).__name__}', "payload")
+    else:
+        for key, item in value.items():
+            if key not in STOP_KEYS:
+                name = key if isinstance(key, str) and key else repr(key)
+                err = ("unknown_key", f"unknown key {key!r} in stop (allowed: id)", name)
+                break
+            if not isinstance(item, str) or len(item) > 200:
+                err = ("invalid_field", "id must be a string of at most 200 characters", "id")
+                break
+    if err is not None:
+        raise RequestError(*err, encoding=encoding)
+    return encoding
+
+
 def traj_error() -> str:
     """One line describing the exception being handled."""
     exc = sys.exc_info()[1]
@@ -832,6 +1124,12 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--lead", type=_non_negative, default=0.02, metavar="SECONDS",
                         help="a new plan starts this far ahead of the estimated sim time "
                         "(default 0.02 s)")
+    parser.add_argument("--max-duration", type=_positive, default=MAX_PLAN_DURATION,
+                        metavar="SECONDS", help="refuse plans longer than this (default "
+                        f"{MAX_PLAN_DURATION:g} s)")
+    parser.add_argument("--doc-workers", type=int, default=1, metavar="N",
+                        help="processes that build the trajectory documents (default 1; 0 = "
+                        "in the planner's own follow-up thread)")
     parser.add_argument("--log-level", default="INFO", help="logging level (default INFO)")
     add_zenoh_args(parser)
     return parser
@@ -851,7 +1149,8 @@ def main(argv: list[str] | None = None) -> int:
         log.error("bad robot file: %s", exc)
         return 2
     settings = Settings(prefix=args.prefix, robots=args.robots, ref_rate=args.ref_rate,
-                        preview=args.preview, publish_rate=args.publish_rate, lead=args.lead)
+                        preview=args.preview, publish_rate=args.publish_rate, lead=args.lead,
+                        max_duration=args.max_duration, doc_workers=max(0, args.doc_workers))
     stop = threading.Event()
 
     def _on_signal(signum: int, _frame: object) -> None:
@@ -862,8 +1161,14 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, _on_signal)
     sys.setswitchinterval(0.001)  # callbacks wait less for the GIL (ZENOH-NOTES.md)
     conf = config_from_args(args, retry_connect=True)
-    with zenoh.open(conf) as session, PlannerService(session, robot, settings, log) as service:
-        service.run(stop)
+    pool = make_doc_pool(settings.doc_workers) if settings.doc_workers > 0 else None
+    try:
+        with (zenoh.open(conf) as session,
+              PlannerService(session, robot, settings, log, pool) as service):
+            service.run(stop)
+    finally:
+        if pool is not None:
+            pool.shutdown(wait=False, cancel_futures=True)
     log.info("planner stopped")
     return 0
 

@@ -114,9 +114,11 @@ def decode(payload: bytes, max_bytes: int = MAX_PAYLOAD_BYTES) -> tuple[Any, str
     if head and head in b'{["-0123456789tfn':
         try:
             return json.loads(payload.decode("utf-8")), JSON
-        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        except RecursionError as exc:
+            raise DecodeError("payload is JSON nested too deeply", field="payload") from exc
+        except ValueError as exc:  # JSONDecodeError, UnicodeDecodeError, int too long
             if head in b"{[":
-                raise DecodeError(f"invalid JSON: {exc}", field="payload") from exc
+                raise DecodeError(f"payload is not valid JSON: {exc}", field="payload") from exc
     try:
         return msgpack.unpackb(payload, raw=False, strict_map_key=False), MSGPACK
     except Exception as exc:  # msgpack raises several unrelated types
@@ -129,7 +131,18 @@ def encode(value: Any, encoding: str = JSON) -> bytes:
     """Encode a message as JSON (compact, NaN refused) or msgpack."""
     if encoding == MSGPACK:
         return msgpack.packb(value, use_bin_type=True)
+    try:  # fast path: no Python walk over a large document (a trajectory's samples)
+        return json.dumps(value, separators=(",", ":"), allow_nan=False,
+                          default=_to_plain).encode()
+    except ValueError:  # a non-finite float somewhere: the slow path sends it as null
+        pass
     return json.dumps(_json_safe(value), separators=(",", ":"), allow_nan=False).encode()
+
+
+def _to_plain(value: Any) -> Any:
+    if hasattr(value, "tolist"):  # numpy arrays and scalars
+        return value.tolist()
+    raise TypeError(f"{type(value).__name__} is not JSON serializable")
 
 
 def _json_safe(value: Any) -> Any:
@@ -146,5 +159,7 @@ def _json_safe(value: Any) -> Any:
 
 
 def error_body(code: str, message: str, field: str | None = None) -> dict[str, Any]:
-    """The body of every reply_err and error event."""
+    """The body of every reply_err and error event; the message always names the field."""
+    if field and field not in message:
+        message = f"{field}: {message}"
     return {"error": {"code": code, "message": message, "field": field}}

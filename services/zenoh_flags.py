@@ -19,7 +19,8 @@ def add_zenoh_args(parser: argparse.ArgumentParser, *, default_mode: str = "clie
     )
     group.add_argument(
         "--connect", "-e", dest="zenoh_connect", action="append", default=None,
-        metavar="ENDPOINT", help=f"endpoint to connect to (default {DEFAULT_ROUTER} in client mode)",
+        metavar="ENDPOINT",
+        help=f"endpoint to connect to (default {DEFAULT_ROUTER} in client mode)",
     )
     group.add_argument(
         "--listen", "-l", dest="zenoh_listen", action="append", default=None,
@@ -31,7 +32,8 @@ def add_zenoh_args(parser: argparse.ArgumentParser, *, default_mode: str = "clie
     )
     group.add_argument(
         "--cfg", dest="zenoh_cfg", action="append", default=[], metavar="KEY:VALUE",
-        help="insert a JSON5 value into the configuration, e.g. --cfg 'scouting/multicast/enabled:false'",
+        help="insert a JSON5 value into the configuration, "
+        "e.g. --cfg 'scouting/multicast/enabled:false'",
     )
     group.add_argument(
         "--no-multicast-scouting", dest="zenoh_no_multicast", action="store_true",

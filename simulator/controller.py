@@ -190,9 +190,17 @@ class WheelController:
         self._last_ref: tuple[Pair, Pair] | None = None  # last sample, held during the grace
         self.watchdog_fired = False
         self._steps = 0
+        # Deadline misses (docs/WIRE.md, state ``late_refs`` / ``ref_gaps``).
+        self.late_refs = 0  # first messages of a plan whose t0 had passed when they came in
+        self.ref_gaps = 0  # steps with a plan active but no sample of it covering t
+        self._plan_in: str | None = None  # plan_id of the last inserted message
 
-    def add_reference(self, seg: Segment) -> None:
-        """Insert a parsed wheels/ref message."""
+    def add_reference(self, seg: Segment, now: float | None = None) -> None:
+        """Insert a parsed wheels/ref message; ``now`` is the sim time of the first step
+        that can use it (counts a new plan starting before ``now`` in ``late_refs``)."""
+        if now is not None and seg.plan_id != self._plan_in and seg.t0 < now - 1e-9:
+            self.late_refs += 1
+        self._plan_in = seg.plan_id
         self.timeline.insert(seg)
 
     def _clip(self, tr: float, tl: float) -> Pair:
@@ -240,6 +248,8 @@ class WheelController:
         p = self.params
         moving = abs(qd[0]) > p.stopped_speed or abs(qd[1]) > p.stopped_speed
         if self.status in ("tracking", "holding") or (self.status == "idle" and moving):
+            if self.status != "idle":
+                self.ref_gaps += 1
             if self._uncovered_since is None:
                 self._uncovered_since = t
             if t - self._uncovered_since < p.watchdog_timeout:

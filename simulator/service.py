@@ -38,6 +38,11 @@ from .controller import (
 from .world import SimRobot, World, WorldParams
 
 SOURCE = "simulator"
+# [s] of wall time the loop may fall behind its time scale before it drops the backlog.  A
+# catch-up runs sim time faster than the planner's estimate of it (t + elapsed wall time),
+# so that new plans start late and preview windows run out (docs/WIRE.md ``late_refs``,
+# ``ref_gaps``): short catch-ups only.
+MAX_LAG = 0.01
 
 
 @dataclass(frozen=True)
@@ -201,7 +206,7 @@ class _Inbox:
                             f"message for robot {msg.get('robot')!r} on {rid}'s key", "robot"
                         )
                 seg = parse_reference(msg)
-            except (ValueError, TypeError) as exc:  # DecodeError, BadReferenceError too
+            except (ValueError, TypeError, OverflowError) as exc:  # DecodeError, BadReference
                 meta["error"] = wire.error_body(
                     "bad_reference", str(exc), getattr(exc, "field", None)
                 )["error"]
@@ -283,6 +288,9 @@ def _loop(
     n = len(opts.robot_ids)
     seqs = [0] * n
     last_ref: list[tuple[Any, int] | None] = [None] * n  # (epoch, seq) per robot
+    # Planner instances superseded by a newer one (a restart): their references are refused,
+    # so that a frozen-then-resumed old planner cannot cut the new planner's timeline.
+    retired: list[dict[Any, bool]] = [{} for _ in range(n)]  # epoch -> reported
     scale = opts.time_scale
     shown_scale = scale or 1.0
     wall0 = time.monotonic()
@@ -303,13 +311,26 @@ def _loop(
                 continue
             epoch, seq = meta.get("epoch"), meta.get("seq")
             prev = last_ref[i]
+            if epoch is not None and epoch in retired[i]:
+                if not retired[i][epoch]:  # reported once per retired epoch
+                    retired[i][epoch] = True
+                    event(i, {"type": "error", "plan_id": meta.get("plan_id"),
+                              "error": wire.error_body(
+                                  "stale_epoch", f"epoch {epoch!r} was superseded by a newer "
+                                  "planner instance; its references are ignored", "epoch",
+                              )["error"]})
+                continue
+            if epoch is not None and prev is not None and prev[0] not in (None, epoch):
+                retired[i][prev[0]] = False
+                while len(retired[i]) > 64:
+                    del retired[i][next(iter(retired[i]))]
             # Zenoh keeps order per publisher; a repeated or older seq of the same
             # planner instance is a duplicate and must not cut the timeline.
             if isinstance(seq, int) and prev is not None and prev[0] == epoch and seq <= prev[1]:
                 continue
             if isinstance(seq, int):
                 last_ref[i] = (epoch, seq)
-            controllers[i].add_reference(seg)
+            controllers[i].add_reference(seg, sim.t)
         sim.control()
         k = sim.steps
         if k % stride == 0:
@@ -319,6 +340,8 @@ def _loop(
                 assert cmd is not None
                 msg = state_message(opts.robot_ids[i], t, seqs[i], bodies[i], measured[i], cmd,
                                     shown_scale)
+                msg["late_refs"] = controllers[i].late_refs
+                msg["ref_gaps"] = controllers[i].ref_gaps
                 seqs[i] += 1
                 pubs[i].put(wire.encode(msg, wire.MSGPACK))
         for i, ctl in enumerate(controllers):
@@ -338,9 +361,9 @@ def _loop(
             delay = wall0 + sim.steps * dt / scale - now
             if delay > 0.0:
                 time.sleep(delay)
-            elif delay < -0.25:
+            elif delay < -MAX_LAG:
                 # Too slow for the requested scale: drop the backlog instead of racing.
-                wall0 -= delay + 0.25
+                wall0 -= delay + MAX_LAG
         elif now - rate_mark[0] >= (0.2 if scale_known else 0.02):
             # As fast as possible: report the measured scale so that receivers can still
             # extrapolate the sim clock (a first estimate after 20 ms, then every 0.2 s).
