@@ -7,9 +7,14 @@ from dataclasses import dataclass, field
 
 from .errors import ModeError, PathParameterError, WaypointError
 from .spline import KnotRule
+from .waypoints import MAX_COORDINATE
 
 MODES = ("paper", "optimal")
 DEFAULT_R = 0.1  # [m] corner distance when none is given (clipped to the room available)
+
+
+def _is_number(value: object) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool)
 
 
 @dataclass(frozen=True)
@@ -24,20 +29,31 @@ class StartState:
     speed: float = 0.0
 
     def validate(self) -> None:
-        if len(self.position) != 2 or not all(
-            isinstance(v, int | float) and math.isfinite(v) for v in self.position
+        pos = self.position
+        if (
+            not isinstance(pos, tuple | list)
+            or len(pos) != 2
+            or not all(_is_number(v) and math.isfinite(v) for v in pos)
         ):
             raise WaypointError(
-                f"start position must be two finite numbers, got {self.position!r}",
+                f"start position must be two finite numbers, got {pos!r}", field="start.position"
+            )
+        if any(abs(v) > MAX_COORDINATE for v in pos):
+            raise WaypointError(
+                f"start position {pos!r} is beyond the workspace limit of {MAX_COORDINATE:.0e} m",
                 field="start.position",
             )
-        if self.heading is not None and not math.isfinite(self.heading):
+        if self.heading is not None and not (
+            _is_number(self.heading) and math.isfinite(self.heading)
+        ):
             raise PathParameterError(
-                f"start heading must be finite, got {self.heading!r}", field="start.heading"
+                f"start heading must be a finite number or None, got {self.heading!r}",
+                field="start.heading",
             )
-        if not math.isfinite(self.speed) or self.speed < 0.0:
+        if not (_is_number(self.speed) and math.isfinite(self.speed)) or self.speed < 0.0:
             raise PathParameterError(
-                f"start speed must be finite and >= 0, got {self.speed!r}", field="start.speed"
+                f"start speed must be a finite number >= 0, got {self.speed!r}",
+                field="start.speed",
             )
         if self.speed > 0.0 and self.heading is None:
             raise PathParameterError("a moving start needs a heading", field="start.heading")

@@ -31,7 +31,7 @@ from .errors import ScheduleError
 from .path import segment_from_dict
 from .profile import PhaseProfile
 from .robot import RobotParams
-from .trajectory import TimedSegment, Trajectory
+from .trajectory import MAX_SAMPLES, TimedSegment, Trajectory
 
 SCHEMA = "twr.trajectory"
 VERSION = 1
@@ -63,8 +63,9 @@ def to_dict(traj: Trajectory, sample_rate: float | None = 100.0) -> dict[str, An
         "info": _plain(traj.info),
     }
     if sample_rate:
-        samples = traj.sample_uniform(sample_rate).to_dict()
-        doc["samples"] = {"rate": float(sample_rate), **samples}
+        rate = min(float(sample_rate), MAX_SAMPLES / max(traj.duration, 1e-9))
+        samples = traj.sample_uniform(rate).to_dict()
+        doc["samples"] = {"rate": rate, **samples}
     return doc
 
 

@@ -19,6 +19,8 @@ from .path import Bezier5, Line, Rotation, Segment
 from .profile import PhaseProfile
 from .robot import RobotParams
 
+MAX_SAMPLES = 200_000  # metrics and exports never sample more points than this
+
 
 @dataclass(frozen=True, eq=False)
 class TimedSegment:
@@ -199,8 +201,9 @@ class Trajectory:
 
     # ------------------------------------------------------------------ metrics
     def metrics(self, rate: float = 2000.0) -> Metrics:
-        """eq. 25 averages by the trapezoid rule on a uniform grid at ``rate`` Hz."""
-        smp = self.sample_uniform(rate)
+        """eq. 25 averages by the trapezoid rule on a uniform grid at ``rate`` Hz (lowered
+        so that at most MAX_SAMPLES points are used on very long trajectories)."""
+        smp = self.sample_uniform(min(rate, MAX_SAMPLES / max(self.duration, 1e-9)))
         T = self.duration
         if T <= 0.0:
             return Metrics(0.0, 0.0, 0.0, 0.0, 0.0, 0.0)

@@ -465,10 +465,6 @@ def test_planner_plan_raises_only_planner_errors(points, position, heading, spee
                               v_final)
 
 
-@pytest.mark.xfail(strict=False, reason=(
-    "planner core (planner/): a start position beyond the 1e6 m workspace limit is not "
-    "checked; plan() returned a 0 s trajectory for start (0, 3.05e161) -> goal (0, 0); owned "
-    "by the planner engineer. The wire is not affected: the start is the simulator's pose."))
 @pytest.mark.parametrize("position", [(0.0, 3.0509103030436904e161), (1e12, 0.0)])
 def test_start_beyond_the_workspace_is_refused(position: tuple[float, float]) -> None:
     with pytest.raises(PlannerError):
@@ -477,12 +473,8 @@ def test_start_beyond_the_workspace_is_refused(position: tuple[float, float]) ->
         assert traj.duration > 0.0  # reached only if nothing was raised
 
 
-@pytest.mark.xfail(raises=TypeError, strict=False, reason=(
-    "planner/options.py StartState.validate calls math.isfinite on heading/speed of the wrong "
-    "type (None speed, list heading) and raises TypeError, not a PlannerError; owned by the "
-    "planner engineer. The wire is not affected: services/goals.py validates types first."))
 @settings(max_examples=300, deadline=None, database=None, report_multiple_bugs=False,
-          phases=[Phase.explicit, Phase.generate],  # no shrinking: it is a known failure
+          phases=[Phase.explicit, Phase.generate],
           suppress_health_check=list(HealthCheck))
 @given(points=_points, position=st.one_of(st.tuples(_coord, _coord), st.tuples(_anything)),
        heading=st.one_of(st.none(), _coord, _anything), speed=st.one_of(_coord, _anything),

@@ -344,3 +344,14 @@ def test_curve_cache_gives_the_uncached_plan() -> None:
     assert b.duration == pytest.approx(a.duration, rel=1e-9)
     t = np.linspace(0, a.duration, 50)
     np.testing.assert_allclose(b.sample(t).qd, a.sample(t).qd, atol=1e-9)
+
+
+def test_long_trajectories_keep_metrics_and_exports_bounded() -> None:
+    from planner.trajectory import MAX_SAMPLES
+
+    traj = PLANNER.plan(StartState(), [[2e4, 0.0]])
+    assert traj.duration > 9e4
+    assert 0.9 < traj.metrics().rbar_p <= 1.0  # cruising at the speed limit nearly always
+    doc = traj.to_dict(sample_rate=100.0)
+    assert len(doc["samples"]["t"]) <= MAX_SAMPLES + 2
+    assert doc["samples"]["rate"] < 100.0

@@ -1,0 +1,938 @@
+"""The "optimal" timing mode: near time-optimal retiming of the paper fold's path.
+
+The geometry that Algorithm 1 (:mod:`planner.algorithm1`) produces is kept unchanged; only the
+timing law of every segment is replaced, so that along the whole concatenated path
+
+    tau_i = m_i(s) sdd + b_i(s) sd^2 + c_i(s) sd,   |tau_i| <= tau_max_i,   |w_i(s) sd| <= qd_max_i
+
+(MATH.md eq. 19-20) holds and the time is close to the least possible one.
+
+Phase plane in ``q = sd^2`` (twice the usual ``x = sd^2/2``): ``dq/ds = 2 sdd``.  If ``q`` is
+linear in ``s`` on an interval, ``sdd`` is constant there, so a profile with ``q`` piecewise
+linear on a grid is exactly a :class:`~planner.profile.PhaseProfile` with one phase per
+interval: ``sdd_k = (q_{k+1} - q_k) / (2 h_k)``, ``dt_k = 2 h_k / (sd_k + sd_{k+1})``.
+
+Segments and their boundaries.  Lines and curves meet where the curvature is zero, with the
+same linear speed ``v = |f'| sd`` on both sides; rotations in place start and end at rest, so
+they cut the chain into independent pieces.  The optimum over the chain is found with one
+backward pass over all segments (from the final speed: the largest speed at every point from
+which the rest can still be braked for) and one forward pass (from the start speed: the
+largest acceleration, capped by the backward limit and the maximum velocity curve).
+
+Lines and rotations (constant ``m, b, c``; ``b = 0`` on lines, eq. 21).  The bounds depend on
+``sd`` only: ``U(sd) = min_i (tau_i - sgn(m_i) p_i)/|m_i|``, ``D(sd) = min_i (tau_i + sgn(m_i)
+p_i)/|m_i|`` with ``p_i = b_i sd^2 + c_i sd``.  On a line ``U = (tau - c sd)/m``: the
+torque-saturated ramp is ``sd(t) = V + (sd_0 - V) exp(-c t/m)``, ``V = tau/c``, i.e. in the phase
+plane ``s(sd) = (m/c) [sd_0 - sd + V ln((V - sd_0)/(V - sd))]``.  A PhaseProfile cannot hold
+an exponential, so the ramp is a staircase: speed nodes ``v_j`` chosen so that the rate changes
+by at most a relative ``ramp_step`` from node to node, and on ``[v_j, v_{j+1}]`` the constant
+rate ``min U`` over the phase (for a line the value at the faster end): feasible everywhere
+under the real model and slower than the exponential by about ``ramp_step / 2`` of the ramp
+time.  Acceleration staircase from the start speed, deceleration staircase to the end speed
+(both are piecewise linear in ``q(s)``), capped by the top speed; the profile is their minimum,
+with the one crossing inserted exactly.
+
+Curves (Bezier5).  A grid of ``curve_nodes`` points, denser where ``|kappa|`` is large.  The
+coefficients are evaluated in one vectorised call.  Per interval ``[s_k, s_{k+1}]`` (width
+``h``) the constant ``sdd = (q_{k+1} - q_k)/(2h)`` must satisfy the torque bounds at BOTH ends.
+With the known end fixed, each bound at the other end is a quadratic in the unknown ``sd``
+(no division by ``m_i``):
+
+    forward (y = sd_{k+1}, q_k known):   sgn(m) tau(node k+1) <= tau_max
+        (|m|/(2h) + sgn(m) b) y^2 + sgn(m) c y - (tau_max + |m| q_k/(2h)) <= 0
+    backward (u = sd_k, q_{k+1} known):  sgn(m) tau(node k) >= -tau_max
+        (|m|/(2h) - sgn(m) b) u^2 - sgn(m) c u - (tau_max + |m| q_{k+1}/(2h)) <= 0
+
+Each ``A z^2 + B z - C <= 0`` with ``C > 0`` gives ``z <= 2C / (B + sqrt(B^2 + 4 A C))`` when
+that root is positive (for ``A < 0`` the smaller positive root: conservative) and no bound
+otherwise.  The bound at the known end is explicit: ``q_{k+1} <= q_k + 2h U_k(sd_k)``
+(forward), ``q_k <= q_{k+1} + 2h D_{k+1}(sd_{k+1})`` (backward).  A wheel with
+``m_i ~ 0`` (zero effective inertia near a curvature of 10.6 1/m) bounds ``sd`` only: it is left
+out of the ``sdd`` bounds and enters through the maximum velocity curve.
+
+Maximum velocity curve (MVC), as caps on ``q`` at the nodes: the torque MVC of
+:func:`planner.reference.torque_mvc` (closed form, division free) lowered by ``mvc_margin`` so
+that a feasible ``sdd`` interval of non-zero width remains, and the speed limit
+``(qd_max/|w_i(s)|)^2`` taken as its minimum over ``fine`` sub-samples of both neighbouring
+intervals, lowered by the largest second difference there (``q`` is linear between nodes, the
+limit is not: the chord must stay below it).  Torques use ``tau_max (1 - torque_margin)``
+(between the nodes the coefficients vary; the margin absorbs it).
+
+Check and repair.  After the forward pass the torque is evaluated (vectorised) at the
+sub-samples of every curve interval with its constant ``sdd``.  Where it exceeds the limit
+(the coefficients vary between the nodes; or the node bounds conflict where ``m_i(s)`` changes
+sign fast), that interval's own torque limit is lowered by the excess and, for a conflict at
+the nodes, both node caps are lowered; the passes are repeated (at most ``_REPAIRS`` rounds,
+typically 0 or 1; segments whose inputs did not change are reused).
+
+Caches (per robot, bounded): the line staircases from rest (all lines share them, in linear
+units) and each curve's grid and tables keyed by its shape (control polygon in a canonical
+pose; the coefficients do not change under a rigid motion), so a replan that meets the same
+corner again skips that work.
+
+If the retiming finds the plan infeasible (which the paper's plan, being feasible, should
+exclude), :func:`retime` returns the paper's segments unchanged.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from .model import DiffDriveModel
+from .path import Bezier5, Line, Rotation
+from .profile import PhaseProfile
+from .reference import SINGULAR_RTOL, solve_time_optimal_path, torque_mvc
+from .segment_limits import constant_coefficients
+from .trajectory import TimedSegment
+
+__all__ = [
+    "ChainPath",
+    "RetimeSettings",
+    "clear_caches",
+    "path_chains",
+    "reference_time",
+    "retime",
+]
+
+
+@dataclass(frozen=True)
+class RetimeSettings:
+    """Discretisation of the retiming.
+
+    curve_nodes:   grid points per Bezier curve (curvature-based spacing).
+    curvature_weight: share of the curve's grid placed by |kappa| (the rest uniform in s).
+    fine:          sub-samples per curve interval for the speed cap.
+    ramp_step:     largest relative change of the ramp rate within one staircase phase on a
+                   line or rotation (time excess of a ramp about ramp_step / 2).
+    max_phases:    cap on staircase phases per ramp (ramp_step is coarsened beyond it).
+    torque_margin: tau_max is used as tau_max (1 - torque_margin).
+    mvc_margin:    relative distance in sd kept below the torque MVC on curves.
+    """
+
+    curve_nodes: int = 56
+    curvature_weight: float = 0.6
+    fine: int = 4
+    ramp_step: float = 4e-3
+    max_phases: int = 600
+    torque_margin: float = 3e-4
+    mvc_margin: float = 2e-3
+
+
+DEFAULT_SETTINGS = RetimeSettings()
+_FINE_V = 1024  # speed samples of a ramp's rate function
+_TOP_RATE = 1e-3  # a ramp ends where the acceleration has dropped to this share of U(0)
+_TOL = 1e-7  # relative tolerance on boundary speeds
+_REPAIRS = 12  # rounds of lowering the limits where a curve interval exceeds the torque
+
+
+class RetimeInfeasibleError(Exception):
+    """The retiming found no feasible profile (the caller falls back to the paper's)."""
+
+
+# ---------------------------------------------------------------------- constant segments
+@dataclass(frozen=True, eq=False)
+class _Ramp:
+    """A staircase ramp: node distances from its low-speed end and q = sd^2 there."""
+
+    dist: np.ndarray  # (J,) increasing
+    q: np.ndarray  # (J,) increasing
+
+
+@dataclass(frozen=True, eq=False)
+class _Stairs:
+    """Staircase from rest to the top speed: nodes v, rates g(v) at the nodes, and per phase
+    the least rate over it (the constant pseudo-acceleration of that phase)."""
+
+    v: np.ndarray
+    g: np.ndarray
+    rate: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class _ConstSeg:
+    """Line (in linear units: unit-line coefficients, ``length`` metres) or rotation (its own
+    s in [0, 1], ``length`` 1)."""
+
+    m: tuple[float, float]
+    b: tuple[float, float]
+    c: tuple[float, float]
+    tau: tuple[float, float]
+    top: float  # highest speed used (speed limit, or where friction leaves _TOP_RATE of U(0))
+    length: float
+    rotation: bool
+    up: _Stairs
+    down: _Stairs
+
+    def rate(self, v: float, accel: bool) -> float:
+        """U(v) (accel) or D(v) (braking magnitude) at one speed."""
+        out = math.inf
+        for m, b, c, tau in zip(self.m, self.b, self.c, self.tau, strict=True):
+            p = math.copysign(b * v * v + c * v, m)
+            r = (tau - p if accel else tau + p) / abs(m)
+            out = min(out, r)
+        return out
+
+
+def _rates(m: np.ndarray, b: np.ndarray, c: np.ndarray, tau: np.ndarray, v: np.ndarray,
+           accel: bool) -> np.ndarray:
+    sg = np.sign(m)
+    p = (b * (v * v)[:, None] + c * v[:, None]) * sg
+    return np.min(((tau - p) if accel else (tau + p)) / np.abs(m), axis=1)
+
+
+def _stairs(m: np.ndarray, b: np.ndarray, c: np.ndarray, tau: np.ndarray, top: float,
+            accel: bool, st: RetimeSettings) -> _Stairs:
+    """Nodes from 0 to top such that log g changes by at most ramp_step per phase."""
+    v = np.linspace(0.0, top, _FINE_V)
+    g = _rates(m, b, c, tau, v, accel)
+    if np.any(g <= 0.0):
+        raise RetimeInfeasibleError("a ramp rate is not positive")
+    cum = np.concatenate(([0.0], np.cumsum(np.abs(np.diff(np.log(g))))))
+    step = max(st.ramp_step, cum[-1] / st.max_phases)
+    marks = np.searchsorted(cum, np.arange(1, int(cum[-1] / step) + 1) * step)
+    idx = np.minimum(np.concatenate(([0], marks, [_FINE_V - 1])), _FINE_V - 1)  # sorted
+    idx = idx[np.concatenate(([True], np.diff(idx) > 0))]  # (np.unique would import numpy.ma)
+    rate = np.minimum.reduceat(np.minimum(g[:-1], g[1:]), idx[:-1])
+    return _Stairs(v[idx], g[idx], rate)
+
+
+_CACHE: dict[tuple, tuple[DiffDriveModel, _ConstSeg]] = {}
+
+
+def _const_segment(
+    model: DiffDriveModel, geo: Line | Rotation, tau: np.ndarray, st: RetimeSettings
+) -> _ConstSeg:
+    """Coefficients and staircases of a line (cached per robot: lines differ by length only,
+    in linear units) or a rotation."""
+    rotation = isinstance(geo, Rotation)
+    key = (id(model), tuple(tau), st.ramp_step, st.max_phases)
+    if not rotation:
+        hit = _CACHE.get(key)
+        if hit is not None and hit[0] is model:
+            u = hit[1]
+            return _ConstSeg(u.m, u.b, u.c, u.tau, u.top, geo.length, False, u.up, u.down)
+        unit = Line((0.0, 0.0), (1.0, 0.0))
+        m, b, c, sd_max = constant_coefficients(model, unit)
+    else:
+        m, b, c, sd_max = constant_coefficients(model, geo)
+    if np.any(np.abs(m) <= 1e-300):
+        raise RetimeInfeasibleError("zero effective inertia on a constant segment")
+    # Friction may leave no acceleration below the speed limit (the torque-saturated ramp only
+    # tends to V = tau/c): stop at the speed where U has dropped to TOP_RATE of U(0).
+    u0 = float(_rates(m, b, c, tau, np.zeros(1), True)[0])
+    if u0 <= 0.0:
+        raise RetimeInfeasibleError("no acceleration from rest")
+    top = float(sd_max)
+    if float(_rates(m, b, c, tau, np.array([top]), True)[0]) < _TOP_RATE * u0:
+        lo, hi = 0.0, top
+        for _ in range(60):
+            mid = 0.5 * (lo + hi)
+            if float(_rates(m, b, c, tau, np.array([mid]), True)[0]) < _TOP_RATE * u0:
+                hi = mid
+            else:
+                lo = mid
+        top = lo
+    seg = _ConstSeg(
+        tuple(map(float, m)),
+        tuple(map(float, b)),
+        tuple(map(float, c)),
+        tuple(map(float, tau)),
+        top,
+        1.0 if rotation else geo.length,
+        rotation,
+        _stairs(m, b, c, tau, top, True, st),
+        _stairs(m, b, c, tau, top, False, st),
+    )
+    if not rotation:
+        if len(_CACHE) > 64:
+            _CACHE.clear()
+        _CACHE[key] = (model, seg)
+    return seg
+
+
+def _ramp(seg: _ConstSeg, v_lo: float, accel: bool) -> _Ramp:
+    """The staircase from v_lo up to the top speed (accelerating from v_lo, or braking down
+    to v_lo read backwards), cut from the one from rest; the cut phase gets the least rate
+    over [v_lo, v_j] (the rates are monotone in v on lines)."""
+    stairs = seg.up if accel else seg.down
+    j = int(np.searchsorted(stairs.v, v_lo, side="right"))
+    if j >= stairs.v.size or v_lo >= seg.top * (1.0 - 1e-12):
+        return _Ramp(np.zeros(1), np.array([seg.top * seg.top]))
+    if v_lo <= 0.0:
+        v, rate = stairs.v, stairs.rate
+    else:
+        first = min(seg.rate(v_lo, accel), float(stairs.g[j]))
+        v = np.concatenate(([v_lo], stairs.v[j:]))
+        rate = np.concatenate(([first], stairs.rate[j:]))
+    q = v * v
+    return _Ramp(np.concatenate(([0.0], np.cumsum(np.diff(q) / (2.0 * rate)))), q)
+
+
+def _const_profile(seg: _ConstSeg, q0: float, brake: _Ramp) -> PhaseProfile:
+    """min(acceleration ramp from q0, top speed, braking ramp) over [0, length], returned in
+    the segment's own s in [0, 1] (s = x / length, sd^2 = q / length^2).  Both ramps are
+    monotone and piecewise linear in q(s): their one crossing is found by binary search and
+    inserted exactly."""
+    L = seg.length
+    qtop = seg.top * seg.top
+    q0 = min(q0, qtop)
+    acc = _ramp(seg, math.sqrt(q0), True)
+    sa, qa = acc.dist, acc.q
+    sb = L - brake.dist[::-1]
+    qb = brake.q[::-1]
+    if sa[-1] <= sb[0]:  # both ramps reach the top speed: cruise in between
+        if sa[-1] == sb[0]:
+            s, q = np.concatenate((sa, sb[1:])), np.concatenate((qa, qb[1:]))
+        else:
+            s, q = np.concatenate((sa, sb)), np.concatenate((qa, qb))
+        return _profile_from_grid(s / L, q / (L * L))
+    fb = np.interp(sa, sb, qb, left=qtop)
+    ia = int(np.searchsorted(qa - fb, 0.0, side="right"))  # acc nodes on the profile
+    if ia == 0:
+        if q0 > fb[0] * (1.0 + _TOL) + 1e-300:
+            raise RetimeInfeasibleError("start speed above the braking limit")
+        ia = 1
+    fa = np.interp(sb, sa, qa, right=qtop)
+    jb = int(np.searchsorted(fa - qb, 0.0, side="left"))  # first brake node on the profile
+    if jb >= sb.size:  # the acceleration ends below the braking ramp: end on it at L
+        keep = sa < L
+        s = np.append(sa[keep], L)
+        q = np.append(qa[keep], np.interp(L, sa, qa, right=qtop))
+        return _profile_from_grid(s / L, q / (L * L))
+    # crossing of the acceleration piece after node ia-1 and the braking piece before jb
+    s1, q1 = sa[ia - 1], qa[ia - 1]
+    ka = (qa[ia] - q1) / (sa[ia] - s1) if ia < sa.size else 0.0
+    if jb == 0:
+        kb, s2, q2 = 0.0, sb[0], qtop
+    else:
+        s2, q2 = sb[jb - 1], qb[jb - 1]
+        kb = (qb[jb] - q2) / (sb[jb] - s2)
+    # q1 + ka (s - s1) = q2 + kb (s - s2)
+    den = ka - kb
+    s_star = (q2 - q1 + ka * s1 - kb * s2) / den if den > 0.0 else s1
+    s_star = min(max(s_star, s1), sb[jb])
+    q_star = q1 + ka * (s_star - s1)
+    s = np.concatenate((sa[:ia], [s_star], sb[jb:]))
+    q = np.concatenate((qa[:ia], [q_star], qb[jb:]))
+    return _profile_from_grid(s / L, q / (L * L))
+
+
+def _profile_from_grid(s: np.ndarray, q: np.ndarray) -> PhaseProfile:
+    """PhaseProfile with q = sd^2 linear in s between the nodes (one phase per interval)."""
+    h = np.diff(s)
+    keep = np.concatenate((h > 1e-14, [True]))
+    s, q = s[keep], np.maximum(q[keep], 0.0)
+    if s.size < 2:
+        return PhaseProfile.from_phases(float(s[0]), math.sqrt(float(q[0])), [])
+    h = np.diff(s)
+    sd = np.sqrt(q)
+    vsum = sd[:-1] + sd[1:]
+    if np.any(vsum <= 0.0):
+        raise RetimeInfeasibleError("the profile stalls")
+    dt = 2.0 * h / vsum
+    sdd = np.diff(q) / (2.0 * h)
+    t = np.concatenate(([0.0], np.cumsum(dt)))
+    return PhaseProfile(t, s[:-1], sd[:-1], sdd)
+
+
+# ---------------------------------------------------------------------- curves
+@dataclass(frozen=True, eq=False)
+class _Curve:
+    """A Bezier curve on its grid: node coefficients, sub-sample coefficients (for the
+    interior check) and the speed/torque caps."""
+
+    s: np.ndarray  # (N,) nodes
+    h: np.ndarray  # (N-1,)
+    m: np.ndarray  # (N, 2) node coefficients
+    b: np.ndarray
+    c: np.ndarray
+    sing: np.ndarray  # (N, 2) zero effective inertia
+    cap: np.ndarray  # (N,) q caps at the nodes (speed and torque MVC)
+    scale0: float  # |f'(0)|
+    scale1: float  # |f'(1)|
+    fine_m: np.ndarray  # (N-1, f+1, 2) coefficients at the sub-samples of every interval
+    fine_b: np.ndarray
+    fine_c: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class _Tables:
+    """Per interval k, as lists of Python floats for the sequential passes, with the
+    interval's own torque limits (t0, t1) (lowered where a repair found an interior excess):
+
+    fwd[k] = (T0, B0, C0, T1, B1, C1,  A0, Bq0, K0, A1, Bq1, K1, t0, t1):
+             explicit bounds at node k (sgn(m) sdd <= T - B q - C sd) and the forward
+             quadratic at node k+1;
+    bwd[k] = the explicit bounds at node k+1 and the backward quadratic at node k.
+    """
+
+    fwd: list[list[float]]
+    bwd: list[list[float]]
+
+
+def _curve_grid(curve: Bezier5, st: RetimeSettings) -> np.ndarray:
+    """Nodes in s, with density 1 - w + w |kappa| / mean |kappa| (w = curvature_weight)."""
+    u = np.linspace(0.0, 1.0, 49)
+    kap = np.abs(curve.curvature(u))
+    dens = (1.0 - st.curvature_weight) + st.curvature_weight / max(
+        float(np.mean(kap)), 1e-12
+    ) * kap
+    cum = np.concatenate(([0.0], np.cumsum(dens[1:] + dens[:-1])))
+    s = np.interp(np.linspace(0.0, cum[-1], st.curve_nodes), cum, u)
+    s[0], s[-1] = 0.0, 1.0
+    return s
+
+
+def _curve(model: DiffDriveModel, curve: Bezier5, tau: np.ndarray, st: RetimeSettings) -> _Curve:
+    s = _curve_grid(curve, st)
+    f = st.fine
+    h = np.diff(s)
+    sf = np.append((s[:-1, None] + (np.arange(f) / f)[None, :] * h[:, None]).ravel(), 1.0)
+    z1, z2 = curve.zeta(sf)
+    m_f, b_f, c_f = model.path_coefficients(z1, z2)
+    w_f = z1 @ model.J_inv.T
+    m, b, c = m_f[::f], b_f[::f], c_f[::f]
+    # Speed cap: q is linear between nodes, the limit X(s) = (qd_max/|w(s)|)^2 is not.  The
+    # chord through (X_k, X_{k+1}) exceeds X by at most `viol` at the sub-samples (plus the
+    # second-difference allowance between them).
+    qs = np.min(model.qd_max**2 / np.maximum(w_f * w_f, 1e-300), axis=1)
+    win = _windows(qs, f)  # (n-1, f+1)
+    chord = win[:, :1] + (win[:, -1:] - win[:, :1]) * (np.arange(f + 1) / f)
+    d2 = np.zeros(qs.size)
+    d2[1:-1] = np.abs(qs[:-2] - 2.0 * qs[1:-1] + qs[2:])
+    allow = 0.25 * _windows(d2, f)
+    viol = np.max(chord - win + allow, axis=1) + 1e-9 * win[:, 0]
+    # Two admissible node pairs per interval: the chord through (X_k, X_{k+1}) lowered by
+    # `viol`, or a flat chord at the interval's minimum (where X changes a lot in one
+    # interval, e.g. where a sharp corner leaves its line): the one with the larger sum,
+    # unless the chord pair would push a node below half the flat one.
+    flat = np.min(win - allow, axis=1) * (1.0 - 1e-9)
+    c0 = win[:, 0] - viol
+    c1 = win[:, -1] - viol
+    use_flat = (2.0 * flat > c0 + c1) | (np.minimum(c0, c1) < 0.5 * flat)
+    c0 = np.where(use_flat, flat, c0)
+    c1 = np.where(use_flat, flat, c1)
+    cap_speed = np.minimum(np.append(c0, np.inf), np.insert(c1, 0, np.inf))
+    cap_tq = ((1.0 - st.mvc_margin) * _torque_mvc(m, b, c, tau)) ** 2
+    cap = np.minimum(cap_speed, cap_tq)
+    if not np.all(np.isfinite(cap)) or np.any(cap <= 0.0):
+        raise RetimeInfeasibleError("maximum velocity curve not positive on a curve")
+    sing = np.abs(m) <= SINGULAR_RTOL * float(np.max(np.abs(m)))
+    return _Curve(
+        s=s,
+        h=h,
+        m=m,
+        b=b,
+        c=c,
+        sing=sing,
+        cap=cap,
+        scale0=float(z1[0, 0]),
+        scale1=float(z1[-1, 0]),
+        fine_m=_windows(m_f, f),
+        fine_b=_windows(b_f, f),
+        fine_c=_windows(c_f, f),
+    )
+
+
+_CURVES: dict[tuple, tuple[DiffDriveModel, _Curve, _Tables]] = {}
+
+
+def _curve_cached(
+    model: DiffDriveModel, curve: Bezier5, tau: np.ndarray, st: RetimeSettings
+) -> tuple[_Curve, _Tables]:
+    """:func:`_curve` and its default tables, cached per robot by the curve's shape: zeta'(s)
+    and zeta''(s) (|f'|, kappa, kappa') do not change under a rigid motion, so the key is
+    the control polygon moved to start at the origin along +x (rounded to 1e-12 m)."""
+    cp = curve.control_points
+    d = cp[1] - cp[0]
+    ang = math.atan2(float(d[1]), float(d[0]))
+    ca, sa = math.cos(ang), math.sin(ang)
+    rel = cp - cp[0]
+    canon = np.column_stack((ca * rel[:, 0] + sa * rel[:, 1], -sa * rel[:, 0] + ca * rel[:, 1]))
+    key = (id(model), tuple(tau), st, np.round(canon, 12).tobytes())
+    hit = _CURVES.get(key)
+    if hit is not None and hit[0] is model:
+        return hit[1], hit[2]
+    cv = _curve(model, curve, tau, st)
+    tables = _tables(cv, np.tile(tau, (cv.h.size, 1)))
+    if len(_CURVES) > 256:
+        _CURVES.clear()
+    _CURVES[key] = (model, cv, tables)
+    return cv, tables
+
+
+def clear_caches() -> None:
+    """Forget the cached line staircases and curve grids (for benchmarks of a cold start)."""
+    _CACHE.clear()
+    _CURVES.clear()
+
+
+def _tables(cv: _Curve, tau_int: np.ndarray) -> _Tables:
+    """Pass tables of a curve for per-interval torque limits ``tau_int`` (N-1, 2).
+
+    Wheel with ``m_i ~ 0``: no sdd bound (T = inf, B = C = 0) and no quadratic (A = B = K = 0,
+    which the root formula reads as 'never binding')."""
+    sing = cv.sing
+    am = np.where(sing, 1.0, np.abs(cv.m))
+    sg = np.where(sing, 0.0, np.sign(cv.m))
+    inv = 1.0 / am
+    Bm = sg * cv.b * inv
+    Cm = sg * cv.c * inv
+    Ts = np.where(sing, np.inf, inv)
+    T_lo = Ts[:-1] * tau_int  # node k, interval k
+    T_hi = Ts[1:] * tau_int  # node k+1, interval k
+    K = np.where(sing, 0.0, np.abs(cv.m))
+    h2 = 2.0 * cv.h[:, None]
+    sgb = sg * cv.b
+    sgc = sg * cv.c
+    Kf = K[1:] / h2
+    Kb = K[:-1] / h2
+    n1 = cv.h.size
+    F = np.empty((n1, 14))
+    F[:, 0], F[:, 1], F[:, 2] = T_lo[:, 0], Bm[:-1, 0], Cm[:-1, 0]
+    F[:, 3], F[:, 4], F[:, 5] = T_lo[:, 1], Bm[:-1, 1], Cm[:-1, 1]
+    F[:, 6:8] = Kf + sgb[1:]
+    F[:, 8:10] = sgc[1:]
+    F[:, 10:12] = Kf
+    F[:, 12:14] = tau_int
+    B = np.empty((n1, 14))
+    B[:, 0], B[:, 1], B[:, 2] = T_hi[:, 0], Bm[1:, 0], Cm[1:, 0]
+    B[:, 3], B[:, 4], B[:, 5] = T_hi[:, 1], Bm[1:, 1], Cm[1:, 1]
+    B[:, 6:8] = Kb - sgb[:-1]
+    B[:, 8:10] = -sgc[:-1]
+    B[:, 10:12] = Kb
+    B[:, 12:14] = tau_int
+    return _Tables(F.tolist(), B.tolist())
+
+
+def _first_root(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> np.ndarray:
+    """Bound z <= 2C / (B + sqrt(B^2 + 4AC)) of ``A z^2 + B z - C <= 0`` (C > 0), inf where
+    that root is not positive or does not exist (then the constraint never binds first)."""
+    disc = B * B + 4.0 * A * C
+    den = B + np.sqrt(np.maximum(disc, 0.0))
+    ok = (disc >= 0.0) & (den > 0.0)
+    return np.where(ok, 2.0 * C / np.where(ok, den, 1.0), np.inf)
+
+
+def _torque_mvc(m: np.ndarray, b: np.ndarray, c: np.ndarray, tau: np.ndarray) -> np.ndarray:
+    """Torque MVC (same criterion as :func:`planner.reference.torque_mvc`, leaner): the first
+    sd > 0 with ``|A sd^2 + B sd| = K``, ``A = b1 m2 - b2 m1``, ``B = c1 m2 - c2 m1``,
+    ``K = tau1 |m2| + tau2 |m1|`` (the two wheels' sdd intervals stop intersecting); a wheel
+    with ``m_i ~ 0`` adds ``|b_i sd^2 + c_i sd| <= tau_i``."""
+    A = b[:, 0] * m[:, 1] - b[:, 1] * m[:, 0]
+    B = c[:, 0] * m[:, 1] - c[:, 1] * m[:, 0]
+    K = tau[0] * np.abs(m[:, 1]) + tau[1] * np.abs(m[:, 0])
+    out = np.minimum(_first_root(A, B, K), _first_root(-A, -B, K))
+    sing = np.abs(m) <= SINGULAR_RTOL * float(np.max(np.abs(m)))
+    if np.any(sing):
+        return np.minimum(out, torque_mvc(m, b, c, tau))
+    return out
+
+
+def _windows(a: np.ndarray, f: int) -> np.ndarray:
+    """(P, ...) sub-sample values -> (n-1, f+1, ...): both ends and the interior of each
+    interval (P = (n-1) f + 1)."""
+    n1 = (a.shape[0] - 1) // f
+    head = a[:-1].reshape((n1, f) + a.shape[1:])
+    return np.concatenate((head, a[f::f][:, None]), axis=1)
+
+
+def _violation(cv: _Curve, q: np.ndarray, f: int, tau: np.ndarray) -> np.ndarray:
+    """Per interval and wheel, max |tau_i| / tau_i over its sub-samples (both ends included;
+    q linear in s, sdd constant), shape (N-1, 2)."""
+    dq = np.diff(q)
+    a = dq / (2.0 * cv.h)
+    qq = np.maximum(q[:-1, None] + dq[:, None] * (np.arange(f + 1) / f), 0.0)[..., None]
+    torque = cv.fine_m * a[:, None, None] + cv.fine_b * qq + cv.fine_c * np.sqrt(qq)
+    return np.max(np.abs(torque), axis=1) / tau
+
+
+def _backward(tb: _Tables, h: list[float], q_end: float, cap: list[float]) -> list[float]:
+    """Largest q at every node (at most ``cap``) from which q_end at the end is reachable:
+    per interval, q_k <= q_{k+1} + 2h D_{k+1}(sd_{k+1}) and the quadratic bound at node k."""
+    n = len(cap)
+    rows = tb.bwd
+    sqrt = math.sqrt
+    qb = [0.0] * n
+    qb[-1] = min(q_end, cap[-1])
+    for k in range(n - 2, -1, -1):
+        y2 = qb[k + 1]
+        y = sqrt(y2)
+        T0, B0, C0, T1, B1, C1, a0, a1, b0, b1, k0, k1, t0, t1 = rows[k]
+        lo = -T0 - B0 * y2 - C0 * y
+        lo1 = -T1 - B1 * y2 - C1 * y
+        if lo1 > lo:
+            lo = lo1
+        u2 = y2 - 2.0 * h[k] * lo
+        if u2 > cap[k]:
+            u2 = cap[k]
+        cc = t0 + k0 * y2
+        d = b0 * b0 + 4.0 * a0 * cc
+        if d >= 0.0:
+            r = b0 + sqrt(d)
+            if r > 0.0:
+                z = 2.0 * cc / r
+                if z * z < u2:
+                    u2 = z * z
+        cc = t1 + k1 * y2
+        d = b1 * b1 + 4.0 * a1 * cc
+        if d >= 0.0:
+            r = b1 + sqrt(d)
+            if r > 0.0:
+                z = 2.0 * cc / r
+                if z * z < u2:
+                    u2 = z * z
+        qb[k] = u2 if u2 > 0.0 else 0.0
+    return qb
+
+
+def _forward(tb: _Tables, h: list[float], q0: float, qb: list[float]) -> list[float]:
+    """Largest acceleration from q0, capped by the backward limit (itself below the MVC):
+    q_{k+1} <= q_k + 2h U_k(sd_k) and the quadratic bound at node k+1."""
+    n = len(qb)
+    rows = tb.fwd
+    sqrt = math.sqrt
+    q = [0.0] * n
+    q[0] = q0
+    for k in range(n - 1):
+        x2 = q[k]
+        u = sqrt(x2)
+        T0, B0, C0, T1, B1, C1, a0, a1, b0, b1, k0, k1, t0, t1 = rows[k]
+        hi = T0 - B0 * x2 - C0 * u
+        hi1 = T1 - B1 * x2 - C1 * u
+        if hi1 < hi:
+            hi = hi1
+        y2 = x2 + 2.0 * h[k] * hi
+        if y2 > qb[k + 1]:
+            y2 = qb[k + 1]
+        cc = t0 + k0 * x2
+        d = b0 * b0 + 4.0 * a0 * cc
+        if d >= 0.0:
+            r = b0 + sqrt(d)
+            if r > 0.0:
+                z = 2.0 * cc / r
+                if z * z < y2:
+                    y2 = z * z
+        cc = t1 + k1 * x2
+        d = b1 * b1 + 4.0 * a1 * cc
+        if d >= 0.0:
+            r = b1 + sqrt(d)
+            if r > 0.0:
+                z = 2.0 * cc / r
+                if z * z < y2:
+                    y2 = z * z
+        q[k + 1] = y2 if y2 > 0.0 else 0.0
+    return q
+
+
+# ---------------------------------------------------------------------- the chain
+def retime(
+    model: DiffDriveModel,
+    segments: Sequence[TimedSegment],
+    v_start: float,
+    v_end: float,
+    settings: RetimeSettings = DEFAULT_SETTINGS,
+) -> list[TimedSegment]:
+    """New timing laws for the paper fold's ``segments`` (same geometry, new profiles).
+
+    ``v_start``: linear speed at the start of the first segment; ``v_end``: at the goal.
+    Returns the input unchanged when no feasible retiming is found.
+    """
+    try:
+        return _retime(model, list(segments), float(v_start), float(v_end), settings)
+    except RetimeInfeasibleError:
+        return list(segments)
+
+
+@dataclass
+class _CurveState:
+    """Mutable per-curve pass data: caps and per-interval torque limits (repairs lower them)."""
+
+    cv: _Curve
+    tau: np.ndarray  # (N-1, 2)
+    cap: list[float]
+    h: list[float]
+    tables: _Tables
+    version: int = 0
+
+
+def _retime(
+    model: DiffDriveModel,
+    segments: list[TimedSegment],
+    v_start: float,
+    v_end: float,
+    st: RetimeSettings,
+) -> list[TimedSegment]:
+    tau = model.tau_max * (1.0 - st.torque_margin)
+    items: list[_ConstSeg | _CurveState | None] = []
+    for seg in segments:
+        g = seg.geometry
+        if isinstance(g, Bezier5):
+            cv, tables = _curve_cached(model, g, tau, st)
+            tau_int = np.tile(tau, (cv.h.size, 1))
+            items.append(_CurveState(cv, tau_int, cv.cap.tolist(), cv.h.tolist(), tables))
+        elif isinstance(g, Line) and g.length <= 1e-12:
+            items.append(None)
+        elif isinstance(g, Line | Rotation):
+            items.append(_const_segment(model, g, tau, st))
+        else:
+            raise TypeError(f"unknown segment type {type(g).__name__}")
+    # A repair is due where an interval's torque exceeds tau_max (1 - margin / 2): the other
+    # half of the margin is left for what the sub-samples do not see.
+    tol = 0.5 * st.torque_margin / (1.0 - st.torque_margin)
+    memo: dict = {}
+    brakes = _backward_chain(items, v_end, memo)
+    for _ in range(_REPAIRS):
+        out, grids = _forward_chain(items, segments, brakes, v_start, v_end, memo)
+        repaired = False
+        for k, q in grids.items():
+            cs = items[k]
+            assert isinstance(cs, _CurveState)
+            ratio = _violation(cs.cv, q, st.fine, tau)  # (N-1, 2), against tau (1 - margin)
+            worst = np.max(ratio, axis=1)
+            bad = np.nonzero(worst > 1.0 + tol)[0]
+            if not bad.size:
+                continue
+            repaired = True
+            # Interior excess (the coefficients vary between the nodes): lower that interval's
+            # torque limit by the excess; a conflict at the nodes themselves (where m_i(s)
+            # changes fast, near zero effective inertia): lower the caps of both nodes.
+            excess = np.maximum(ratio[bad] - 1.0, 0.0)
+            cs.tau[bad] = cs.tau[bad] * (1.0 - 3.0 * excess - 0.5 * tol)
+            for j in bad.tolist():
+                if _node_excess(cs.cv, q, j, tau) > tol:
+                    shrink = 1.0 - max(0.02, 2.0 * (float(worst[j]) - 1.0))
+                    for node in (j, j + 1):
+                        cs.cap[node] = min(cs.cap[node], float(q[node]) * shrink)
+            cs.tables = _tables(cs.cv, cs.tau)
+            cs.version += 1
+        if not repaired:
+            return out
+        brakes = _backward_chain(items, v_end, memo)
+    raise RetimeInfeasibleError("torque violations remain after repairing the caps")
+
+
+def _node_excess(cv: _Curve, q: np.ndarray, j: int, tau: np.ndarray) -> float:
+    """Torque excess (relative) at the two nodes of interval j with its constant sdd."""
+    a = (q[j + 1] - q[j]) / (2.0 * cv.h[j])
+    out = 0.0
+    for node in (j, j + 1):
+        sd = math.sqrt(max(float(q[node]), 0.0))
+        torque = cv.m[node] * a + cv.b[node] * sd * sd + cv.c[node] * sd
+        out = max(out, float(np.max(np.abs(torque) / tau)) - 1.0)
+    return out
+
+
+def _backward_chain(
+    items: list[_ConstSeg | _CurveState | None], v_end: float, memo: dict
+) -> list[_Ramp | list[float] | None]:
+    """Braking limits of every segment, from the end: a ramp (line, rotation) or the
+    node values q_back (curve).  Linear speeds carry the limit across the junctions.
+    ``memo`` keeps the results of segments whose inputs did not change (repair rounds)."""
+    n = len(items)
+    brakes: list[_Ramp | list[float] | None] = [None] * n
+    v_b = v_end
+    for k in range(n - 1, -1, -1):
+        it = items[k]
+        if it is None:
+            continue
+        key = ("b", k, v_b, it.version if isinstance(it, _CurveState) else 0)
+        hit = memo.get(key)
+        if hit is not None:
+            brakes[k], v_b = hit
+            continue
+        if isinstance(it, _CurveState):
+            qb = _backward(it.tables, it.h, (v_b / it.cv.scale1) ** 2, it.cap)
+            brakes[k] = qb
+            v_b = math.sqrt(qb[0]) * it.cv.scale0
+        elif it.rotation:  # rest to rest
+            brakes[k] = _ramp(it, 0.0, False)
+            v_b = 0.0
+        else:
+            ramp = _ramp(it, min(v_b, it.top), False)
+            brakes[k] = ramp
+            v_b = math.sqrt(float(np.interp(it.length, ramp.dist, ramp.q, right=it.top**2)))
+        memo[key] = (brakes[k], v_b)
+    brakes.append(v_b)  # type: ignore[arg-type]  # the limit at the very start
+    return brakes
+
+
+def _forward_chain(
+    items: list[_ConstSeg | _CurveState | None],
+    segments: list[TimedSegment],
+    brakes: list[_Ramp | list[float] | None],
+    v_start: float,
+    v_end: float,
+    memo: dict,
+) -> tuple[list[TimedSegment], dict[int, np.ndarray]]:
+    """Profiles of every segment from v_start, capped by the braking limits (``memo`` as in
+    :func:`_backward_chain`)."""
+    v_b = float(brakes[-1])  # type: ignore[arg-type]
+    if v_start > v_b * (1.0 + _TOL) + 1e-12:
+        raise RetimeInfeasibleError("start speed above the braking limit")
+    out: list[TimedSegment] = []
+    grids: dict[int, np.ndarray] = {}
+    v = min(v_start, v_b)
+    for k, seg in enumerate(segments):
+        it = items[k]
+        if it is None:
+            out.append(seg)
+            continue
+        key = ("f", k, v, id(brakes[k]))
+        hit = memo.get(key)
+        if hit is not None:
+            new, v, q = hit
+            out.append(new)
+            if q is not None:
+                grids[k] = q
+            continue
+        q = None
+        if isinstance(it, _CurveState):
+            qb = brakes[k]
+            assert isinstance(qb, list)
+            q0 = (v / it.cv.scale0) ** 2
+            if q0 > qb[0] * (1.0 + 2.0 * _TOL) + 1e-300:
+                raise RetimeInfeasibleError("junction speed above a curve's braking limit")
+            q = np.asarray(_forward(it.tables, it.h, min(q0, qb[0]), qb))
+            grids[k] = q
+            prof = _profile_from_grid(it.cv.s, q)
+            v = math.sqrt(q[-1]) * it.cv.scale1
+        else:
+            ramp = brakes[k]
+            assert isinstance(ramp, _Ramp)
+            if it.rotation:
+                if v > 1e-9:
+                    raise RetimeInfeasibleError("a rotation must start at rest")
+                prof = _const_profile(it, 0.0, ramp)
+                v = 0.0
+            else:
+                prof = _const_profile(it, v * v, ramp)
+                v = prof.sd_end * it.length
+        new = TimedSegment(seg.geometry, prof, 0.0, seg.target, seg.corner_r)
+        memo[key] = (new, v, q)
+        out.append(new)
+    if abs(v - v_end) > 1e-6 * max(1.0, v_end):
+        raise RetimeInfeasibleError(f"final speed {v:.6g} instead of {v_end:.6g}")
+    return out, grids
+
+
+# ---------------------------------------------------------------------- reference
+def _pieces(segments: Sequence[TimedSegment]) -> list[list[tuple[object, float, float, float]]]:
+    """Chains of (geometry, s_a, s_b, scale): rotations alone, the rest joined end to end.
+    ``scale`` is dsigma/ds: the line length, |f'(0)| of a curve, 1 for a rotation."""
+    chains: list[list[tuple[object, float, float, float]]] = []
+    cur: list[tuple[object, float, float, float]] = []
+    for seg in segments:
+        g = seg.geometry
+        sa, sb = float(seg.profile.s[0]), float(seg.profile.s_end)
+        if sb - sa <= 1e-12 or (isinstance(g, Line) and g.length <= 1e-12):
+            continue
+        if isinstance(g, Rotation):
+            if cur:
+                chains.append(cur)
+                cur = []
+            if chains and chains[-1] and chains[-1][0][0] is g:
+                chains[-1].append((g, sa, sb, 1.0))
+            else:
+                chains.append([(g, sa, sb, 1.0)])
+            continue
+        scale = g.length if isinstance(g, Line) else float(g.zeta(np.zeros(1))[0][0, 0])
+        cur.append((g, sa, sb, scale))
+    if cur:
+        chains.append(cur)
+    return chains
+
+
+@dataclass(frozen=True, eq=False)
+class ChainPath:
+    """One piece of a path between rest points (or a rotation), in one parameter sigma in
+    [0, length] with dsigma/ds = scale per segment (arc length on lines), so that sd_sigma is
+    continuous (the linear speed) at the junctions.
+
+    ``zeta(sigma) -> (zeta', zeta'')`` and ``coeffs(sigma) -> (m, b, c, w)`` (eq. 19) are
+    vectorised; ``grid`` is a dense grid with nodes at the junctions; ``sd0``, ``sd1`` are the
+    boundary pseudovelocities."""
+
+    zeta: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
+    coeffs: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]
+    edges: np.ndarray
+    length: float
+    sd0: float
+    sd1: float
+    rotation: bool
+
+    def grid(self, per_line: int, per_curve: int, kinds: Sequence[bool]) -> np.ndarray:
+        """Uniform grid per segment (per_curve points on curves, per_line elsewhere)."""
+        parts = [
+            np.linspace(a, b, per_curve if curve else per_line)[:-1]
+            for a, b, curve in zip(self.edges[:-1], self.edges[1:], kinds, strict=True)
+        ]
+        return np.append(np.concatenate(parts), self.length)
+
+
+def path_chains(
+    model: DiffDriveModel, segments: Sequence[TimedSegment], v_start: float, v_end: float
+) -> list[tuple[ChainPath, list[bool]]]:
+    """The path of ``segments`` (each over the s-range its profile covers) as
+    :class:`ChainPath` pieces, with per segment whether it is a curve."""
+    out = []
+    chains = _pieces(segments)
+    for ci, chain in enumerate(chains):
+        edges = np.concatenate(([0.0], np.cumsum([lam * (sb - sa) for _, sa, sb, lam in chain])))
+
+        def zeta(sig: np.ndarray, chain=chain, edges=edges) -> tuple[np.ndarray, np.ndarray]:
+            sig = np.atleast_1d(np.asarray(sig, dtype=float))
+            idx = np.clip(np.searchsorted(edges, sig, side="right") - 1, 0, len(chain) - 1)
+            z1 = np.empty((sig.size, 2))
+            z2 = np.empty((sig.size, 2))
+            for j, (g, sa, _sb, lam) in enumerate(chain):
+                sel = idx == j
+                if np.any(sel):
+                    a1, a2 = g.zeta(sa + (sig[sel] - edges[j]) / lam)
+                    z1[sel] = a1 / lam
+                    z2[sel] = a2 / (lam * lam)
+            return z1, z2
+
+        def coeffs(sig: np.ndarray, zeta=zeta):
+            z1, z2 = zeta(sig)
+            m, b, c = model.path_coefficients(z1, z2)
+            return m, b, c, z1 @ model.J_inv.T
+
+        rot = isinstance(chain[0][0], Rotation)
+        g0, sa0, _, lam0 = chain[0]
+        g1, _, sb1, lam1 = chain[-1]
+        speed0 = float(g0.zeta(np.array([sa0]))[0][0, 0]) / lam0  # |df/dsigma| at the start
+        speed1 = float(g1.zeta(np.array([sb1]))[0][0, 0]) / lam1
+        sd0 = 0.0 if rot or ci > 0 or v_start < 1e-9 else v_start / speed0
+        sd1 = 0.0 if rot or ci < len(chains) - 1 or v_end < 1e-9 else v_end / speed1
+        path = ChainPath(zeta, coeffs, edges, float(edges[-1]), sd0, sd1, rot)
+        out.append((path, [isinstance(p[0], Bezier5) for p in chain]))
+    return out
+
+
+def reference_time(
+    model: DiffDriveModel,
+    segments: Sequence[TimedSegment],
+    v_start: float,
+    v_end: float,
+    nodes_per_line: int = 800,
+    nodes_per_curve: int = 2000,
+) -> float:
+    """T of the exact time-optimal law (:func:`planner.reference.solve_time_optimal_path`)
+    along the path of ``segments`` (:func:`path_chains`), from linear speed ``v_start`` to
+    ``v_end``; rotations are solved rest to rest on their own.  For tests and benchmarks
+    (tens of ms), not the hot path."""
+    total = 0.0
+    for path, kinds in path_chains(model, segments, v_start, v_end):
+        grid = path.grid(nodes_per_line, nodes_per_curve, kinds)
+        sol = solve_time_optimal_path(
+            path.coeffs, grid, model.tau_max, model.qd_max, path.sd0, path.sd1
+        )
+        if not sol.feasible:
+            raise ValueError(f"reference infeasible: {sol.status}")
+        total += sol.duration
+    return total
