@@ -54,7 +54,9 @@ def run_scenario(
     start, events, opt_doc = parse_scenario(doc)
     base = options or PlanOptions()
     fields = {
-        k: v for k, v in opt_doc.items() if k in ("r", "m", "v_final", "final_heading", "mode")
+        k: v
+        for k, v in opt_doc.items()
+        if k in ("r", "m", "v_final", "final_heading", "mode", "wheel_jerk_max")
     }
     if options is None:
         base = replace(base, **fields)

@@ -148,7 +148,8 @@ def cmd_plan(args: argparse.Namespace) -> int:
     if not args.max_duration > 0.0 or not math.isfinite(args.max_duration):
         raise CliError(f"--max-duration must be a finite number > 0, got {args.max_duration!r}",
                        code="invalid_argument", field="max-duration")
-    for opt in ("start_heading", "start_speed", "final_heading", "final_speed", "r"):
+    for opt in ("start_heading", "start_speed", "final_heading", "final_speed", "r", "jerk",
+                "max_deviation"):
         _finite(getattr(args, opt), "--" + opt.replace("_", "-"))
     robot = planner.load_robot(args.robot)
 
@@ -165,8 +166,20 @@ def cmd_plan(args: argparse.Namespace) -> int:
             m=3 if args.m is None else args.m,
             final_heading=args.final_heading,
             v_final=args.final_speed or 0.0,
+            wheel_jerk_max=args.jerk,
         )
-        traj = planner.Planner(robot).plan(start, points[1:], options)
+        core = planner.Planner(robot)
+        if args.max_deviation is not None:
+            from planner.corners import plan_fastest_corners
+
+            choice = plan_fastest_corners(
+                core, start, points[1:], options, max_deviation=args.max_deviation
+            )
+            traj = choice.trajectory
+            print(f"corner search: {choice.time_saved:.3f} s saved against the default r "
+                  f"within {args.max_deviation:g} m ({choice.plans_tried} plans)")
+        else:
+            traj = core.plan(start, points[1:], options)
         label = f"{len(points) - 1} way-point(s)"
         if not traj.duration <= args.max_duration:
             # Metrics and exports cost memory in proportion to the duration.
@@ -176,6 +189,9 @@ def cmd_plan(args: argparse.Namespace) -> int:
                 exit_code=EXIT_REJECTED, field="waypoints",
             )
     else:
+        if args.max_deviation is not None:
+            raise CliError("--max-deviation works with --waypoints only",
+                           code="invalid_argument", field="max-deviation")
         if args.case is not None:
             case = args.case
             path, option = scenario_path(case), "--case"
@@ -208,7 +224,8 @@ def _override_scenario(doc: dict[str, Any], args: argparse.Namespace) -> dict[st
     doc = dict(doc)
     opts = dict(doc.get("options") or {})
     for key, value in (("mode", args.mode), ("r", args.r), ("m", args.m),
-                       ("final_heading", args.final_heading), ("v_final", args.final_speed)):
+                       ("final_heading", args.final_heading), ("v_final", args.final_speed),
+                       ("wheel_jerk_max", args.jerk)):
         if value is not None:
             opts[key] = value
     doc["options"] = opts
@@ -732,6 +749,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="corner distance r (default: automatic)")
     p.add_argument("--m", type=int, default=None, metavar="INT",
                    help="Bezier parameter m > 2 of eq. 8 (default 3)")
+    p.add_argument("--jerk", type=float, default=None, metavar="RAD_PER_S3",
+                   help="wheel jerk limit: jerk-limited ramps on lines (default: none)")
+    p.add_argument("--max-deviation", type=float, default=None, metavar="M",
+                   help="choose r per corner for the least time within this distance of the "
+                   "way-point polyline (--waypoints only)")
     p.add_argument("--rate", type=float, default=100.0, metavar="HZ",
                    help="sample rate of the exported samples (default 100; 0: none; "
                    f"at most {MAX_RATE:g})")

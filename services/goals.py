@@ -39,7 +39,8 @@ MAX_ID_LENGTH = 200
 """Longest client ``id`` string."""
 
 GOAL_KEYS = frozenset(
-    {"points", "heading", "v_final", "mode", "append", "r", "m", "id", "execute"}
+    {"points", "heading", "v_final", "mode", "append", "r", "m", "id", "execute",
+     "wheel_jerk_max"}
 )
 POINT_KEYS = frozenset({"x", "y"})
 
@@ -73,6 +74,7 @@ class Goal:
     m: int | None = None
     id: str | None = None
     execute: bool = True
+    wheel_jerk_max: float | None = None
 
 
 def decode_payload(payload: bytes | bytearray | memoryview) -> tuple[Any, str]:
@@ -156,6 +158,13 @@ def goal_from_value(value: Any) -> Goal:
     m = value.get("m")
     if m is not None:
         m = _integer(m, "m")
+    jerk = value.get("wheel_jerk_max")
+    if jerk is not None:
+        jerk = _number(jerk, "wheel_jerk_max")
+        if jerk <= 0.0:
+            raise GoalError(
+                "invalid_field", f"wheel_jerk_max must be > 0, got {jerk!r}", "wheel_jerk_max"
+            )
     ident = value.get("id")
     if ident is not None:
         if isinstance(ident, bool) or not isinstance(ident, str | int):
@@ -179,6 +188,7 @@ def goal_from_value(value: Any) -> Goal:
         m=m,
         id=ident,
         execute=_boolean(value.get("execute", True), "execute"),
+        wheel_jerk_max=jerk,
     )
 
 

@@ -401,7 +401,7 @@ class PlannerService:
     def _options(goal: Goal) -> planner.PlanOptions:
         kw: dict[str, Any] = {
             "mode": goal.mode, "r": goal.r, "final_heading": goal.heading,
-            "v_final": goal.v_final,
+            "v_final": goal.v_final, "wheel_jerk_max": goal.wheel_jerk_max,
         }
         if goal.m is not None:
             kw["m"] = goal.m

@@ -440,3 +440,19 @@ def test_up_delegates_to_launcher(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(launcher, "run_up", fake_run_up)
     assert cli.main(["up", "--robots", "2", "--no-multicast-scouting"]) == 0
     assert seen["args"].robots == 2 and seen["args"].zenoh_no_multicast
+
+
+def test_plan_jerk_and_corner_search(tmp_path: Path, capsys: pytest.CaptureFixture[str]
+                                     ) -> None:
+    pts = "[[0,0],[1,0],[1,1],[0,1.2]]"
+    plain, smooth, wide = (tmp_path / f"{n}.json" for n in ("plain", "smooth", "wide"))
+    assert cli.main(["plan", "--waypoints", pts, "--out", str(plain)]) == 0
+    assert cli.main(["plan", "--waypoints", pts, "--jerk", "30", "--out", str(smooth)]) == 0
+    assert cli.main(["plan", "--waypoints", pts, "--max-deviation", "0.1",
+                     "--out", str(wide)]) == 0
+    assert "saved" in capsys.readouterr().out
+    t_plain, t_smooth, t_wide = (Trajectory.from_json(p.read_text()).duration
+                                 for p in (plain, smooth, wide))
+    assert t_smooth > t_plain > t_wide
+    assert cli.main(["plan", "--case", "I", "--max-deviation", "0.1"]) == 2
+    assert cli.main(["plan", "--waypoints", pts, "--jerk", "-1"]) == 3

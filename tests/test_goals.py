@@ -233,3 +233,11 @@ def test_deeply_nested_json() -> None:
 
 def test_json_scalar_payload() -> None:
     assert err(b"42").code == "invalid_goal"
+
+
+def test_wheel_jerk_max() -> None:
+    assert parse_goal(b'{"points": [[1, 0]], "wheel_jerk_max": 50}').wheel_jerk_max == 50.0
+    for bad in (b"0", b"-1", b'"x"', b"NaN"):
+        with pytest.raises(GoalError) as info:
+            parse_goal(b'{"points": [[1, 0]], "wheel_jerk_max": ' + bad + b"}")
+        assert info.value.field == "wheel_jerk_max"
