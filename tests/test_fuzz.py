@@ -411,8 +411,10 @@ def test_garbage_stop_stops_a_moving_robot(stack) -> None:
     session.put("twr/r1/stop", b"\xc1 not a stop \xff")
     wait_for(lambda: any(e.get("type") == "stopped" and e.get("reason") == "requested"
                          for e in ev.since(mark)), 5.0, "stopped (requested)")
+    # The error event follows the stop itself (the stop is applied first).
+    wait_for(lambda: any(e.get("type") == "error" for e in ev.since(mark)), 5.0, "error event")
     err = [e for e in ev.since(mark) if e.get("type") == "error"]
-    assert err and err[0]["error"]["code"] == "malformed_payload", err
+    assert err[0]["error"]["code"] == "malformed_payload", err
     assert err[0]["stop"] == "applied"
     wait_for(lambda: abs(ev.states["r1"]["v"]) < 1e-3, 20.0, "r1 at rest")
 
