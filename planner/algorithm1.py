@@ -44,6 +44,7 @@ from .waypoints import turn_angle
 V_EPS = 1e-9  # [m/s] below this the robot is at rest
 ANGLE_EPS = 1e-9  # [rad] headings closer than this need no rotation
 MIN_LINE = 1e-9  # [m] shorter lines (rounding between back-to-back curves) are dropped
+COMPARE_PIVOT = math.radians(90.0)  # sharper turns also try stop-and-rotate
 
 
 @dataclass
@@ -146,21 +147,54 @@ def fold(
             segs.extend(_pivot(model, lim, state, p, turn, k, options))
             corners.append({"index": k, "type": "pivot", "turn": turn})
             continue
-        seg_line, seg_curve, info = _corner(
-            model,
-            lim,
-            state,
-            p,
-            q,
-            v_next_end,
-            last,
-            options,
-            k == 0 and speed > V_EPS,
-            k,
-            turn,
-            curves,
-            radii[k] if radii is not None and k < len(radii) else None,
-        )
+        curve_state = FoldState(state.a.copy(), state.v_a)
+        try:
+            seg_line, seg_curve, info = _corner(
+                model,
+                lim,
+                curve_state,
+                p,
+                q,
+                v_next_end,
+                last,
+                options,
+                k == 0 and speed > V_EPS,
+                k,
+                turn,
+                curves,
+                radii[k] if radii is not None and k < len(radii) else None,
+            )
+        except InfeasibleError:
+            if abs(turn) <= COMPARE_PIVOT:
+                raise
+            seg_line = None
+        if abs(turn) > COMPARE_PIVOT:
+            # A sharp turn: a curve whose constant speed collapses can be slower than
+            # stopping at the way-point and turning in place; keep the faster of the two,
+            # timed up to the next way-point.
+            pivot_state = FoldState(state.a.copy(), state.v_a)
+            try:
+                pivot = _pivot(model, lim, pivot_state, p, turn, k, options)
+            except InfeasibleError:
+                pivot = None
+            if pivot is not None and (
+                seg_line is None
+                or _time_to(lim, pivot_state, q, v_next_end, model, options)
+                + sum(s.duration for s in pivot)
+                < _time_to(lim, curve_state, q, v_next_end, model, options)
+                + seg_line.duration
+                + seg_curve.duration
+            ):
+                segs.extend(pivot)
+                corners.append({"index": k, "type": "pivot", "turn": turn})
+                state.a, state.v_a = pivot_state.a, pivot_state.v_a
+                continue
+            if seg_line is None:
+                raise InfeasibleError(
+                    f"neither a curve nor a stop fits the corner at way-point {k}",
+                    field="points",
+                )
+        state.a, state.v_a = curve_state.a, curve_state.v_a
         if seg_line.geometry.length > MIN_LINE:  # curves may meet back to back (kappa = 0)
             segs.append(seg_line)
         segs.append(seg_curve)
@@ -182,6 +216,22 @@ def fold(
         ) from exc
     segs.append(TimedSegment(final, prof, 0.0, n - 1))
     return segs, {"corners": corners}
+
+
+def _time_to(
+    lim: LineLimits,
+    state: FoldState,
+    q: np.ndarray,
+    v_end: float,
+    model: DiffDriveModel,
+    options: PlanOptions,
+) -> float:
+    """Duration of the line from the fold state to q (ending at v_end), inf if none fits."""
+    try:
+        line = Line(tuple(state.a), tuple(q))
+        return _line_profile(lim, line, state.v_a, v_end, _line_jerk(model, options)).duration
+    except TVPInfeasibleError:
+        return math.inf
 
 
 def _pivot(

@@ -45,6 +45,7 @@ LOG = logging.getLogger("twr.monitor")
 
 LIMIT_TOL = 1e-3
 DEFAULT_DB = "./twr-metrics.db"
+TRAJECTORY_MAX_BYTES = 64 << 20  # a 200 000-sample document is about 40 MiB of JSON
 MAX_SAMPLES_PER_PLAN = 360_000  # one hour at 100 Hz; 8 bytes per value (array 'd')
 CSV = "text/csv"
 
@@ -768,7 +769,10 @@ class MonitorService:
             try:
                 if sample.kind != zenoh.SampleKind.PUT:
                     return
-                value, _enc = wire.decode(sample.payload.to_bytes())
+                # Trajectory documents of long plans exceed the 1 MiB limit for goals; they
+                # come from the planner and are bounded by its sample cap.
+                limit = TRAJECTORY_MAX_BYTES if channel == "trajectory" else wire.MAX_PAYLOAD_BYTES
+                value, _enc = wire.decode(sample.payload.to_bytes(), max_bytes=limit)
                 handler(self._robot_of(key), value)
             except Exception as exc:  # never let a message kill the callback thread
                 self.core.bad_message(channel, key, exc)

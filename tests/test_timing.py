@@ -355,3 +355,16 @@ def test_long_trajectories_keep_metrics_and_exports_bounded() -> None:
     doc = traj.to_dict(sample_rate=100.0)
     assert len(doc["samples"]["t"]) <= MAX_SAMPLES + 2
     assert doc["samples"]["rate"] < 100.0
+
+
+@pytest.mark.parametrize("turn_deg", [100.0, 140.0, 160.0, 168.0])
+def test_sharp_turns_take_the_faster_of_curve_and_pivot(turn_deg: float) -> None:
+    a = math.radians(180.0 - turn_deg)
+    pts = [[1.0, 0.0], [1.0 - math.cos(a), math.sin(a)]]
+    auto = PLANNER.plan(StartState(), pts)
+    pivot = PLANNER.plan(StartState(), pts, PlanOptions(pivot_angle=math.radians(95.0)))
+    assert "rotation" in pivot.segment_kinds()
+    assert auto.duration <= pivot.duration + 1e-9
+    check_limits(auto)
+    if turn_deg <= 120.0:
+        assert auto.segment_kinds() == ["line", "bezier5", "line"]
