@@ -15,7 +15,9 @@ A chain of way-points known at once is folded through the same steps, one corner
 exactly as if each next way-point arrived while the robot was on the line before it.
 Two cases the paper leaves open:
   - a turn sharper than ``pivot_angle`` (a near-reversal) stops at the way-point and rotates
-    in place (eq. 17) instead of a curve whose curvature would be hundreds of 1/m;
+    in place (eq. 17) instead of a curve whose curvature would be hundreds of 1/m; a turn
+    sharper than 90 degrees takes the faster of curve and stop-and-rotate (timed up to the
+    next way-point), since the constant pseudovelocity of a tight curve can collapse;
   - a rest start whose heading does not face the first way-point rotates in place first.
 Speeds on lines are handled as linear speeds v = |f'| sd (the lines' own s-scaling is
 immaterial); each line segment is parametrised from its start junction to its end junction.

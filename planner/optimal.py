@@ -104,7 +104,8 @@ class RetimeSettings:
     """Discretisation of the retiming.
 
     curve_nodes:   grid points per Bezier curve (curvature-based spacing).
-    curvature_weight: share of the curve's grid placed by |kappa| (the rest uniform in s).
+    curvature_weight: share of the curve's grid placed by |kappa| and |kappa'| (half each;
+                   the rest uniform in s).
     fine:          sub-samples per curve interval for the speed cap.
     ramp_step:     largest relative change of the ramp rate within one staircase phase on a
                    line or rotation (time excess of a ramp about ramp_step / 2).
@@ -375,12 +376,16 @@ class _Tables:
 
 
 def _curve_grid(curve: Bezier5, st: RetimeSettings) -> np.ndarray:
-    """Nodes in s, with density 1 - w + w |kappa| / mean |kappa| (w = curvature_weight)."""
+    """Nodes in s with density 1 - w + (w/2) |kappa| / mean |kappa| + (w/2) |kappa'| /
+    mean |kappa'| (w = curvature_weight): kappa' is largest where the curve leaves its lines,
+    where the coefficients change fastest."""
     u = np.linspace(0.0, 1.0, 49)
-    kap = np.abs(curve.curvature(u))
-    dens = (1.0 - st.curvature_weight) + st.curvature_weight / max(
-        float(np.mean(kap)), 1e-12
-    ) * kap
+    kap, dkap = curve.curvature_and_derivative(u)
+    kap, dkap = np.abs(kap), np.abs(dkap)
+    w = st.curvature_weight
+    dens = (1.0 - w) + (0.5 * w / max(float(np.mean(kap)), 1e-12)) * kap + (
+        0.5 * w / max(float(np.mean(dkap)), 1e-12)
+    ) * dkap
     cum = np.concatenate(([0.0], np.cumsum(dens[1:] + dens[:-1])))
     s = np.interp(np.linspace(0.0, cum[-1], st.curve_nodes), cum, u)
     s[0], s[-1] = 0.0, 1.0
