@@ -175,7 +175,8 @@ def _limits(
     qd_max = model.qd_max
     with np.errstate(divide="ignore"):
         kin = np.minimum(qd_max[0] / np.abs(w1), qd_max[1] / np.abs(w2))
-    dyn = first_violation_speed(b, c, model.tau_max).min(axis=1)
+    fv = first_violation_speed(b, c, model.tau_max)
+    dyn = np.minimum(fv[:, 0], fv[:, 1])  # not .min(axis=1): slow along a length-2 axis
     return kin, dyn, b, c
 
 

@@ -151,8 +151,11 @@ class Trajectory:
         qd = twist @ model.J_inv.T
         qdd = (z1 * sdd[:, None] + z2 * (sd * sd)[:, None]) @ model.J_inv.T
         tau = model.inverse_dynamics(qd, qdd)
-        R_v = np.max(np.abs(qd) / model.qd_max, axis=1)
-        R_tau = np.max(np.abs(tau) / model.tau_max, axis=1)
+        # np.maximum of the two columns: a reduction along an axis of length 2 is slow.
+        rv = np.abs(qd) / model.qd_max
+        rt = np.abs(tau) / model.tau_max
+        R_v = np.maximum(rv[:, 0], rv[:, 1])
+        R_tau = np.maximum(rt[:, 0], rt[:, 1])
         return Samples(
             t=t,
             x=pos[:, 0],
