@@ -138,9 +138,18 @@ class Trajectory:
         sdd = np.empty(n)
         z1 = np.empty((n, 2))
         z2 = np.empty((n, 2))
-        for k in np.unique(idx):
-            seg = self.segments[int(k)]
-            sel = idx == k
+        if n > 1 and np.all(idx[1:] >= idx[:-1]):
+            # Sorted times (the usual case): each segment is a slice, no boolean masks.
+            cuts = np.searchsorted(idx, np.arange(len(self.segments) + 1))
+            groups = [
+                (k, slice(int(cuts[k]), int(cuts[k + 1])))
+                for k in range(len(self.segments))
+                if cuts[k + 1] > cuts[k]
+            ]
+        else:
+            groups = [(int(k), idx == k) for k in np.unique(idx)]
+        for k, sel in groups:
+            seg = self.segments[k]
             sk, sdk, sddk = seg.profile.evaluate(t[sel] - seg.t_start)
             s[sel], sd[sel], sdd[sel] = sk, sdk, sddk
             pos[sel] = seg.geometry.position(sk)
