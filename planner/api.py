@@ -14,6 +14,7 @@ from .braking import brake
 from .curve_speed import CurveSpeedCache
 from .errors import WaypointError
 from .model import DiffDriveModel
+from .optimal import retime
 from .options import DEFAULT_R, PlanOptions, StartState
 from .path import Bezier5, Rotation
 from .profile import PhaseProfile
@@ -68,8 +69,6 @@ class Planner:
             radii,
         )
         if options.mode == "optimal":
-            from .optimal import retime
-
             segs = retime(self.model, segs, start.speed, options.v_final)
         info["route"] = route.tolist()
         return Trajectory(

@@ -128,5 +128,11 @@ class PlanOptions:
                 f"wheel_jerk_max must be a finite number > 0, got {self.wheel_jerk_max!r}",
                 field="wheel_jerk_max",
             )
+        if self.wheel_jerk_max is not None and self.mode == "optimal":
+            raise PathParameterError(
+                "wheel_jerk_max works in paper mode only (optimal mode's ramps are "
+                "torque-saturated bang-bang arcs)",
+                field="wheel_jerk_max",
+            )
         if self.approach_distance is not None and not self.approach_distance > 0.0:
             raise PathParameterError("approach_distance must be > 0", field="approach_distance")

@@ -59,3 +59,11 @@ def test_jerk_limit_costs_time_monotonically() -> None:
              for j in (None, 300.0, 60.0, 15.0)]
     assert times[0] < times[1] < times[2] < times[3]
     assert not math.isclose(times[0], times[3])
+
+
+def test_jerk_limit_is_refused_in_optimal_mode() -> None:
+    from planner import PathParameterError
+
+    with pytest.raises(PathParameterError, match="paper mode only") as info:
+        PLANNER.plan(StartState(), [[1.0, 0.0]], PlanOptions(mode="optimal", wheel_jerk_max=50.0))
+    assert info.value.field == "wheel_jerk_max"
