@@ -231,12 +231,12 @@ def test_retime_keeps_geometry_and_falls_back_to_paper() -> None:
 
 
 def test_paper_mode_does_not_call_the_retiming(monkeypatch: pytest.MonkeyPatch) -> None:
-    import planner.optimal
+    import planner.api
 
     def boom(*args, **kwargs):
         raise AssertionError("retime called in paper mode")
 
-    monkeypatch.setattr(planner.optimal, "retime", boom)
+    monkeypatch.setattr(planner.api, "retime", boom)
     traj = PLANNER.plan(StartState(), [[0.5, 0.0], [0.8, 0.4]])
     assert traj.mode == "paper"
     with pytest.raises(AssertionError, match="paper mode"):
