@@ -69,15 +69,6 @@ class CurveSpeed:
     adlc_peaks: tuple[tuple[float, int, float], ...]  # (s, wheel, torque at sd_dyn_0)
 
 
-def _sd_max_from_w(model: DiffDriveModel, w: np.ndarray) -> np.ndarray:
-    return np.min(model.qd_max / np.maximum(w, 1e-300), axis=-1)
-
-
-def solve_eq24(b: np.ndarray, c: np.ndarray, tau: np.ndarray) -> float:
-    """Largest constant sd that keeps all given points and wheels within the torque limit."""
-    return float(np.min(first_violation_speed(b, c, tau)))
-
-
 def curve_speed(model: DiffDriveModel, curve: Bezier5, rule: KnotRule | None = None) -> CurveSpeed:
     """Largest constant pseudovelocity on ``curve`` (eq. 24), the paper's way plus a check."""
     rule = rule or KnotRule()
