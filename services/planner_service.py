@@ -76,6 +76,7 @@ FOLLOWUP_DELAY = 0.002  # [s] after a first reference, see PlannerService._later
 MAX_PLAN_DURATION = 300.0  # [s] longer plans are refused (their documents cost O(duration))
 AT_START = 1e-3  # [m] leading way-points this close to an idle robot are dropped
 STOP_KEYS = frozenset({"id"})  # the only key a stop payload may carry (docs/WIRE.md)
+STATE_PERIOD = 0.02  # [s] measured states are decoded at most this often per robot
 REF_BLOCK = 1.0  # [s] of plan sampled at once for the streamed windows (see _ref_samples)
 DOC_RATE = 100.0  # [Hz] samples of the trajectory document
 DOC_TIMEOUT = 60.0  # [s] a document the worker has not built by then is built here
@@ -196,6 +197,7 @@ class PlannerService:
         self.robot = robot
         # One core planner per service: it keeps the robot's constants and its corner cache.
         self.core = planner.Planner(robot)
+        self._state_seen: dict[str, float] = {}  # key -> monotonic time of the last decode
         self.settings = settings
         self.log = log or logging.getLogger("twr.planner")
         self.epoch = secrets.token_hex(4)
@@ -649,12 +651,20 @@ class PlannerService:
     # ------------------------------------------------------------------ callbacks
     def _on_state(self, sample: zenoh.Sample) -> None:
         try:
-            robot = self._robot_from_key(str(sample.key_expr))
+            key = str(sample.key_expr)
+            now = time.monotonic()
+            # States come at >= 100 Hz per robot; the sim clock is extrapolated and plans
+            # start from the plan's own state, so decoding at most every STATE_PERIOD is
+            # enough and, in a fleet, saves a large share of this process's CPU.
+            if now - self._state_seen.get(key, -1.0) < STATE_PERIOD:
+                return
+            robot = self._robot_from_key(key)
             if robot is None or robot.startswith("_"):
                 return
             msg, _ = decode(sample.payload.to_bytes())
             if not isinstance(msg, dict):
                 return
+            self._state_seen[key] = now
             pose = msg.get("pose") or (0.0, 0.0, 0.0)
             state = MeasuredState(
                 t=float(msg["t"]),
