@@ -30,29 +30,20 @@ from planner import Planner, PlanOptions, StartState, Trajectory, load_robot
 from planner.model import DiffDriveModel
 from planner.optimal import ChainPath, clear_caches, path_chains, reference_time
 from planner.scenario import run_scenario
+from planner.waypoints import polyline_from_turns
 
 PAPER_FIG18 = {"t_ratio": 0.137, "rbar_tau_tvp": 0.625, "rbar_tau_opt": 1.0}
 PAPER_CASE_I_MS = 6.0
 
 
 # ---------------------------------------------------------------------- helpers
-def chain_points(turns_deg: list[float], lengths: list[float]) -> np.ndarray:
-    pts = [np.zeros(2)]
-    yaw = 0.0
-    for i, length in enumerate(lengths):
-        if i:
-            yaw += math.radians(turns_deg[i - 1])
-        pts.append(pts[-1] + length * np.array([math.cos(yaw), math.sin(yaw)]))
-    return np.array(pts)
-
-
 def seeded_chain(seed: int) -> tuple[np.ndarray, list[float]]:
     """1-3 turns of 10-170 deg (random sign), lines 0.2-2 m."""
     rng = np.random.default_rng(seed)
     n = int(rng.integers(1, 4))
     turns = list(rng.uniform(10.0, 170.0, n) * rng.choice([-1.0, 1.0], n))
     lengths = list(rng.uniform(0.2, 2.0, n + 1))
-    return chain_points(turns, lengths), turns
+    return polyline_from_turns(turns, lengths), turns
 
 
 def feasible(traj: Trajectory, rate: float = 4000.0) -> bool:

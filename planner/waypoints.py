@@ -82,6 +82,25 @@ def turn_angle(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> float:
     return math.atan2(ux * vy - uy * vx, ux * vx + uy * vy)
 
 
+def polyline_from_turns(
+    turns_deg: Sequence[float],
+    lengths: Sequence[float],
+    start: Sequence[float] = (0.0, 0.0),
+    start_yaw: float = 0.0,
+) -> np.ndarray:
+    """Way-points of a chain described by its line lengths and the signed turns between them
+    (degrees, left > 0): [start, p1, ..., pn] with n = len(lengths) = len(turns_deg) + 1."""
+    if len(turns_deg) != len(lengths) - 1:
+        raise WaypointError("a chain needs one turn fewer than lines", field="turns")
+    pts = [np.asarray(start, dtype=float)]
+    yaw = start_yaw
+    for i, length in enumerate(lengths):
+        if i:
+            yaw += math.radians(turns_deg[i - 1])
+        pts.append(pts[-1] + length * _unit(yaw))
+    return np.array(pts)
+
+
 def _unit(yaw: float) -> np.ndarray:
     return np.array([math.cos(yaw), math.sin(yaw)])
 

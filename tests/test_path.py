@@ -12,7 +12,7 @@ from scipy.spatial import Delaunay
 
 from planner import Planner, PlanOptions, StartState, load_robot
 from planner.path import Bezier5, Line, Rotation
-from planner.waypoints import lane_change, point_to_point, turn_angle
+from planner.waypoints import lane_change, point_to_point, polyline_from_turns, turn_angle
 
 ROBOT = load_robot()
 PLANNER = Planner(ROBOT)
@@ -86,16 +86,6 @@ def test_rotation_in_place_twist() -> None:
     assert rot.heading(np.array([1.0]))[0] == pytest.approx(-0.7)
 
 
-def random_chain(draw_turns: list[float], lengths: list[float]) -> np.ndarray:
-    pts = [np.zeros(2)]
-    yaw = 0.0
-    for i, length in enumerate(lengths):
-        if i:
-            yaw += math.radians(draw_turns[i - 1])
-        pts.append(pts[-1] + length * np.array([math.cos(yaw), math.sin(yaw)]))
-    return np.array(pts)
-
-
 chains = st.integers(2, 5).flatmap(
     lambda n: st.tuples(
         st.lists(st.floats(5, 175).map(lambda a: a * (1 if a > 90 else -1)), min_size=n - 1,
@@ -109,7 +99,7 @@ chains = st.integers(2, 5).flatmap(
 @given(chain=chains)
 def test_planned_chain_is_curvature_continuous(chain) -> None:
     turns, lengths = chain
-    pts = random_chain(turns, lengths)
+    pts = polyline_from_turns(turns, lengths)
     traj = PLANNER.plan(StartState(tuple(pts[0]), 0.0, 0.0), pts[1:], PlanOptions())
     for a, b in zip(traj.segments[:-1], traj.segments[1:], strict=True):
         if "rotation" in (a.geometry.kind, b.geometry.kind):
@@ -141,3 +131,10 @@ def test_lane_change_and_point_to_point_helpers() -> None:
     turns = [abs(turn_angle(a, b, c)) for a, b, c in
              zip(np.vstack(([0.0, 0.0], behind))[:-2], behind[:-1], behind[1:], strict=True)]
     assert max(turns) < math.radians(170)
+
+
+def test_polyline_from_turns() -> None:
+    pts = polyline_from_turns([90.0, -45.0], [1.0, 1.0, math.sqrt(2.0)], start=(1.0, 2.0))
+    np.testing.assert_allclose(pts, [[1, 2], [2, 2], [2, 3], [3, 4]], atol=1e-12)
+    with pytest.raises(ValueError, match="one turn fewer"):
+        polyline_from_turns([10.0], [1.0])

@@ -28,6 +28,7 @@ from planner import (
 from planner.curve_speed import curve_speed, first_violation_speed
 from planner.path import Bezier5
 from planner.spline import CubicSpline
+from planner.waypoints import polyline_from_turns
 
 ROBOT = load_robot()
 MODEL = DiffDriveModel(ROBOT)
@@ -63,13 +64,7 @@ def integrate_unicycle(traj: Trajectory, rate: float = RATE) -> tuple[np.ndarray
 
 
 def chain_points(turns: list[float], lengths: list[float], start_yaw: float = 0.0) -> np.ndarray:
-    pts = [np.zeros(2)]
-    yaw = start_yaw
-    for i, length in enumerate(lengths):
-        if i:
-            yaw += math.radians(turns[i - 1])
-        pts.append(pts[-1] + length * np.array([math.cos(yaw), math.sin(yaw)]))
-    return np.array(pts)
+    return polyline_from_turns(turns, lengths, start_yaw=start_yaw)
 
 
 turn_lists = st.lists(
