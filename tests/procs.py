@@ -150,3 +150,74 @@ class Collector:
     def values(self) -> list[object]:
         with self._lock:
             return [v for _, v in self.items]
+
+
+class WireRecorder:
+    """States, events and wheel references seen by a test's own session (Zenoh callbacks).
+
+    ``states[robot]`` holds every state message (each stamped ``_wall_seen``, monotonic),
+    ``latest[robot]`` the newest one; ``events`` every event; ``refs[robot]`` the last raw
+    wheels/ref payloads.
+    """
+
+    def __init__(self, keep_refs: int = 50) -> None:
+        from services.wire import decode
+
+        self._decode = decode
+        self._keep_refs = keep_refs
+        self.lock = threading.Lock()
+        self.states: dict[str, list[dict]] = {}
+        self.latest: dict[str, dict] = {}
+        self.events: list[dict] = []
+        self.refs: dict[str, list[bytes]] = {}
+
+    def on_state(self, sample: zenoh.Sample) -> None:
+        msg, _ = self._decode(sample.payload.to_bytes())
+        msg["_wall_seen"] = time.monotonic()
+        with self.lock:
+            self.states.setdefault(msg["robot"], []).append(msg)
+            self.latest[msg["robot"]] = msg
+
+    def on_event(self, sample: zenoh.Sample) -> None:
+        msg, _ = self._decode(sample.payload.to_bytes())
+        if isinstance(msg, dict):
+            with self.lock:
+                self.events.append(msg)
+
+    def on_ref(self, sample: zenoh.Sample) -> None:
+        robot = str(sample.key_expr).split("/")[1]
+        with self.lock:
+            refs = self.refs.setdefault(robot, [])
+            refs.append(sample.payload.to_bytes())
+            del refs[: -self._keep_refs]
+
+    def last_state(self, robot: str) -> dict | None:
+        with self.lock:
+            return self.latest.get(robot)
+
+    def states_since(self, robot: str, mono: float) -> list[dict]:
+        with self.lock:
+            return [s for s in self.states.get(robot, []) if s["_wall_seen"] >= mono]
+
+    def where(self, pred: Callable[[dict], bool]) -> list[dict]:
+        with self.lock:
+            return [e for e in self.events if pred(e)]
+
+    def first(self, pred: Callable[[dict], bool]) -> dict | None:
+        found = self.where(pred)
+        return found[0] if found else None
+
+    def find_events(self, **match: object) -> list[dict]:
+        return self.where(lambda e: all(e.get(k) == v for k, v in match.items()))
+
+    def find_event(self, **match: object) -> dict | None:
+        found = self.find_events(**match)
+        return found[0] if found else None
+
+    def mark(self) -> int:
+        with self.lock:
+            return len(self.events)
+
+    def since(self, mark: int) -> list[dict]:
+        with self.lock:
+            return list(self.events[mark:])

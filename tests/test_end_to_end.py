@@ -11,7 +11,6 @@ import math
 import os
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -22,7 +21,7 @@ import zenoh
 
 from planner import load_robot
 from services.wire import decode, encode
-from tests.procs import ProcGroup, client_config, endpoint, free_port, wait_for
+from tests.procs import ProcGroup, WireRecorder, client_config, endpoint, free_port, wait_for
 from tests.test_compose import as_argv, compose_binary
 
 pytestmark = pytest.mark.system
@@ -53,35 +52,6 @@ def compose_commands(ep: str, db: Path) -> dict[str, list[str]]:
     return cmds
 
 
-class Recorder:
-    """States and events of every robot, from subscriber callbacks."""
-
-    def __init__(self) -> None:
-        self.lock = threading.Lock()
-        self.states: dict[str, list[dict[str, Any]]] = {}
-        self.events: list[dict[str, Any]] = []
-
-    def on_state(self, sample: zenoh.Sample) -> None:
-        msg, _ = decode(sample.payload.to_bytes())
-        with self.lock:
-            self.states.setdefault(msg["robot"], []).append(msg)
-
-    def on_event(self, sample: zenoh.Sample) -> None:
-        msg, _ = decode(sample.payload.to_bytes())
-        with self.lock:
-            self.events.append(msg)
-
-    def last_state(self, robot: str) -> dict[str, Any] | None:
-        with self.lock:
-            seq = self.states.get(robot)
-            return seq[-1] if seq else None
-
-    def find_event(self, **match: Any) -> dict[str, Any] | None:
-        with self.lock:
-            for ev in self.events:
-                if all(ev.get(k) == v for k, v in match.items()):
-                    return ev
-        return None
 
 
 @pytest.fixture(scope="module")
@@ -89,7 +59,7 @@ def stack(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("e2e")
     ep = endpoint(free_port())
     group = ProcGroup(tmp)
-    rec = Recorder()
+    rec = WireRecorder()
     try:
         group.python("router", "services.router", "--listen", ep, "--no-multicast-scouting")
         cmds = compose_commands(ep, tmp / "twr-metrics.db")

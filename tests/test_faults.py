@@ -18,9 +18,8 @@ monitor; 127.0.0.1, no multicast, sim at ``TIME_SCALE`` x real time), tests in f
 from __future__ import annotations
 
 import sqlite3
-import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -31,7 +30,16 @@ import zenoh
 
 from planner import load_robot
 from services.wire import decode, encode
-from tests.procs import NO_MULTICAST, Proc, ProcGroup, client_config, endpoint, free_port, wait_for
+from tests.procs import (
+    NO_MULTICAST,
+    Proc,
+    ProcGroup,
+    WireRecorder,
+    client_config,
+    endpoint,
+    free_port,
+    wait_for,
+)
 
 pytestmark = pytest.mark.system
 
@@ -41,44 +49,6 @@ TIME_SCALE = 3.0
 FINAL = ("reached", "stopped", "watchdog", "replaced", "cancelled")
 
 
-class Wire:
-    """States, events and wheel references seen by the test's own session."""
-
-    def __init__(self) -> None:
-        self.lock = threading.Lock()
-        self.states: dict[str, list[dict[str, Any]]] = {}
-        self.events: list[dict[str, Any]] = []
-        self.refs: dict[str, list[bytes]] = {}
-
-    def on_state(self, sample: zenoh.Sample) -> None:
-        msg, _ = decode(sample.payload.to_bytes())
-        msg["_wall_seen"] = time.monotonic()
-        with self.lock:
-            self.states.setdefault(msg["robot"], []).append(msg)
-
-    def on_event(self, sample: zenoh.Sample) -> None:
-        msg, _ = decode(sample.payload.to_bytes())
-        with self.lock:
-            self.events.append(msg)
-
-    def on_ref(self, sample: zenoh.Sample) -> None:
-        robot = str(sample.key_expr).split("/")[1]
-        with self.lock:
-            refs = self.refs.setdefault(robot, [])
-            refs.append(sample.payload.to_bytes())
-            del refs[:-50]
-
-    def last(self, robot: str) -> dict[str, Any]:
-        with self.lock:
-            return self.states[robot][-1]
-
-    def states_since(self, robot: str, mono: float) -> list[dict[str, Any]]:
-        with self.lock:
-            return [s for s in self.states.get(robot, []) if s["_wall_seen"] >= mono]
-
-    def event(self, pred: Callable[[dict[str, Any]], bool]) -> dict[str, Any] | None:
-        with self.lock:
-            return next((e for e in self.events if pred(e)), None)
 
 
 def get_json(session: zenoh.Session, key: str, payload: Any = None,
@@ -122,7 +92,7 @@ class FaultStack:
 @pytest.fixture(scope="module")
 def fs(tmp_path_factory) -> Iterator[dict[str, Any]]:
     stack = FaultStack(tmp_path_factory.mktemp("faults"))
-    wire = Wire()
+    wire = WireRecorder()
     try:
         stack.start("router")
         conf = client_config(stack.ep)
@@ -160,10 +130,10 @@ def drive(fs: dict[str, Any], robot: str, dx: float, dy: float, timeout: float =
           ) -> dict[str, Any]:
     """A goal relative to the robot's pose, planned and driven to goal_reached."""
     session, wire = fs["session"], fs["wire"]
-    x, y, _ = wire.last(robot)["pose"]
+    x, y, _ = wire.last_state(robot)["pose"]
     plan = get_json(session, f"twr/{robot}/plan", {"points": [[x + dx, y + dy]]})
     assert "plan_id" in plan, plan
-    wait_for(lambda: wire.event(lambda e: e.get("type") == "goal_reached"
+    wait_for(lambda: wire.first(lambda e: e.get("type") == "goal_reached"
                                 and e.get("plan_id") == plan["plan_id"]), timeout,
              f"goal_reached of {plan['plan_id']}")
     return plan
@@ -171,22 +141,22 @@ def drive(fs: dict[str, Any], robot: str, dx: float, dy: float, timeout: float =
 
 def test_planner_kill9_watchdog_restart_and_stale_epoch(fs) -> None:
     session, wire, stack = fs["session"], fs["wire"], fs["stack"]
-    x, y, _ = wire.last("r1")["pose"]
+    x, y, _ = wire.last_state("r1")["pose"]
     plan = get_json(session, "twr/r1/plan", {"points": [[x + 2.0, y]]})
     assert "plan_id" in plan, plan
     old_epoch = plan["plan_id"].split("-")[1]
-    wait_for(lambda: wire.last("r1")["v"] > 0.15, 20.0, "r1 at speed")
+    wait_for(lambda: wire.last_state("r1")["v"] > 0.15, 20.0, "r1 at speed")
     with wire.lock:
         old_ref = wire.refs["r1"][-1]
     t_kill = time.monotonic()
     stack.procs["planner"].kill9()
-    wait_for(lambda: wire.event(lambda e: e.get("type") == "watchdog" and e["robot"] == "r1"),
+    wait_for(lambda: wire.first(lambda e: e.get("type") == "watchdog" and e["robot"] == "r1"),
              5.0, "watchdog event")
-    wait_for(lambda: abs(wire.last("r1")["v"]) < 1e-3, 10.0, "r1 braked to rest")
+    wait_for(lambda: abs(wire.last_state("r1")["v"]) < 1e-3, 10.0, "r1 braked to rest")
     braking = wire.states_since("r1", t_kill)
     tau = np.array([s["tau"] for s in braking])
     assert np.all(np.abs(tau) <= TAU_MAX * (1 + 1e-9)), np.max(np.abs(tau) / TAU_MAX)
-    assert wire.last("r1")["status"] in ("idle", "watchdog")
+    assert wire.last_state("r1")["status"] in ("idle", "watchdog")
 
     stack.start("planner")
     t_restart = time.monotonic()
@@ -197,11 +167,11 @@ def test_planner_kill9_watchdog_restart_and_stale_epoch(fs) -> None:
     assert new_epoch != old_epoch
     # An old-epoch reference (a frozen old planner waking up) must not be applied now.
     msg = msgpack.unpackb(old_ref)
-    now = wire.last("r1")["t"]
+    now = wire.last_state("r1")["t"]
     msg.update(t0=now + 0.05, seq=msg["seq"] + 10_000)
     t_replay = time.monotonic()
     session.put("twr/r1/wheels/ref", msgpack.packb(msg))
-    wait_for(lambda: wire.event(lambda e: e.get("robot") == "r1" and e.get("type") == "error"
+    wait_for(lambda: wire.first(lambda e: e.get("robot") == "r1" and e.get("type") == "error"
                                 and e["error"]["code"] == "stale_epoch"), 5.0,
              "stale_epoch error")
     time.sleep(0.5)
@@ -217,15 +187,15 @@ def test_planner_kill9_watchdog_restart_and_stale_epoch(fs) -> None:
 
 def test_simulator_kill9_cancels_the_plan(fs) -> None:
     session, wire, stack = fs["session"], fs["wire"], fs["stack"]
-    x, y, _ = wire.last("r2")["pose"]
+    x, y, _ = wire.last_state("r2")["pose"]
     plan = get_json(session, "twr/r2/plan", {"points": [[x + 2.0, y]]})
     assert "plan_id" in plan, plan
-    wait_for(lambda: wire.last("r2")["v"] > 0.1, 20.0, "r2 moving")
+    wait_for(lambda: wire.last_state("r2")["v"] > 0.1, 20.0, "r2 moving")
     stack.procs["simulator"].kill9()
-    wait_for(lambda: wire.event(lambda e: e.get("type") == "plan_cancelled"
+    wait_for(lambda: wire.first(lambda e: e.get("type") == "plan_cancelled"
                                 and e.get("plan_id") == plan["plan_id"]), 5.0,
              "plan_cancelled of r2's plan")
-    ev = wire.event(lambda e: e.get("type") == "plan_cancelled"
+    ev = wire.first(lambda e: e.get("type") == "plan_cancelled"
                     and e.get("plan_id") == plan["plan_id"])
     assert ev["reason"] == "simulator_gone" and ev["source"] == "planner"
     # Goals are refused while the robot has no simulator.
@@ -261,12 +231,14 @@ def test_monitor_kill9_keeps_committed_metrics(fs) -> None:
     session, wire, stack = fs["session"], fs["wire"], fs["stack"]
     done = drive(fs, "r1", 0.3, 0.0)
     time.sleep(1.0)  # late samples of the ended plan committed (flush interval 0.2 s)
-    x, y, _ = wire.last("r1")["pose"]
+    x, y, _ = wire.last_state("r1")["pose"]
     moving = get_json(session, "twr/r1/plan", {"points": [[x - 0.6, y]]})
     assert "plan_id" in moving, moving
-    wait_for(lambda: wire.last("r1")["status"] == "tracking"
-             and (abs(wire.last("r1")["v"]) > 0.05 or abs(wire.last("r1")["omega"]) > 0.2),
-             20.0, "r1 moving")
+    def moving_r1() -> bool:
+        st = wire.last_state("r1")
+        return st["status"] == "tracking" and (abs(st["v"]) > 0.05 or abs(st["omega"]) > 0.2)
+
+    wait_for(moving_r1, 20.0, "r1 moving")
     time.sleep(0.6)
     stack.procs["monitor"].kill9()
     committed = _rows(stack.db)  # what the killed process had committed
@@ -276,7 +248,7 @@ def test_monitor_kill9_keeps_committed_metrics(fs) -> None:
     assert (committed[moving["plan_id"]]["samples"] or 0) > 0
     stack.start("monitor")
     wait_for(lambda: "twr/_monitor/alive/monitor" in tokens(session), 20.0, "monitor back")
-    wait_for(lambda: wire.event(lambda e: e.get("type") == "goal_reached"
+    wait_for(lambda: wire.first(lambda e: e.get("type") == "goal_reached"
                                 and e.get("plan_id") == moving["plan_id"]), 30.0,
              "goal_reached of the in-flight plan")
     drive(fs, "r1", 0.0, -0.2)

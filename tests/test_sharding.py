@@ -15,14 +15,21 @@ from __future__ import annotations
 
 import json
 import math
-import threading
 from typing import Any
 
 import pytest
 import zenoh
 
 from services.wire import decode
-from tests.procs import NO_MULTICAST, client_config, endpoint, free_port, proc_group, wait_for
+from tests.procs import (
+    NO_MULTICAST,
+    WireRecorder,
+    client_config,
+    endpoint,
+    free_port,
+    proc_group,
+    wait_for,
+)
 
 pytestmark = pytest.mark.system
 
@@ -30,30 +37,6 @@ TIME_SCALE = "1"
 TOLERANCE = 0.05  # [m] final position (the e2e test checks tracking accuracy itself)
 
 
-class Events:
-    def __init__(self) -> None:
-        self.lock = threading.Lock()
-        self.items: list[dict[str, Any]] = []
-        self.states: dict[str, dict[str, Any]] = {}
-
-    def on_event(self, sample: zenoh.Sample) -> None:
-        msg, _ = decode(sample.payload.to_bytes())
-        if isinstance(msg, dict):
-            with self.lock:
-                self.items.append(msg)
-
-    def on_state(self, sample: zenoh.Sample) -> None:
-        msg, _ = decode(sample.payload.to_bytes())
-        with self.lock:
-            self.states[str(sample.key_expr).split("/")[1]] = msg
-
-    def state(self, robot: str) -> dict[str, Any]:
-        with self.lock:
-            return dict(self.states.get(robot) or {})
-
-    def find(self, **match: Any) -> list[dict[str, Any]]:
-        with self.lock:
-            return [e for e in self.items if all(e.get(k) == v for k, v in match.items())]
 
 
 def tokens(session: zenoh.Session) -> set[str]:
@@ -81,7 +64,7 @@ def test_goals_and_metrics_cross_two_routers(tmp_path) -> None:
 
         conf = client_config(ep_b)  # the test client sits on machine B only
         conf.insert_json5("connect/timeout_ms", "10000")
-        rec = Events()
+        rec = WireRecorder()
         try:
             with zenoh.open(conf) as session:
                 session.declare_subscriber("twr/*/events", rec.on_event)
@@ -101,11 +84,11 @@ def test_goals_and_metrics_cross_two_routers(tmp_path) -> None:
                     {"points": [[0.3, 0.2]], "id": "cross-a1"}))
                 session.put("twr/b1/waypoints", json.dumps(
                     {"points": [[-0.2, 0.3]], "id": "local-b1"}))
-                wait_for(lambda: rec.find(type="plan_accepted", id="cross-a1")
-                         and rec.find(type="plan_accepted", id="local-b1"), 10.0,
+                wait_for(lambda: rec.find_events(type="plan_accepted", id="cross-a1")
+                         and rec.find_events(type="plan_accepted", id="local-b1"), 10.0,
                          "plan_accepted for a1 and b1")
-                acc_a = rec.find(type="plan_accepted", id="cross-a1")
-                acc_b = rec.find(type="plan_accepted", id="local-b1")
+                acc_a = rec.find_events(type="plan_accepted", id="cross-a1")
+                acc_b = rec.find_events(type="plan_accepted", id="local-b1")
                 assert len(acc_a) == 1 and len(acc_b) == 1, "exactly one shard plans a robot"
                 assert acc_a[0]["plan_id"].startswith("a1-")
                 epoch_a = acc_a[0]["plan_id"].split("-")[1]
@@ -114,20 +97,20 @@ def test_goals_and_metrics_cross_two_routers(tmp_path) -> None:
 
                 goals = {"a1": (0.3, 0.2), "b1": (-0.2, 0.3)}
                 for robot, plan in (("a1", acc_a[0]), ("b1", acc_b[0])):
-                    wait_for(lambda r=robot, p=plan: rec.find(type="goal_reached", robot=r,
+                    wait_for(lambda r=robot, p=plan: rec.find_events(type="goal_reached", robot=r,
                                                               plan_id=p["plan_id"]),
                              30.0, f"goal_reached of {robot}")
 
                     def holding(r: str = robot, p: dict[str, Any] = plan) -> bool:
-                        st = rec.state(r)
+                        st = (rec.last_state(r) or {})
                         return st.get("status") == "holding" and st.get("plan_id") == p["plan_id"]
 
                     wait_for(holding, 10.0, f"{robot} holding at the end of its plan")
-                    st = rec.state(robot)
+                    st = (rec.last_state(robot) or {})
                     assert st["robot"] == robot
                     gx, gy = goals[robot]
                     assert math.hypot(st["pose"][0] - gx, st["pose"][1] - gy) < TOLERANCE, (
-                        robot, st, rec.find(robot=robot))
+                        robot, st, rec.find_events(robot=robot))
 
                 # The monitor on side A, asked through router B, knows both sides.
                 def summaries() -> dict[str, dict[str, Any]]:
