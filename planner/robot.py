@@ -187,6 +187,8 @@ def load_robot(path: str | Path | None = None) -> RobotParams:
         text = file.read_text(encoding="utf-8")
     except OSError as exc:
         raise RobotParamsError(f"cannot read robot file {file}: {exc.strerror}") from exc
+    except ValueError as exc:  # a NUL byte in the path, or a file that is not UTF-8 text
+        raise RobotParamsError(f"cannot read robot file {str(file)!r}: {exc}") from exc
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

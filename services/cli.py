@@ -70,10 +70,11 @@ def _json_or_file(text: str, option: str) -> Any:
     path = Path(text)
     try:
         raw = path.read_text(encoding="utf-8")
-    except OSError as exc:
+    except (OSError, ValueError) as exc:  # ValueError: a NUL byte or undecodable text
         raise CliError(
             f"{option}: neither a JSON list nor a readable file: {text!r} "
-            f"({exc.strerror or exc})", code="unreadable_file", field=option.lstrip("-"),
+            f"({getattr(exc, 'strerror', None) or exc})", code="unreadable_file",
+            field=option.lstrip("-"),
         ) from exc
     try:
         return json.loads(raw)
@@ -130,6 +131,9 @@ def _load_scenario(path: Path, option: str) -> dict[str, Any]:
     except json.JSONDecodeError as exc:
         raise CliError(f"{option}: {path} is not valid JSON: {exc}", code="invalid_json",
                        field=option.lstrip("-")) from exc
+    except ValueError as exc:  # a NUL byte in the path, or text that is not UTF-8
+        raise CliError(f"{option}: cannot read scenario file {path!r} ({exc})",
+                       code="unreadable_file", field=option.lstrip("-")) from exc
     if not isinstance(doc, dict):
         raise CliError(f"{option}: a scenario must be a JSON object", code="invalid_scenario",
                        field=option.lstrip("-"))

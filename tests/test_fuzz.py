@@ -18,9 +18,8 @@ import math
 import random
 import subprocess
 import sys
-import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -36,7 +35,7 @@ from services import cli
 from services.goals import GoalError, parse_goal
 from services.launcher import Stack, StackOptions
 from services.wire import decode, encode
-from tests.procs import client_config, endpoint, free_port, wait_for
+from tests.procs import WireRecorder, client_config, endpoint, free_port, wait_for
 
 pytestmark = pytest.mark.system
 
@@ -204,37 +203,6 @@ def _stop_is_wellformed(payload: bytes) -> bool:
 
 
 # ============================================================================ the stack
-class Events:
-    def __init__(self) -> None:
-        self.lock = threading.Lock()
-        self.items: list[dict[str, Any]] = []
-        self.states: dict[str, dict[str, Any]] = {}
-
-    def on_event(self, sample: zenoh.Sample) -> None:
-        msg, _ = decode(sample.payload.to_bytes())
-        with self.lock:
-            self.items.append(msg)
-
-    def on_state(self, sample: zenoh.Sample) -> None:
-        msg, _ = decode(sample.payload.to_bytes())
-        with self.lock:
-            self.states[msg["robot"]] = msg
-
-    def count(self, pred: Callable[[dict[str, Any]], bool]) -> int:
-        with self.lock:
-            return sum(1 for e in self.items if pred(e))
-
-    def select(self, pred: Callable[[dict[str, Any]], bool]) -> list[dict[str, Any]]:
-        with self.lock:
-            return [e for e in self.items if pred(e)]
-
-    def mark(self) -> int:
-        with self.lock:
-            return len(self.items)
-
-    def since(self, mark: int) -> list[dict[str, Any]]:
-        with self.lock:
-            return list(self.items[mark:])
 
 
 @pytest.fixture(scope="module")
@@ -247,10 +215,10 @@ def stack(tmp_path_factory) -> Iterator[dict[str, Any]]:
     with Stack(opts, sink=lambda name, line: lines.append(f"{name}| {line}")) as st_:
         conf = client_config(ep)
         with zenoh.open(conf) as session:
-            ev = Events()
+            ev = WireRecorder()
             session.declare_subscriber("twr/*/events", ev.on_event)
             session.declare_subscriber("twr/*/state", ev.on_state)
-            wait_for(lambda: "r1" in ev.states, 20.0, "state of r1")
+            wait_for(lambda: "r1" in ev.latest, 20.0, "state of r1")
             yield {"stack": st_, "session": session, "events": ev, "lines": lines}
 
 
@@ -277,7 +245,7 @@ def check_error(body: Any, where: str, problems: list[str]) -> None:
         problems.append(f"{where}: field {field!r} not named in message {message!r}")
 
 
-def fuzz_waypoints(session: zenoh.Session, ev: Events, payloads: list[bytes]) -> list[str]:
+def fuzz_waypoints(session: zenoh.Session, ev: WireRecorder, payloads: list[bytes]) -> list[str]:
     """Put every payload (to r1, some to unknown robots); one error event each."""
     problems: list[str] = []
     rng = random.Random(7)
@@ -330,7 +298,7 @@ def fuzz_plan(session: zenoh.Session, payloads: list[bytes]) -> list[str]:
     return problems
 
 
-def fuzz_stop(session: zenoh.Session, ev: Events, payloads: list[bytes]) -> list[str]:
+def fuzz_stop(session: zenoh.Session, ev: WireRecorder, payloads: list[bytes]) -> list[str]:
     """A bad stop payload still stops (``stopped`` event) and is reported (``error``)."""
     problems: list[str] = []
     mark = ev.mark()
@@ -360,7 +328,7 @@ def fuzz_stop(session: zenoh.Session, ev: Events, payloads: list[bytes]) -> list
 
 def test_bad_payloads_on_every_input_key(stack) -> None:
     session, ev, st_ = stack["session"], stack["events"], stack["stack"]
-    pose = ev.states["r1"]["pose"]
+    pose = ev.latest["r1"]["pose"]
     gen = BadPayloads(seed=20261212, pose=(pose[0], pose[1]))
     # Warm-up round (imports, caches, Zenoh buffers), then the RSS baseline.
     warm = gen.goal_payloads(N_WARMUP)
@@ -395,11 +363,10 @@ def test_bad_payloads_on_every_input_key(stack) -> None:
                              timeout=10.0))
     assert reply and reply[0].ok is not None, reply and reply[0].err.payload.to_bytes()
     summary, _ = decode(reply[0].ok.payload.to_bytes())
-    wait_for(lambda: ev.count(lambda e: e.get("type") == "goal_reached"
-                              and e.get("plan_id") == summary["plan_id"]) > 0,
+    wait_for(lambda: ev.find_event(type="goal_reached", plan_id=summary["plan_id"]),
              30.0, "goal_reached after the fuzz")
     time.sleep(0.2)
-    x, y, _ = ev.states["r1"]["pose"]
+    x, y, _ = ev.latest["r1"]["pose"]
     assert math.hypot(x - 0.3, y - 0.1) < 0.03, (x, y)
 
 
@@ -407,7 +374,7 @@ def test_garbage_stop_stops_a_moving_robot(stack) -> None:
     session, ev = stack["session"], stack["events"]
     mark = ev.mark()
     session.put("twr/r1/waypoints", encode({"points": [[1.5, 0.1]]}))
-    wait_for(lambda: abs(ev.states["r1"]["v"]) > 0.1, 20.0, "r1 moving")
+    wait_for(lambda: abs(ev.latest["r1"]["v"]) > 0.1, 20.0, "r1 moving")
     session.put("twr/r1/stop", b"\xc1 not a stop \xff")
     wait_for(lambda: any(e.get("type") == "stopped" and e.get("reason") == "requested"
                          for e in ev.since(mark)), 5.0, "stopped (requested)")
@@ -416,7 +383,7 @@ def test_garbage_stop_stops_a_moving_robot(stack) -> None:
     err = [e for e in ev.since(mark) if e.get("type") == "error"]
     assert err[0]["error"]["code"] == "malformed_payload", err
     assert err[0]["stop"] == "applied"
-    wait_for(lambda: abs(ev.states["r1"]["v"]) < 1e-3, 20.0, "r1 at rest")
+    wait_for(lambda: abs(ev.latest["r1"]["v"]) < 1e-3, 20.0, "r1 at rest")
 
 
 # ============================================================================ library API
@@ -494,7 +461,7 @@ _cli_text = st.one_of(
     st.text(max_size=30), st.sampled_from([
         "[[0,0],[1,0]]", "[[0,0]]", "[]", "[[0,0],[NaN,1]]", "[[0,0],[1e12,0]]", "{", "[[",
         "[[0,0],[1e6,0]]", "[[0,0],[0,0]]", '{"points": [[0,0],[1,"x"]]}', "/nonexistent.json",
-        "[[0,0],[1,0,2]]", "[[true,false],[1,1]]", "[[0,0],[0.5,0],[0.5,0.5]]",
+        "[[0,0],[1,0,2]]", "[[true,false],[1,1]]", "[[0,0],[0.5,0],[0.5,0.5]]", "\x00",
     ]),
 )
 _cli_num = st.one_of(st.none(), st.sampled_from(["nan", "inf", "-1", "0", "1e308", "abc", "",
