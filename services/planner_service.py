@@ -92,7 +92,7 @@ class Settings:
     robots: str = "*"
     ref_rate: float = 200.0
     preview: float = 0.25
-    publish_rate: float = 50.0
+    publish_rate: float = 20.0  # each sample is in preview/period = 5 messages
     lead: float = 0.02
     max_duration: float = MAX_PLAN_DURATION
     doc_workers: int = 1  # processes building trajectory documents; 0: the follow-up thread
@@ -1129,8 +1129,8 @@ def build_parser() -> argparse.ArgumentParser:
                         help="reference sample rate (default 200 Hz, dt 0.005 s)")
     parser.add_argument("--preview", type=_positive, default=0.25, metavar="SECONDS",
                         help="preview window per wheels/ref message (default 0.25 s)")
-    parser.add_argument("--publish-rate", type=_positive, default=50.0, metavar="HZ",
-                        help="wheels/ref messages per second per robot (default 50)")
+    parser.add_argument("--publish-rate", type=_positive, default=20.0, metavar="HZ",
+                        help="wheels/ref messages per second per robot (default 20)")
     parser.add_argument("--lead", type=_non_negative, default=0.02, metavar="SECONDS",
                         help="a new plan starts this far ahead of the estimated sim time "
                         "(default 0.02 s)")

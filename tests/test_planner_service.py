@@ -236,7 +236,7 @@ def test_goal_streams_the_core_samples(rig: Rig) -> None:
     assert acc["duration"] == pytest.approx(core.duration, rel=1e-9)
     time.sleep(0.3)
     msgs = [m for m in rig.refs.snapshot() if m.get("plan_id") == plan_id]
-    assert len(msgs) >= 10, "streaming at about 50 Hz"
+    assert len(msgs) >= 5, "streaming at about 20 Hz (--publish-rate default)"
     seqs = [m["seq"] for m in msgs]
     assert seqs == sorted(seqs) and len(set(seqs)) == len(seqs)
     t0s = [m["t0"] for m in msgs]
