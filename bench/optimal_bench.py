@@ -32,6 +32,9 @@ from planner.optimal import ChainPath, clear_caches, path_chains, reference_time
 from planner.scenario import run_scenario
 from planner.waypoints import polyline_from_turns
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from tests.toppra_adapter import duration, toppra_profile  # noqa: E402
+
 PAPER_FIG18 = {"t_ratio": 0.137, "rbar_tau_tvp": 0.625, "rbar_tau_opt": 1.0}
 PAPER_CASE_I_MS = 6.0
 
@@ -74,50 +77,15 @@ def boundary_speeds(traj: Trajectory) -> tuple[float, float]:
 def toppra_solve(model: DiffDriveModel, path: ChainPath, n: int) -> tuple[float, float]:
     """(T, max |tau| / tau_max - 1 under the real model) of TOPP-RA on the wheel-space path
     q'(sigma) = J^-1 zeta'(sigma), with inv_dyn = M qdd + Coriolis(qd) + fv qd."""
-    import toppra
-    from toppra import constraint as tc
-    from toppra.interpolator import AbstractGeometricPath
-
-    jinv = model.J_inv
-
-    class WheelPath(AbstractGeometricPath):
-        def __call__(self, ss, order=0):
-            ss = np.asarray(ss, dtype=float)
-            scalar = ss.ndim == 0
-            ss = np.atleast_1d(ss)
-            # q itself enters nothing (M is constant): zeros for order 0
-            out = np.zeros((ss.size, 2)) if order == 0 else path.zeta(ss)[order - 1] @ jinv.T
-            return out[0] if scalar else out
-
-        @property
-        def dof(self):
-            return 2
-
-        @property
-        def path_interval(self):
-            return np.array([0.0, path.length])
-
-    def inv_dyn(q, qd, qdd):
-        return model.M @ qdd + model.coriolis(qd) + model.fv * qd
-
-    tau = model.tau_max
-    cons = [
-        tc.JointVelocityConstraint(model.qd_max),
-        tc.JointTorqueConstraint(
-            inv_dyn,
-            np.stack((-tau, tau), axis=1),
-            np.zeros(2),
-            discretization_scheme=tc.DiscretizationType.Interpolation,
-        ),
-    ]
-    grid = np.linspace(0.0, path.length, n)
-    algo = toppra.algorithm.TOPPRA(cons, WheelPath(), gridpoints=grid, solver_wrapper="seidel")
-    sdd, sd, _ = algo.compute_parameterization(path.sd0, path.sd1)
-    if sd is None:
+    out = toppra_profile(
+        model, lambda ss: path.zeta(ss)[0], lambda ss: path.zeta(ss)[1], path.length, n,
+        path.sd0, path.sd1,
+    )
+    if out is None:
         return math.nan, math.nan
-    sd = np.maximum(np.asarray(sd, dtype=float), 0.0)
-    sdd = np.asarray(sdd, dtype=float)[: n - 1]
-    T = float(np.sum(2.0 * np.diff(grid) / (sd[:-1] + sd[1:])))
+    grid, sd, sdd = out
+    T = duration(grid, sd)
+    tau = model.tau_max
     m, b, c, _ = path.coeffs(grid)
     t0 = m[:-1] * sdd[:, None] + b[:-1] * (sd[:-1] ** 2)[:, None] + c[:-1] * sd[:-1, None]
     t1 = m[1:] * sdd[:, None] + b[1:] * (sd[1:] ** 2)[:, None] + c[1:] * sd[1:, None]

@@ -176,58 +176,19 @@ def test_grid_convergence_on_curve(model: DiffDriveModel) -> None:
 
 # ---------------------------------------------------------------------- 3. toppra, fv = 0
 def test_agrees_with_toppra_without_friction(model_nofriction: DiffDriveModel) -> None:
-    toppra = pytest.importorskip("toppra")
-    from toppra import constraint as tc
-    from toppra.interpolator import AbstractGeometricPath
+    pytest.importorskip("toppra")
+    from tests.toppra_adapter import duration, toppra_profile
 
     mdl = model_nofriction
     length = 1.0
-    z1, z2, theta = bump_curve(6.0, length)
-    Jinv = mdl.J_inv
-
-    class WheelPath(AbstractGeometricPath):
-        """q(s) = int J^-1 zeta' ds = (1/R) [s + L theta, s - L theta] (analytic)."""
-
-        def __call__(self, ss, order=0):
-            ss = np.asarray(ss, dtype=float)
-            scalar = ss.ndim == 0
-            ss = np.atleast_1d(ss)
-            if order == 0:
-                out = np.stack((ss, theta(ss)), axis=-1) @ Jinv.T
-            elif order == 1:
-                out = z1(ss) @ Jinv.T
-            elif order == 2:
-                out = z2(ss) @ Jinv.T
-            else:
-                raise ValueError(order)
-            return out[0] if scalar else out
-
-        @property
-        def dof(self):
-            return 2
-
-        @property
-        def path_interval(self):
-            return np.array([0.0, length])
-
-    def inv_dyn(q, qd, qdd):
-        return mdl.M @ qdd + mdl.coriolis(qd)
-
     tau = mdl.tau_max
-    cons = [
-        tc.JointVelocityConstraint(mdl.qd_max),
-        tc.JointTorqueConstraint(
-            inv_dyn,
-            np.stack((-tau, tau), axis=1),
-            np.zeros(2),
-            discretization_scheme=tc.DiscretizationType.Interpolation,
-        ),
-    ]
-    grid = np.linspace(0.0, length, 400)
-    algo = toppra.algorithm.TOPPRA(cons, WheelPath(), gridpoints=grid, solver_wrapper="seidel")
-    _, sd_t, _ = algo.compute_parameterization(0.0, 0.0)
-    assert sd_t is not None
-    T_toppra = float(np.sum(2.0 * np.diff(grid) / (sd_t[:-1] + sd_t[1:])))
+    z1, z2, theta = bump_curve(6.0, length)
+    out = toppra_profile(
+        mdl, z1, z2, length, 400, friction=False,
+        q=lambda ss: np.stack((ss, theta(ss)), axis=-1) @ mdl.J_inv.T,  # q = int J^-1 zeta'
+    )
+    assert out is not None
+    T_toppra = duration(out[0], out[1])
 
     coeffs = coefficients_from_twist(mdl, z1, z2)
     sol = solve_time_optimal_path(coeffs, np.linspace(0.0, length, 4000), tau, mdl.qd_max, 0, 0)
