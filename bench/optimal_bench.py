@@ -28,7 +28,7 @@ import numpy as np
 
 from planner import Planner, PlanOptions, StartState, Trajectory, load_robot
 from planner.model import DiffDriveModel
-from planner.optimal import ChainPath, clear_caches, path_chains, reference_time
+from planner.optimal import ChainPath, path_chains, reference_time
 from planner.scenario import run_scenario
 from planner.waypoints import polyline_from_turns
 
@@ -198,7 +198,7 @@ def case_one_replan(planner: Planner, runs: int) -> dict[str, float]:
             for _ in range(runs):
                 if cold:
                     planner.curve_cache.clear()
-                    clear_caches()
+                    planner.retime_cache.clear()
                 t0 = time.perf_counter()
                 planner.replan(cur, t_new, route, opts)
                 times.append(time.perf_counter() - t0)

@@ -28,11 +28,11 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
-from .curve_speed import CurveSpeedCache, curve_speed
+from .curve_speed import CurveSpeed, curve_speed
 from .errors import InfeasibleError, PathParameterError
 from .model import DiffDriveModel
 from .options import DEFAULT_R, PlanOptions
@@ -47,6 +47,15 @@ V_EPS = 1e-9  # [m/s] below this the robot is at rest
 ANGLE_EPS = 1e-9  # [rad] headings closer than this need no rotation
 MIN_LINE = 1e-9  # [m] shorter lines (rounding between back-to-back curves) are dropped
 COMPARE_PIVOT = math.radians(90.0)  # sharper turns also try stop-and-rotate
+
+
+class CurveSpeeds(Protocol):
+    """Where the fold gets a corner's constant pseudovelocity (steps 6-7) from: the paper's
+    splines (:class:`planner.curve_speed.CurveSpeedCache`, paper mode) or the retiming's
+    tables (:class:`planner.optimal.RetimeCache`, optimal mode)."""
+
+    def get(self, curve: Bezier5, turn: float, r: float, m: int, rule: Any = None
+            ) -> CurveSpeed: ...
 
 
 @dataclass
@@ -115,7 +124,7 @@ def fold(
     targets: np.ndarray,
     options: PlanOptions,
     lim: LineLimits,
-    curves: CurveSpeedCache | None = None,
+    curves: CurveSpeeds | None = None,
     radii: Sequence[float | None] | None = None,
 ) -> tuple[list[TimedSegment], dict[str, Any]]:
     """Segments (not yet re-timed) from the start through every target, and diagnostics.
@@ -271,7 +280,7 @@ def _corner(
     moving_first: bool,
     k: int,
     turn: float,
-    curves: CurveSpeedCache | None,
+    curves: CurveSpeeds | None,
     r_corner: float | None = None,
 ) -> tuple[TimedSegment, TimedSegment, dict[str, Any]]:
     """Steps 1-9 of Algorithm 1 for the corner at p (the robot on the line state.a -> p)."""

@@ -14,7 +14,7 @@ from .braking import brake
 from .curve_speed import CurveSpeedCache
 from .errors import WaypointError
 from .model import DiffDriveModel
-from .optimal import retime
+from .optimal import DEFAULT_SETTINGS, RetimeCache, retime
 from .options import DEFAULT_R, PlanOptions, StartState
 from .path import Bezier5, Rotation
 from .profile import PhaseProfile
@@ -35,6 +35,8 @@ class Planner:
         self.model = DiffDriveModel(robot)
         self.line_limits = line_limits(self.model)
         self.curve_cache = CurveSpeedCache(self.model)
+        self.retime_cache = RetimeCache(self.model)
+        self.retime_cache.warm(DEFAULT_SETTINGS)
 
     # ------------------------------------------------------------------ plan
     def plan(
@@ -65,11 +67,11 @@ class Planner:
             route[1:],
             options,
             self.line_limits,
-            self.curve_cache,
+            self.retime_cache if options.mode == "optimal" else self.curve_cache,
             radii,
         )
         if options.mode == "optimal":
-            segs = retime(self.model, segs, start.speed, options.v_final)
+            segs = retime(self.model, segs, start.speed, options.v_final, cache=self.retime_cache)
         info["route"] = route.tolist()
         return Trajectory(
             self.robot,

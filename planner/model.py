@@ -92,12 +92,16 @@ class DiffDriveModel:
         ``zeta1`` = zeta'(s), ``zeta2`` = zeta''(s), both of shape (..., 2):
             w = J^-1 zeta',  m = M w,  b = M J^-1 zeta'' + [w^T C1 w, w^T C2 w],  c = fv w.
         """
+        return self.path_terms(zeta1, zeta2)[1:]
+
+    def path_terms(
+        self, zeta1: np.ndarray, zeta2: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(w, m, b, c) of :meth:`path_coefficients`, with the wheel-speed factor w = J^-1
+        zeta' (qd = w sd)."""
         w = np.asarray(zeta1, dtype=float) @ self.J_inv.T
         w2 = np.asarray(zeta2, dtype=float) @ self.J_inv.T
-        m = w @ self.M.T
-        b = w2 @ self.M.T + self.coriolis(w)
-        c = self.fv * w
-        return m, b, c
+        return w, w @ self.M.T, w2 @ self.M.T + self.coriolis(w), self.fv * w
 
     def speed_limit(self, zeta1: np.ndarray) -> np.ndarray:
         """sd_max(s) = min_i |qd_max_i / (J^-1 zeta'(s))_i| (eq. 20); inf where w = 0."""

@@ -65,10 +65,16 @@ sign fast), that interval's own torque limit is lowered by the excess and, for a
 the nodes, both node caps are lowered; the passes are repeated (at most ``_REPAIRS`` rounds,
 typically 0 or 1; segments whose inputs did not change are reused).
 
-Caches (per robot, bounded): the line staircases from rest (all lines share them, in linear
-units) and each curve's grid and tables keyed by its shape (control polygon in a canonical
+Caches (:class:`RetimeCache`, one per :class:`~planner.api.Planner`, bounded): the line
+staircases from rest (all lines share them, in linear units; computed when the Planner is
+made) and each curve's grid and tables keyed by its shape (control polygon in a canonical
 pose; the coefficients do not change under a rigid motion), so a replan that meets the same
 corner again skips that work.
+
+Corner decisions.  Optimal mode's fold (Algorithm 1's step 9 back-off of r, and curve or
+stop at sharp turns) needs a constant curve speed, as paper mode's does; it takes eq. 24 on
+the true coefficients at this module's sub-samples (:func:`_constant_speed`, no splines)
+instead of the paper's splines, so that the curve is evaluated once for both.
 
 If the retiming finds the plan infeasible (which the paper's plan, being feasible, should
 exclude), :func:`retime` returns the paper's segments unchanged.
@@ -77,11 +83,13 @@ exclude), :func:`retime` returns the paper's segments unchanged.
 from __future__ import annotations
 
 import math
+import threading
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
+from .curve_speed import CurveSpeed, first_violation_speed
 from .model import DiffDriveModel
 from .path import Bezier5, Line, Rotation
 from .profile import PhaseProfile
@@ -92,7 +100,7 @@ from .trajectory import TimedSegment
 __all__ = [
     "ChainPath",
     "RetimeSettings",
-    "clear_caches",
+    "RetimeCache",
     "path_chains",
     "reference_time",
     "retime",
@@ -145,12 +153,15 @@ class _Ramp:
 
 @dataclass(frozen=True, eq=False)
 class _Stairs:
-    """Staircase from rest to the top speed: nodes v, rates g(v) at the nodes, and per phase
-    the least rate over it (the constant pseudo-acceleration of that phase)."""
+    """Staircase from rest to the top speed: nodes v, rates g(v) at the nodes, per phase
+    the least rate over it (the constant pseudo-acceleration of that phase), and the
+    staircase from rest itself (q = v^2, distance from rest at every node)."""
 
     v: np.ndarray
     g: np.ndarray
     rate: np.ndarray
+    q: np.ndarray
+    dist: np.ndarray
 
 
 @dataclass(frozen=True, eq=False)
@@ -198,28 +209,21 @@ def _stairs(m: np.ndarray, b: np.ndarray, c: np.ndarray, tau: np.ndarray, top: f
     idx = np.minimum(np.concatenate(([0], marks, [_FINE_V - 1])), _FINE_V - 1)  # sorted
     idx = idx[np.concatenate(([True], np.diff(idx) > 0))]  # (np.unique would import numpy.ma)
     rate = np.minimum.reduceat(np.minimum(g[:-1], g[1:]), idx[:-1])
-    return _Stairs(v[idx], g[idx], rate)
-
-
-_CACHE: dict[tuple, tuple[DiffDriveModel, _ConstSeg]] = {}
+    q = v[idx] ** 2
+    dist = np.concatenate(([0.0], np.cumsum((q[1:] - q[:-1]) / (2.0 * rate))))
+    return _Stairs(v[idx], g[idx], rate, q, dist)
 
 
 def _const_segment(
     model: DiffDriveModel, geo: Line | Rotation, tau: np.ndarray, st: RetimeSettings
 ) -> _ConstSeg:
-    """Coefficients and staircases of a line (cached per robot: lines differ by length only,
-    in linear units) or a rotation."""
+    """Coefficients and staircases of a line (in linear units: the unit line's, ``length``
+    metres) or a rotation."""
     rotation = isinstance(geo, Rotation)
-    key = (id(model), tuple(tau), st.ramp_step, st.max_phases)
-    if not rotation:
-        hit = _CACHE.get(key)
-        if hit is not None and hit[0] is model:
-            u = hit[1]
-            return _ConstSeg(u.m, u.b, u.c, u.tau, u.top, geo.length, False, u.up, u.down)
-        unit = Line((0.0, 0.0), (1.0, 0.0))
-        m, b, c, sd_max = constant_coefficients(model, unit)
-    else:
+    if rotation:
         m, b, c, sd_max = constant_coefficients(model, geo)
+    else:
+        m, b, c, sd_max = constant_coefficients(model, Line((0.0, 0.0), (1.0, 0.0)))
     if np.any(np.abs(m) <= 1e-300):
         raise RetimeInfeasibleError("zero effective inertia on a constant segment")
     # Friction may leave no acceleration below the speed limit (the torque-saturated ramp only
@@ -237,7 +241,7 @@ def _const_segment(
             else:
                 lo = mid
         top = lo
-    seg = _ConstSeg(
+    return _ConstSeg(
         tuple(map(float, m)),
         tuple(map(float, b)),
         tuple(map(float, c)),
@@ -248,11 +252,6 @@ def _const_segment(
         _stairs(m, b, c, tau, top, True, st),
         _stairs(m, b, c, tau, top, False, st),
     )
-    if not rotation:
-        if len(_CACHE) > 64:
-            _CACHE.clear()
-        _CACHE[key] = (model, seg)
-    return seg
 
 
 def _ramp(seg: _ConstSeg, v_lo: float, accel: bool) -> _Ramp:
@@ -264,13 +263,14 @@ def _ramp(seg: _ConstSeg, v_lo: float, accel: bool) -> _Ramp:
     if j >= stairs.v.size or v_lo >= seg.top * (1.0 - 1e-12):
         return _Ramp(np.zeros(1), np.array([seg.top * seg.top]))
     if v_lo <= 0.0:
-        v, rate = stairs.v, stairs.rate
-    else:
-        first = min(seg.rate(v_lo, accel), float(stairs.g[j]))
-        v = np.concatenate(([v_lo], stairs.v[j:]))
-        rate = np.concatenate(([first], stairs.rate[j:]))
-    q = v * v
-    return _Ramp(np.concatenate(([0.0], np.cumsum(np.diff(q) / (2.0 * rate)))), q)
+        return _Ramp(stairs.dist, stairs.q)
+    # The first phase [v_lo, v_j] at its own least rate, then the staircase from rest
+    # shifted to start at v_j.
+    q_lo = v_lo * v_lo
+    first = min(seg.rate(v_lo, accel), float(stairs.g[j]))
+    d_j = (float(stairs.q[j]) - q_lo) / (2.0 * first)
+    dist = np.concatenate(([0.0], stairs.dist[j:] + (d_j - float(stairs.dist[j]))))
+    return _Ramp(dist, np.concatenate(([q_lo], stairs.q[j:])))
 
 
 def _const_profile(seg: _ConstSeg, q0: float, brake: _Ramp) -> PhaseProfile:
@@ -324,20 +324,22 @@ def _const_profile(seg: _ConstSeg, q0: float, brake: _Ramp) -> PhaseProfile:
 
 def _profile_from_grid(s: np.ndarray, q: np.ndarray) -> PhaseProfile:
     """PhaseProfile with q = sd^2 linear in s between the nodes (one phase per interval)."""
-    h = np.diff(s)
-    keep = np.concatenate((h > 1e-14, [True]))
-    s, q = s[keep], np.maximum(q[keep], 0.0)
+    h = s[1:] - s[:-1]
+    if h.size and float(h.min()) <= 1e-14:  # rare: drop the empty intervals
+        keep = np.concatenate((h > 1e-14, [True]))
+        s, q = s[keep], q[keep]
+        h = s[1:] - s[:-1]
+    q = np.maximum(q, 0.0)
     if s.size < 2:
         return PhaseProfile.from_phases(float(s[0]), math.sqrt(float(q[0])), [])
-    h = np.diff(s)
     sd = np.sqrt(q)
     vsum = sd[:-1] + sd[1:]
-    if np.any(vsum <= 0.0):
+    if float(vsum.min()) <= 0.0:
         raise RetimeInfeasibleError("the profile stalls")
-    dt = 2.0 * h / vsum
-    sdd = np.diff(q) / (2.0 * h)
-    t = np.concatenate(([0.0], np.cumsum(dt)))
-    return PhaseProfile(t, s[:-1], sd[:-1], sdd)
+    t = np.empty(s.size)
+    t[0] = 0.0
+    np.cumsum(2.0 * h / vsum, out=t[1:])
+    return PhaseProfile.adopt(t, s[:-1], sd[:-1], (q[1:] - q[:-1]) / (2.0 * h))
 
 
 # ---------------------------------------------------------------------- curves
@@ -358,6 +360,7 @@ class _Curve:
     fine_m: np.ndarray  # (N-1, f+1, 2) coefficients at the sub-samples of every interval
     fine_b: np.ndarray
     fine_c: np.ndarray
+    speed: CurveSpeed  # the largest constant sd on the sub-samples (the fold's step 5-7)
 
 
 @dataclass(frozen=True, eq=False)
@@ -375,19 +378,24 @@ class _Tables:
     bwd: list[list[float]]
 
 
+_GRID_U = np.linspace(0.0, 1.0, 49)  # samples of the curvature for the node density
+
+
 def _curve_grid(curve: Bezier5, st: RetimeSettings) -> np.ndarray:
     """Nodes in s with density 1 - w + (w/2) |kappa| / mean |kappa| + (w/2) |kappa'| /
     mean |kappa'| (w = curvature_weight): kappa' is largest where the curve leaves its lines,
     where the coefficients change fastest."""
-    u = np.linspace(0.0, 1.0, 49)
-    kap, dkap = curve.curvature_and_derivative(u)
+    kap, dkap = curve.curvature_and_derivative(_GRID_U)
     kap, dkap = np.abs(kap), np.abs(dkap)
     w = st.curvature_weight
-    dens = (1.0 - w) + (0.5 * w / max(float(np.mean(kap)), 1e-12)) * kap + (
-        0.5 * w / max(float(np.mean(dkap)), 1e-12)
+    dens = (1.0 - w) + (0.5 * w / max(float(kap.mean()), 1e-12)) * kap + (
+        0.5 * w / max(float(dkap.mean()), 1e-12)
     ) * dkap
-    cum = np.concatenate(([0.0], np.cumsum(dens[1:] + dens[:-1])))
-    s = np.interp(np.linspace(0.0, cum[-1], st.curve_nodes), cum, u)
+    cum = np.empty(dens.size)
+    cum[0] = 0.0
+    np.cumsum(dens[1:] + dens[:-1], out=cum[1:])
+    n = st.curve_nodes
+    s = np.interp(np.arange(n) * (float(cum[-1]) / (n - 1)), cum, _GRID_U)
     s[0], s[-1] = 0.0, 1.0
     return s
 
@@ -395,38 +403,50 @@ def _curve_grid(curve: Bezier5, st: RetimeSettings) -> np.ndarray:
 def _curve(model: DiffDriveModel, curve: Bezier5, tau: np.ndarray, st: RetimeSettings) -> _Curve:
     s = _curve_grid(curve, st)
     f = st.fine
-    h = np.diff(s)
-    sf = np.append((s[:-1, None] + (np.arange(f) / f)[None, :] * h[:, None]).ravel(), 1.0)
+    n1 = s.size - 1
+    h = s[1:] - s[:-1]
+    sf = np.empty(n1 * f + 1)
+    sf[:-1] = (s[:-1, None] + h[:, None] * (np.arange(f) / f)).ravel()
+    sf[-1] = 1.0
     z1, z2 = curve.zeta(sf)
-    m_f, b_f, c_f = model.path_coefficients(z1, z2)
-    w_f = z1 @ model.J_inv.T
+    w_f, m_f, b_f, c_f = model.path_terms(z1, z2)
+    # Sub-samples of every interval, both ends included: index (n-1, f+1) into the P points.
+    win_idx = np.arange(0, n1 * f, f)[:, None] + np.arange(f + 1)
     m, b, c = m_f[::f], b_f[::f], c_f[::f]
     # Speed cap: q is linear between nodes, the limit X(s) = (qd_max/|w(s)|)^2 is not.  The
     # chord through (X_k, X_{k+1}) exceeds X by at most `viol` at the sub-samples (plus the
     # second-difference allowance between them).
-    qs = np.min(model.qd_max**2 / np.maximum(w_f * w_f, 1e-300), axis=1)
-    win = _windows(qs, f)  # (n-1, f+1)
-    chord = win[:, :1] + (win[:, -1:] - win[:, :1]) * (np.arange(f + 1) / f)
+    qm = model.qd_max**2 / np.maximum(w_f * w_f, 1e-300)
+    qs = np.minimum(qm[:, 0], qm[:, 1])
     d2 = np.zeros(qs.size)
     d2[1:-1] = np.abs(qs[:-2] - 2.0 * qs[1:-1] + qs[2:])
-    allow = 0.25 * _windows(d2, f)
-    viol = np.max(chord - win + allow, axis=1) + 1e-9 * win[:, 0]
+    win = qs[win_idx]
+    allow = 0.25 * d2[win_idx]
+    lo, hi = win[:, 0], win[:, -1]
+    chord = lo[:, None] + (hi - lo)[:, None] * (np.arange(f + 1) / f)
+    viol = _row_max(chord - win + allow) + 1e-9 * lo
     # Two admissible node pairs per interval: the chord through (X_k, X_{k+1}) lowered by
     # `viol`, or a flat chord at the interval's minimum (where X changes a lot in one
     # interval, e.g. where a sharp corner leaves its line): the one with the larger sum,
     # unless the chord pair would push a node below half the flat one.
-    flat = np.min(win - allow, axis=1) * (1.0 - 1e-9)
-    c0 = win[:, 0] - viol
-    c1 = win[:, -1] - viol
+    flat = _row_min(win - allow) * (1.0 - 1e-9)
+    c0 = lo - viol
+    c1 = hi - viol
     use_flat = (2.0 * flat > c0 + c1) | (np.minimum(c0, c1) < 0.5 * flat)
     c0 = np.where(use_flat, flat, c0)
     c1 = np.where(use_flat, flat, c1)
-    cap_speed = np.minimum(np.append(c0, np.inf), np.insert(c1, 0, np.inf))
-    cap_tq = ((1.0 - st.mvc_margin) * _torque_mvc(m, b, c, tau)) ** 2
+    cap_speed = np.empty(n1 + 1)
+    cap_speed[:-1] = c0
+    cap_speed[-1] = c1[-1]
+    np.minimum(cap_speed[1:-1], c1[:-1], out=cap_speed[1:-1])
+    am = np.abs(m)
+    sing = am <= SINGULAR_RTOL * float(am.max())
+    cap_tq = ((1.0 - st.mvc_margin) * _torque_mvc(m, b, c, tau, sing)) ** 2
     cap = np.minimum(cap_speed, cap_tq)
-    if not np.all(np.isfinite(cap)) or np.any(cap <= 0.0):
+    lo_cap, hi_cap = float(cap.min()), float(cap.max())
+    if not (lo_cap > 0.0 and hi_cap < math.inf):
         raise RetimeInfeasibleError("maximum velocity curve not positive on a curve")
-    sing = np.abs(m) <= SINGULAR_RTOL * float(np.max(np.abs(m)))
+    fine_b, fine_c = b_f[win_idx], c_f[win_idx]
     return _Curve(
         s=s,
         h=h,
@@ -437,43 +457,100 @@ def _curve(model: DiffDriveModel, curve: Bezier5, tau: np.ndarray, st: RetimeSet
         cap=cap,
         scale0=float(z1[0, 0]),
         scale1=float(z1[-1, 0]),
-        fine_m=_windows(m_f, f),
-        fine_b=_windows(b_f, f),
-        fine_c=_windows(c_f, f),
+        fine_m=m_f[win_idx],
+        fine_b=fine_b,
+        fine_c=fine_c,
+        speed=_constant_speed(math.sqrt(lo_cap), math.sqrt(float(cap_speed.min())), fine_b,
+                              fine_c, tau),
     )
 
 
-_CURVES: dict[tuple, tuple[DiffDriveModel, _Curve, _Tables]] = {}
+def _constant_speed(sd_cap: float, sd_kin: float, fine_b: np.ndarray, fine_c: np.ndarray,
+                    tau: np.ndarray) -> CurveSpeed:
+    """Eq. 24 on the true coefficients at every sub-sample (no splines): the largest sd with
+    ``|b_i sd^2 + c_i sd| <= tau_i`` (sdd = 0) there and ``sd`` below the node caps
+    (``sd_cap``: the speed limit's chords and the torque MVC; ``sd_kin``: the speed limit's
+    alone).  Optimal mode's fold takes its corner decisions (step 9's back-off of r, curve
+    or stop) with it; the retiming then replaces the constant speed by a variable one."""
+    fv = first_violation_speed(fine_b, fine_c, tau)
+    dyn = np.minimum(fv[..., 0], fv[..., 1])  # (N-1, f+1)
+    sd_boundary = min(float(dyn[0, 0]), float(dyn[-1, -1]))
+    sd_dyn = float(dyn.min())
+    sd_table = min(sd_kin, sd_boundary, sd_dyn)
+    sd = min(sd_table, sd_cap)
+    return CurveSpeed(sd, sd_kin, sd_boundary, sd_dyn, sd_table, sd / sd_table,
+                      np.zeros(0), ())
 
 
-def _curve_cached(
-    model: DiffDriveModel, curve: Bezier5, tau: np.ndarray, st: RetimeSettings
-) -> tuple[_Curve, _Tables]:
-    """:func:`_curve` and its default tables, cached per robot by the curve's shape: zeta'(s)
-    and zeta''(s) (|f'|, kappa, kappa') do not change under a rigid motion, so the key is
-    the control polygon moved to start at the origin along +x (rounded to 1e-12 m)."""
-    cp = curve.control_points
-    d = cp[1] - cp[0]
-    ang = math.atan2(float(d[1]), float(d[0]))
-    ca, sa = math.cos(ang), math.sin(ang)
-    rel = cp - cp[0]
-    canon = np.column_stack((ca * rel[:, 0] + sa * rel[:, 1], -sa * rel[:, 0] + ca * rel[:, 1]))
-    key = (id(model), tuple(tau), st, np.round(canon, 12).tobytes())
-    hit = _CURVES.get(key)
-    if hit is not None and hit[0] is model:
-        return hit[1], hit[2]
-    cv = _curve(model, curve, tau, st)
-    tables = _tables(cv, np.tile(tau, (cv.h.size, 1)))
-    if len(_CURVES) > 256:
-        _CURVES.clear()
-    _CURVES[key] = (model, cv, tables)
-    return cv, tables
+class RetimeCache:
+    """What the retiming of one robot can reuse (a :class:`~planner.api.Planner` owns one).
 
+    * the line staircases from rest: every line of the robot shares them (in linear units:
+      lines differ by their length only), computed once per torque limit and settings;
+    * each curve's grid and pass tables, keyed by the curve's shape: zeta'(s) and zeta''(s)
+      (|f'|, kappa, kappa') do not change under a rigid motion, so the key is the control
+      polygon moved to start at the origin along +x (rounded to 1e-12 m).  A replan that meets
+      the same corner again skips that work.  At most ``max_curves`` entries (the oldest go).
 
-def clear_caches() -> None:
-    """Forget the cached line staircases and curve grids (for benchmarks of a cold start)."""
-    _CACHE.clear()
-    _CURVES.clear()
+    Thread-safe: two threads may compute the same entry at once (the same value); the
+    dictionaries are only changed under a lock.
+    """
+
+    def __init__(self, model: DiffDriveModel, max_curves: int = 256) -> None:
+        self.model = model
+        self.max_curves = max_curves
+        self._lines: dict[tuple, _ConstSeg] = {}
+        self._curves: dict[tuple, tuple[_Curve, _Tables]] = {}
+        self._lock = threading.Lock()
+
+    def clear(self) -> None:
+        """Forget everything (for benchmarks of a cold start)."""
+        with self._lock:
+            self._lines.clear()
+            self._curves.clear()
+
+    def warm(self, st: RetimeSettings) -> None:
+        """Compute the line staircases now (the robot's constants), not at the first plan."""
+        self.line(Line((0.0, 0.0), (1.0, 0.0)), self.model.tau_max * (1.0 - st.torque_margin), st)
+
+    def line(self, geo: Line, tau: np.ndarray, st: RetimeSettings) -> _ConstSeg:
+        key = (tuple(tau), st.ramp_step, st.max_phases)
+        u = self._lines.get(key)
+        if u is None:
+            u = _const_segment(self.model, Line((0.0, 0.0), (1.0, 0.0)), tau, st)
+            with self._lock:
+                self._lines[key] = u
+        return _ConstSeg(u.m, u.b, u.c, u.tau, u.top, geo.length, False, u.up, u.down)
+
+    def get(self, curve: Bezier5, turn: float, r: float, m: int, rule: object = None
+            ) -> CurveSpeed:
+        """The constant curve speed for optimal mode's fold (the signature of
+        :meth:`planner.curve_speed.CurveSpeedCache.get`; the curve's shape is the key, the
+        knot rule of the paper's splines does not apply)."""
+        tau = self.model.tau_max * (1.0 - DEFAULT_SETTINGS.torque_margin)
+        return self.curve(curve, tau, DEFAULT_SETTINGS)[0].speed
+
+    def curve(self, curve: Bezier5, tau: np.ndarray, st: RetimeSettings
+              ) -> tuple[_Curve, _Tables]:
+        cp = curve.control_points
+        d = cp[1] - cp[0]
+        ang = math.atan2(float(d[1]), float(d[0]))
+        ca, sa = math.cos(ang), math.sin(ang)
+        rel = cp - cp[0]
+        canon = np.column_stack(
+            (ca * rel[:, 0] + sa * rel[:, 1], -sa * rel[:, 0] + ca * rel[:, 1])
+        )
+        key = (tuple(tau), st, np.round(canon, 12).tobytes())
+        hit = self._curves.get(key)
+        if hit is not None:
+            return hit
+        cv = _curve(self.model, curve, tau, st)
+        out = (cv, _tables(cv, np.tile(tau, (cv.h.size, 1))))
+        with self._lock:
+            while len(self._curves) >= self.max_curves:
+                del self._curves[next(iter(self._curves))]
+            self._curves[key] = out
+        return out
 
 
 def _tables(cv: _Curve, tau_int: np.ndarray) -> _Tables:
@@ -482,36 +559,30 @@ def _tables(cv: _Curve, tau_int: np.ndarray) -> _Tables:
     Wheel with ``m_i ~ 0``: no sdd bound (T = inf, B = C = 0) and no quadratic (A = B = K = 0,
     which the root formula reads as 'never binding')."""
     sing = cv.sing
-    am = np.where(sing, 1.0, np.abs(cv.m))
+    am = np.abs(cv.m)
+    K = np.where(sing, 0.0, am)
+    inv = 1.0 / np.where(sing, 1.0, am)
     sg = np.where(sing, 0.0, np.sign(cv.m))
-    inv = 1.0 / am
-    Bm = sg * cv.b * inv
-    Cm = sg * cv.c * inv
     Ts = np.where(sing, np.inf, inv)
-    T_lo = Ts[:-1] * tau_int  # node k, interval k
-    T_hi = Ts[1:] * tau_int  # node k+1, interval k
-    K = np.where(sing, 0.0, np.abs(cv.m))
-    h2 = 2.0 * cv.h[:, None]
     sgb = sg * cv.b
     sgc = sg * cv.c
+    Bm = sgb * inv
+    Cm = sgc * inv
+    # Per node, the explicit bound terms of both wheels in the table's order (T, B, C per
+    # wheel): (N, 2, 3) -> (N, 6); T is scaled by the interval's torque limit below.
+    node = np.stack((Ts, Bm, Cm), axis=2).reshape(-1, 6)
+    tq = np.repeat(tau_int, 3, axis=1)
+    tq[:, 1::3] = 1.0
+    tq[:, 2::3] = 1.0
+    h2 = 2.0 * cv.h[:, None]
     Kf = K[1:] / h2
     Kb = K[:-1] / h2
-    n1 = cv.h.size
-    F = np.empty((n1, 14))
-    F[:, 0], F[:, 1], F[:, 2] = T_lo[:, 0], Bm[:-1, 0], Cm[:-1, 0]
-    F[:, 3], F[:, 4], F[:, 5] = T_lo[:, 1], Bm[:-1, 1], Cm[:-1, 1]
-    F[:, 6:8] = Kf + sgb[1:]
-    F[:, 8:10] = sgc[1:]
-    F[:, 10:12] = Kf
-    F[:, 12:14] = tau_int
-    B = np.empty((n1, 14))
-    B[:, 0], B[:, 1], B[:, 2] = T_hi[:, 0], Bm[1:, 0], Cm[1:, 0]
-    B[:, 3], B[:, 4], B[:, 5] = T_hi[:, 1], Bm[1:, 1], Cm[1:, 1]
-    B[:, 6:8] = Kb - sgb[:-1]
-    B[:, 8:10] = -sgc[:-1]
-    B[:, 10:12] = Kb
-    B[:, 12:14] = tau_int
+    F = np.concatenate((node[:-1] * tq, Kf + sgb[1:], sgc[1:], Kf, tau_int), axis=1)
+    B = np.concatenate((node[1:] * tq, Kb - sgb[:-1], -sgc[:-1], Kb, tau_int), axis=1)
     return _Tables(F.tolist(), B.tolist())
+
+
+_SIGNS = np.array([[1.0], [-1.0]])
 
 
 def _first_root(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> np.ndarray:
@@ -523,37 +594,49 @@ def _first_root(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> np.ndarray:
     return np.where(ok, 2.0 * C / np.where(ok, den, 1.0), np.inf)
 
 
-def _torque_mvc(m: np.ndarray, b: np.ndarray, c: np.ndarray, tau: np.ndarray) -> np.ndarray:
+def _torque_mvc(m: np.ndarray, b: np.ndarray, c: np.ndarray, tau: np.ndarray,
+                sing: np.ndarray) -> np.ndarray:
     """Torque MVC (same criterion as :func:`planner.reference.torque_mvc`, leaner): the first
     sd > 0 with ``|A sd^2 + B sd| = K``, ``A = b1 m2 - b2 m1``, ``B = c1 m2 - c2 m1``,
     ``K = tau1 |m2| + tau2 |m1|`` (the two wheels' sdd intervals stop intersecting); a wheel
-    with ``m_i ~ 0`` adds ``|b_i sd^2 + c_i sd| <= tau_i``."""
-    A = b[:, 0] * m[:, 1] - b[:, 1] * m[:, 0]
-    B = c[:, 0] * m[:, 1] - c[:, 1] * m[:, 0]
-    K = tau[0] * np.abs(m[:, 1]) + tau[1] * np.abs(m[:, 0])
-    out = np.minimum(_first_root(A, B, K), _first_root(-A, -B, K))
-    sing = np.abs(m) <= SINGULAR_RTOL * float(np.max(np.abs(m)))
-    if np.any(sing):
+    with ``m_i ~ 0`` (``sing``) adds ``|b_i sd^2 + c_i sd| <= tau_i``.  Both signs of
+    ``(A, B)`` are solved as one (2, N) problem."""
+    m1, m2 = m[:, 0], m[:, 1]
+    A = b[:, 0] * m2 - b[:, 1] * m1
+    B = c[:, 0] * m2 - c[:, 1] * m1
+    K = tau[0] * np.abs(m2) + tau[1] * np.abs(m1)
+    r = _first_root(A * _SIGNS, B * _SIGNS, K)
+    out = np.minimum(r[0], r[1])
+    if sing.any():
         return np.minimum(out, torque_mvc(m, b, c, tau))
     return out
 
 
-def _windows(a: np.ndarray, f: int) -> np.ndarray:
-    """(P, ...) sub-sample values -> (n-1, f+1, ...): both ends and the interior of each
-    interval (P = (n-1) f + 1)."""
-    n1 = (a.shape[0] - 1) // f
-    head = a[:-1].reshape((n1, f) + a.shape[1:])
-    return np.concatenate((head, a[f::f][:, None]), axis=1)
+def _row_max(a: np.ndarray) -> np.ndarray:
+    """max over axis 1 (a few columns: numpy's reduction over a short axis costs more than
+    an elementwise maximum per column)."""
+    out = a[:, 0].copy()
+    for k in range(1, a.shape[1]):
+        np.maximum(out, a[:, k], out=out)
+    return out
+
+
+def _row_min(a: np.ndarray) -> np.ndarray:
+    """min over axis 1 (see :func:`_row_max`)."""
+    out = a[:, 0].copy()
+    for k in range(1, a.shape[1]):
+        np.minimum(out, a[:, k], out=out)
+    return out
 
 
 def _violation(cv: _Curve, q: np.ndarray, f: int, tau: np.ndarray) -> np.ndarray:
     """Per interval and wheel, max |tau_i| / tau_i over its sub-samples (both ends included;
     q linear in s, sdd constant), shape (N-1, 2)."""
-    dq = np.diff(q)
+    dq = q[1:] - q[:-1]
     a = dq / (2.0 * cv.h)
     qq = np.maximum(q[:-1, None] + dq[:, None] * (np.arange(f + 1) / f), 0.0)[..., None]
     torque = cv.fine_m * a[:, None, None] + cv.fine_b * qq + cv.fine_c * np.sqrt(qq)
-    return np.max(np.abs(torque), axis=1) / tau
+    return _row_max(np.abs(torque)) / tau
 
 
 def _backward(tb: _Tables, h: list[float], q_end: float, cap: list[float]) -> list[float]:
@@ -641,14 +724,20 @@ def retime(
     v_start: float,
     v_end: float,
     settings: RetimeSettings = DEFAULT_SETTINGS,
+    cache: RetimeCache | None = None,
 ) -> list[TimedSegment]:
     """New timing laws for the paper fold's ``segments`` (same geometry, new profiles).
 
     ``v_start``: linear speed at the start of the first segment; ``v_end``: at the goal.
+    ``cache``: the robot's :class:`RetimeCache` (a fresh one when None: nothing reused).
     Returns the input unchanged when no feasible retiming is found.
     """
+    if cache is None:
+        cache = RetimeCache(model)
+    elif cache.model is not model:
+        raise ValueError("the cache belongs to another robot model")
     try:
-        return _retime(model, list(segments), float(v_start), float(v_end), settings)
+        return _retime(cache, list(segments), float(v_start), float(v_end), settings)
     except RetimeInfeasibleError:
         return list(segments)
 
@@ -666,23 +755,26 @@ class _CurveState:
 
 
 def _retime(
-    model: DiffDriveModel,
+    cache: RetimeCache,
     segments: list[TimedSegment],
     v_start: float,
     v_end: float,
     st: RetimeSettings,
 ) -> list[TimedSegment]:
+    model = cache.model
     tau = model.tau_max * (1.0 - st.torque_margin)
     items: list[_ConstSeg | _CurveState | None] = []
     for seg in segments:
         g = seg.geometry
         if isinstance(g, Bezier5):
-            cv, tables = _curve_cached(model, g, tau, st)
+            cv, tables = cache.curve(g, tau, st)
             tau_int = np.tile(tau, (cv.h.size, 1))
             items.append(_CurveState(cv, tau_int, cv.cap.tolist(), cv.h.tolist(), tables))
         elif isinstance(g, Line) and g.length <= 1e-12:
             items.append(None)
-        elif isinstance(g, Line | Rotation):
+        elif isinstance(g, Line):
+            items.append(cache.line(g, tau, st))
+        elif isinstance(g, Rotation):
             items.append(_const_segment(model, g, tau, st))
         else:
             raise TypeError(f"unknown segment type {type(g).__name__}")
@@ -698,7 +790,7 @@ def _retime(
             cs = items[k]
             assert isinstance(cs, _CurveState)
             ratio = _violation(cs.cv, q, st.fine, tau)  # (N-1, 2), against tau (1 - margin)
-            worst = np.max(ratio, axis=1)
+            worst = np.maximum(ratio[:, 0], ratio[:, 1])
             bad = np.nonzero(worst > 1.0 + tol)[0]
             if not bad.size:
                 continue

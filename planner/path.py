@@ -32,6 +32,20 @@ _GL_X, _GL_W = np.polynomial.legendre.leggauss(24)
 _POW = np.arange(6, dtype=float)
 
 
+def _derivative_rows() -> np.ndarray:
+    """(24, 6): rows 6 k .. 6 k + 5 map the control points to the power-basis coefficients
+    of the k-th derivative (k = 0..3; zero rows beyond its degree)."""
+    out = np.zeros((24, 6))
+    coeffs = _B5.copy()
+    for order in range(4):
+        out[6 * order : 6 * order + coeffs.shape[0]] = coeffs
+        coeffs = coeffs[1:] * np.arange(1, coeffs.shape[0], dtype=float)[:, None]
+    return out
+
+
+_D5 = _derivative_rows()
+
+
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
 
@@ -142,12 +156,7 @@ class Bezier5:
         object.__setattr__(self, "control_points", cp)
         # Power-basis coefficients of f and its first three derivatives, side by side in one
         # (6, 8) matrix, so that all four come out of a single product with the powers of s.
-        stacked = np.zeros((6, 8))
-        coeffs = _B5 @ cp
-        for order in range(4):
-            stacked[: coeffs.shape[0], 2 * order : 2 * order + 2] = coeffs
-            n = coeffs.shape[0]
-            coeffs = coeffs[1:] * np.arange(1, n, dtype=float)[:, None]
+        stacked = (_D5 @ cp).reshape(4, 6, 2).transpose(1, 0, 2).reshape(6, 8)
         stacked.setflags(write=False)
         object.__setattr__(self, "_a", stacked)
 
@@ -155,11 +164,10 @@ class Bezier5:
     def corner(cls, start: np.ndarray, corner: np.ndarray, end: np.ndarray, m: int = 3) -> Bezier5:
         """Control points of eq. 8: b_k = (k/m)(p_n - f_n(s_i)) + f_n(s_i), k = 0, 1, 2 and
         b_k = ((5-k)/m)(p_n - f_{n+1}(s_j)) + f_{n+1}(s_j), k = 3, 4, 5."""
-        start, corner, end = (np.asarray(p, dtype=float) for p in (start, corner, end))
-        k = np.arange(3, dtype=float)[:, None]
-        first = k / m * (corner - start) + start
-        second = (5.0 - np.arange(3, 6, dtype=float))[:, None] / m * (corner - end) + end
-        return cls(np.vstack((first, second)))
+        (sx, sy), (cx, cy), (ex, ey) = ((float(p[0]), float(p[1])) for p in (start, corner, end))
+        pts = [(sx + k / m * (cx - sx), sy + k / m * (cy - sy)) for k in range(3)]
+        pts += [(ex + (5 - k) / m * (cx - ex), ey + (5 - k) / m * (cy - ey)) for k in range(3, 6)]
+        return cls(np.array(pts))
 
     # -------------------------------------------------------------- evaluation
     def derivatives(self, s: np.ndarray, order: int = 3) -> list[np.ndarray]:

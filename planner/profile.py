@@ -32,7 +32,18 @@ class PhaseProfile:
             arr = np.array(getattr(self, name), dtype=float)
             arr.setflags(write=False)
             object.__setattr__(self, name, arr)
-        object.__setattr__(self, "t_list", self.t.tolist())
+
+    @classmethod
+    def adopt(cls, t: np.ndarray, s: np.ndarray, sd: np.ndarray, sdd: np.ndarray
+              ) -> PhaseProfile:
+        """A profile of constant-sdd phases that takes ownership of the given float arrays
+        (made read-only, not copied): for callers that have just built them."""
+        out = object.__new__(cls)
+        for name, arr in (("t", t), ("s", s), ("sd", sd), ("sdd", sdd),
+                          ("sddd", np.zeros(s.shape[0]))):
+            arr.setflags(write=False)
+            object.__setattr__(out, name, arr)
+        return out
 
     @classmethod
     def from_phases(cls, s0: float, sd0: float, phases: list[tuple[float, ...]]) -> PhaseProfile:
@@ -97,12 +108,11 @@ class PhaseProfile:
         return s, sd, sdd
 
     def scalar(self, tau: float) -> tuple[float, float, float]:
-        """(s, sd, sdd) at one time, without numpy (the replanning hot path)."""
-        tl = self.t_list
+        """(s, sd, sdd) at one time (the replanning hot path: one numpy call at most)."""
         p = len(self.s) - 1
-        while p > 0 and tl[p] > tau:
-            p -= 1
-        dt = tau - tl[p]
+        if p > 0 and float(self.t[p]) > tau:
+            p = min(p, max(0, int(np.searchsorted(self.t, tau, side="right")) - 1))
+        dt = tau - float(self.t[p])
         a0, j = float(self.sdd[p]), float(self.sddd[p])
         s = float(self.s[p]) + (float(self.sd[p]) + (0.5 * a0 + j * dt / 6.0) * dt) * dt
         return s, float(self.sd[p]) + (a0 + 0.5 * j * dt) * dt, a0 + j * dt

@@ -19,7 +19,7 @@ from hypothesis import strategies as st
 from test_timing import MODEL, PLANNER, ROBOT, chain_points, check_limits, integrate_unicycle
 
 from planner import Planner, PlanOptions, StartState, Trajectory
-from planner.optimal import reference_time, retime
+from planner.optimal import RetimeCache, reference_time, retime
 from planner.path import Bezier5, Line
 from planner.profile import PhaseProfile
 from planner.scenario import run_scenario
@@ -260,15 +260,22 @@ def test_schema_round_trip_and_stop() -> None:
 def test_caches_do_not_change_the_result() -> None:
     """The curve cache is keyed by the curve's shape: a rotated and shifted copy of a route
     gets the same timing, and so does a cold start."""
-    from planner.optimal import clear_caches
-
     pts = np.array([[0.0, 0.0], [0.6, 0.0], [0.9, 0.5], [0.4, 1.0]])
     a = PLANNER.plan(StartState(), pts[1:], OPT)
     ang = 0.7
     rot = np.array([[math.cos(ang), -math.sin(ang)], [math.sin(ang), math.cos(ang)]])
     moved = pts @ rot.T + [3.0, -2.0]
     b = PLANNER.plan(StartState(tuple(moved[0]), ang, 0.0), moved[1:], OPT)
-    clear_caches()
+    PLANNER.retime_cache.clear()
     c = PLANNER.plan(StartState(), pts[1:], OPT)
+    fresh = Planner(PLANNER.robot).plan(StartState(), pts[1:], OPT)
     assert b.duration == pytest.approx(a.duration, rel=1e-9)
     assert c.duration == a.duration
+    assert fresh.duration == a.duration
+
+
+def test_cache_of_another_robot_is_refused() -> None:
+    other = Planner(dataclasses.replace(ROBOT, chassis_mass=2.0 * ROBOT.chassis_mass))
+    traj = PLANNER.plan(StartState(), [[0.5, 0.0]])
+    with pytest.raises(ValueError, match="another robot"):
+        retime(PLANNER.model, traj.segments, 0.0, 0.0, cache=RetimeCache(other.model))
