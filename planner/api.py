@@ -13,6 +13,7 @@ from .algorithm1 import V_EPS, fold
 from .braking import brake
 from .curve_speed import CurveSpeedCache
 from .errors import WaypointError
+from .jerk_ramps import LineBounds, retime_lines
 from .model import DiffDriveModel
 from .optimal import DEFAULT_SETTINGS, RetimeCache, retime
 from .options import DEFAULT_R, PlanOptions, StartState
@@ -34,6 +35,7 @@ class Planner:
         self.robot = robot
         self.model = DiffDriveModel(robot)
         self.line_limits = line_limits(self.model)
+        self.line_bounds = LineBounds.of(self.line_limits)
         self.curve_cache = CurveSpeedCache(self.model)
         self.retime_cache = RetimeCache(self.model)
         self.retime_cache.warm(DEFAULT_SETTINGS)
@@ -67,10 +69,17 @@ class Planner:
             route[1:],
             options,
             self.line_limits,
-            self.retime_cache if options.mode == "optimal" else self.curve_cache,
+            # Optimal mode takes its corner decisions with the retiming's own curve tables;
+            # with a jerk limit its curves keep the paper's constant speed (eq. 24).
+            self.retime_cache
+            if options.mode == "optimal" and options.wheel_jerk_max is None
+            else self.curve_cache,
             radii,
         )
-        if options.mode == "optimal":
+        if options.mode == "optimal" and options.wheel_jerk_max is not None:
+            linear_jerk = options.wheel_jerk_max * self.robot.wheel_radius
+            segs = retime_lines(segs, self.line_bounds, linear_jerk)
+        elif options.mode == "optimal":
             segs = retime(self.model, segs, start.speed, options.v_final, cache=self.retime_cache)
         info["route"] = route.tolist()
         return Trajectory(

@@ -70,7 +70,9 @@ class PlanOptions:
     v_final: speed at the goal [m/s].
     pivot_angle: turns sharper than this stop at the way-point and rotate in place.
     wheel_jerk_max: a wheel jerk limit [rad/s^3]: the ramps on lines and rotations become
-       jerk-limited (wheel accelerations continuous there); None keeps the paper's TVP.
+       jerk-limited (wheel accelerations continuous there); None keeps the paper's TVP.  In
+       optimal mode the curves then keep a constant speed and the lines get jerk-limited
+       ramps along the speed-dependent torque bound (planner/jerk_ramps.py).
     """
 
     mode: str = "paper"
@@ -126,12 +128,6 @@ class PlanOptions:
         ):
             raise PathParameterError(
                 f"wheel_jerk_max must be a finite number > 0, got {self.wheel_jerk_max!r}",
-                field="wheel_jerk_max",
-            )
-        if self.wheel_jerk_max is not None and self.mode == "optimal":
-            raise PathParameterError(
-                "wheel_jerk_max works in paper mode only (optimal mode's ramps are "
-                "torque-saturated bang-bang arcs)",
                 field="wheel_jerk_max",
             )
         if self.approach_distance is not None and not self.approach_distance > 0.0:
