@@ -121,9 +121,16 @@ class PlannedPath:
         arrays = []
         for name in ("t", "x", "y", "yaw"):
             value = samples.get(name)
-            if not isinstance(value, list | tuple) or not value:
-                raise ValueError(f"trajectory samples.{name} must be a non-empty list")
-            arr = np.asarray(value, dtype=float)
+            if isinstance(value, bytes | bytearray | memoryview):  # packed (docs/WIRE.md)
+                if not value or len(value) % 8:
+                    raise ValueError(f"trajectory samples.{name}: a packed array must hold a "
+                                     f"whole, non-zero number of float64, got {len(value)} bytes")
+                arr = np.frombuffer(value, dtype=wire.PACKED_DTYPE).astype(float)
+            elif not isinstance(value, list | tuple) or not value:
+                raise ValueError(f"trajectory samples.{name} must be a non-empty list or a "
+                                 "packed float64 array")
+            else:
+                arr = np.asarray(value, dtype=float)
             if arr.ndim != 1 or not np.all(np.isfinite(arr)):
                 raise ValueError(f"trajectory samples.{name} must be finite numbers")
             arrays.append(arr)

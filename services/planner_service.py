@@ -8,13 +8,13 @@ streams the accepted plan as ``wheels/ref`` preview windows.
 
 Keys (``{prefix}`` defaults to ``twr``, ``<robots>`` to ``*``)::
 
-    {prefix}/<robots>/state               sub   measured state (msgpack)
+    {prefix}/<robots>/state               sub   measured state (msgpack; ring channel)
     {prefix}/<robots>/waypoints           sub   a goal; errors -> error / plan_rejected event
     {prefix}/<robots>/plan                qbl   a goal; reply = plan summary, or reply_err
     {prefix}/<robots>/stop                sub   minimum-time stop along the current path
     {prefix}/<robots>/alive/simulator     liveliness sub: simulator gone -> plan cancelled
-    {prefix}/<robot>/wheels/ref           pub   msgpack preview windows
-    {prefix}/<robot>/trajectory           pub   JSON, the whole accepted plan
+    {prefix}/<robot>/wheels/ref           pub   msgpack preview windows (packed float64)
+    {prefix}/<robot>/trajectory           pub   msgpack (packed samples) or JSON: the plan
     {prefix}/<robot>/events               pub   JSON (msgpack when the request was msgpack)
     {prefix}/_planner/alive/planner       liveliness token of this instance
     {prefix}/<robot>/alive/planner        liveliness token per served robot
@@ -56,6 +56,7 @@ import zenoh
 
 import planner
 from planner.errors import PlannerError, WaypointError
+from planner.trajectory import MAX_SAMPLES
 
 from .goals import Goal, GoalError, decode_payload, goal_from_value
 from .wire import (
@@ -67,6 +68,7 @@ from .wire import (
     decode,
     encode,
     error_body,
+    pack_f8,
 )
 from .zenoh_flags import add_zenoh_args, config_from_args
 
@@ -76,13 +78,16 @@ FOLLOWUP_DELAY = 0.002  # [s] after a first reference, see PlannerService._later
 MAX_PLAN_DURATION = 300.0  # [s] longer plans are refused (their documents cost O(duration))
 AT_START = 1e-3  # [m] leading way-points this close to an idle robot are dropped
 STOP_KEYS = frozenset({"id"})  # the only key a stop payload may carry (docs/WIRE.md)
-STATE_PERIOD = 0.02  # [s] measured states are decoded at most this often per robot
+STATE_PERIOD = 0.02  # [s] the state ring is drained (newest state per robot decoded) this often
+STATE_RING = 4096  # states buffered between two drains (20 robots at 120 Hz: ~50 per drain)
 REF_BLOCK = 1.0  # [s] of plan sampled at once for the streamed windows (see _ref_samples)
+PAIR_BYTES = 16  # one packed sample of a wheel pair: two little-endian float64
 DOC_RATE = 100.0  # [Hz] samples of the trajectory document
 DOC_TIMEOUT = 60.0  # [s] a document the worker has not built by then is built here
-MAX_LEAD = 0.1  # [s] the adaptive lead of a replan (PlannerService._lead) stays below this
-LEAD_MARGIN = 1.5  # the adaptive lead is this times the recent slowest planning wall time
+MAX_LEAD = 0.1  # [s] the adaptive lead of a new plan (PlannerService._lead) stays below this
+LEAD_MARGIN = 1.5  # the adaptive lead is this times the recent slowest transit (+ planning)
 SLOW_DECAY = 0.9  # per plan, of that recent slowest planning time
+TRANSIT_HALF_LIFE = 2.0  # [s] of the recent slowest state age (PlannerService._transited)
 
 
 # ============================================================================ settings
@@ -93,9 +98,10 @@ class Settings:
     ref_rate: float = 200.0
     preview: float = 0.25
     publish_rate: float = 20.0  # each sample is in preview/period = 5 messages
-    lead: float = 0.02
+    lead: float = 0.04
     max_duration: float = MAX_PLAN_DURATION
     doc_workers: int = 1  # processes building trajectory documents; 0: the follow-up thread
+    trajectory_format: str = MSGPACK  # of the trajectory message: packed msgpack, or JSON
 
     @property
     def dt(self) -> float:
@@ -118,9 +124,12 @@ class MeasuredState:
     time_scale: float
     pose: tuple[float, float, float]
     status: str | None
+    lag: float = 0.0  # [s of wall time] the simulator was behind its schedule at t
 
     def sim_now(self, wall_now: float) -> float:
-        return self.t + (wall_now - self.wall) * self.time_scale
+        # A simulator behind its schedule catches up (docs/WIRE.md ``lag``): the sim clock
+        # runs ahead of the plain extrapolation by that lag.
+        return self.t + (wall_now - self.wall + max(0.0, self.lag)) * self.time_scale
 
 
 @dataclass
@@ -136,7 +145,8 @@ class ActivePlan:
     last_segment: int = -1
     seg_starts: list[float] | None = None
     announced: bool = False  # plan_accepted (or stopped) is out: later events may follow
-    ref_cache: tuple[int, list, list, list] | None = None  # (k0, qd, qdd, tau) sampled ahead
+    # (k0, qd, qdd, tau) sampled ahead, packed (PAIR_BYTES per sample)
+    ref_cache: tuple[int, bytes, bytes, bytes] | None = None
 
 
 @dataclass
@@ -197,11 +207,14 @@ class PlannerService:
         self.robot = robot
         # One core planner per service: it keeps the robot's constants and its corner cache.
         self.core = planner.Planner(robot)
-        self._state_seen: dict[str, float] = {}  # key -> monotonic time of the last decode
+        self._state_sub: Any = None  # ring channel of measured states (see _drain_states)
+        self._state_lock = threading.Lock()  # one drain at a time
+        self._state_thread: threading.Thread | None = None
         self.settings = settings
         self.log = log or logging.getLogger("twr.planner")
         self.epoch = secrets.token_hex(4)
         self.lock = threading.RLock()
+        self._plan_lock = threading.Lock()  # planning (the core), see _plan_goal
         self.robots: dict[str, RobotEntry] = {}
         self._declared: list[Any] = []
         self._stop = threading.Event()
@@ -210,6 +223,8 @@ class PlannerService:
         self._worker: threading.Thread | None = None
         self._docs: DocumentQueue | None = None
         self._slow_planning = 0.0  # [s] decaying maximum of recent planning wall times
+        self._slow_transit = 0.0  # [s] decaying maximum of the ages of received states
+        self._transit_mark = time.monotonic()
 
     # ------------------------------------------------------------------ lifecycle
     def __enter__(self) -> PlannerService:
@@ -222,7 +237,12 @@ class PlannerService:
     def start(self) -> None:
         s, z = self.settings, self.session
         self._declared.append(z.liveliness().declare_token(f"{s.prefix}/_planner/alive/planner"))
-        self._declared.append(z.declare_subscriber(s.key("state"), self._on_state))
+        # States come at >= 100 Hz per robot (2400 messages/s for 20 robots): a Python
+        # callback per message would take the GIL from the planning and streaming threads
+        # each time.  A ring channel fills without Python; _state_loop drains it.
+        self._state_sub = z.declare_subscriber(s.key("state"),
+                                               zenoh.handlers.RingChannel(STATE_RING))
+        self._declared.append(self._state_sub)
         self._declared.append(z.declare_subscriber(s.key("waypoints"), self._on_waypoints))
         self._declared.append(z.declare_subscriber(s.key("stop"), self._on_stop))
         self._declared.append(z.declare_queryable(s.key("plan"), self._on_plan_query))
@@ -231,6 +251,9 @@ class PlannerService:
                 s.key("alive/simulator"), self._on_simulator_alive, history=True
             )
         )
+        self._state_thread = threading.Thread(target=self._state_loop, name="twr-states",
+                                              daemon=True)
+        self._state_thread.start()
         self._thread = threading.Thread(target=self._stream_loop, name="twr-stream", daemon=True)
         self._thread.start()
         self._worker = threading.Thread(target=self._followup_loop, name="twr-followup",
@@ -238,7 +261,7 @@ class PlannerService:
         self._worker.start()
         if s.doc_workers > 0:
             self._docs = DocumentQueue(s.doc_workers, self._later, self._superseded, self.log,
-                                       self._doc_pool)
+                                       self._doc_pool, s.trajectory_format)
         self.log.info(
             "planner epoch %s serving %s (ref %.0f Hz, preview %.3f s, publish %.0f Hz, "
             "lead %.3f s)", self.epoch, s.key("*"), s.ref_rate, s.preview, s.publish_rate, s.lead,
@@ -248,6 +271,8 @@ class PlannerService:
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=2.0)
+        if self._state_thread is not None:
+            self._state_thread.join(timeout=2.0)
         if self._docs is not None:
             self._docs.close()
         if self._worker is not None:
@@ -285,12 +310,17 @@ class PlannerService:
             entry = RobotEntry(
                 name=name,
                 keys=keys,
+                # References first on every link (Zenoh keeps a queue per priority): a
+                # trajectory document of hundreds of kB, fragmented on the same link, must
+                # not hold back a plan's first window.
                 pub_ref=z.declare_publisher(
-                    keys.wheels_ref, encoding=zenoh.Encoding(MSGPACK), express=True
+                    keys.wheels_ref, encoding=zenoh.Encoding(MSGPACK), express=True,
+                    priority=zenoh.Priority.REAL_TIME,
                 ),
                 pub_events=z.declare_publisher(keys.events),
                 pub_traj=z.declare_publisher(
-                    keys.trajectory, encoding=zenoh.Encoding.APPLICATION_JSON
+                    keys.trajectory, encoding=_zenc(self.settings.trajectory_format),
+                    priority=zenoh.Priority.DATA_LOW,
                 ),
                 token=z.liveliness().declare_token(keys.alive(SERVICE)),
             )
@@ -353,36 +383,52 @@ class PlannerService:
         ap.next_k = k0
         ap.hold_sent = hold
 
-    def _ref_samples(self, ap: ActivePlan, k0: int, k1: int) -> tuple[list, list, list]:
-        """(qd, qdd, tau) of samples ``k0..k1`` on the dt grid, as lists of pairs.
+    def _ref_samples(self, ap: ActivePlan, k0: int, k1: int) -> tuple[bytes, bytes, bytes]:
+        """(qd, qdd, tau) of samples ``k0..k1`` on the dt grid, packed (docs/WIRE.md: pairs
+        of little-endian float64).
 
-        The stream asks for overlapping windows 50 times a second; one ``sample`` call costs
-        about the same for 50 or 200 samples, so the plan is sampled REF_BLOCK seconds at a
-        time and the windows are slices of that block.  The first window of a plan (on the
-        way to the robot, the cache still empty) is sampled alone."""
+        The stream asks for overlapping windows ``--publish-rate`` times a second; one
+        ``sample`` call costs about the same for 50 or 200 samples, so the plan is sampled
+        and packed REF_BLOCK seconds at a time and the windows are byte slices of that
+        block.  The first window of a plan (on the way to the robot, the cache still empty)
+        is sampled alone."""
         c = ap.ref_cache
-        if c is None or k0 < c[0] or k1 >= c[0] + len(c[1]):
+        if c is None or k0 < c[0] or k1 >= c[0] + len(c[1]) // PAIR_BYTES:
             s = self.settings
             n = s.window if c is None else max(s.window, round(REF_BLOCK * s.ref_rate))
             kb = max(k1, min(k0 + n - 1, ap.n_last))
             smp = ap.traj.sample(np.arange(k0, kb + 1, dtype=float) * s.dt)
-            c = (k0, np.asarray(smp.qd, dtype=float).tolist(),
-                 np.asarray(smp.qdd, dtype=float).tolist(),
-                 np.asarray(smp.tau, dtype=float).tolist())
+            c = (k0, pack_f8(smp.qd), pack_f8(smp.qdd), pack_f8(smp.tau))
             ap.ref_cache = c
-        i, j = k0 - c[0], k1 - c[0] + 1
+        i, j = (k0 - c[0]) * PAIR_BYTES, (k1 - c[0] + 1) * PAIR_BYTES
         return c[1][i:j], c[2][i:j], c[3][i:j]
 
     def _planned_in(self, seconds: float) -> None:
         """Record how long a plan took (wall time, waits for the CPU and the GIL included)."""
         self._slow_planning = max(seconds, SLOW_DECAY * self._slow_planning)
 
-    def _lead(self) -> float:
-        """How far ahead of the estimated sim time a replan switches: ``--lead``, or more
-        while recent plans took longer than that (a loaded machine), so that the new plan's
-        first samples are still ahead of the robot when they arrive (docs/WIRE.md
-        ``late_refs``)."""
-        return max(self.settings.lead, min(MAX_LEAD, LEAD_MARGIN * self._slow_planning))
+    def _transited(self, age: float) -> None:
+        """Record the age of the oldest of the newest states taken in one drain: how long a
+        message takes through the router, plus up to a state period and a drain period."""
+        now = time.monotonic()
+        kept = self._slow_transit * 0.5 ** ((now - self._transit_mark) / TRANSIT_HALF_LIFE)
+        self._slow_transit = max(min(max(age, 0.0), MAX_LEAD), kept)
+        self._transit_mark = now
+
+    def _lead(self, planning: bool = True) -> float:
+        """How far ahead of the estimated sim time a new plan starts, so that its first
+        samples are still ahead of the robot when they arrive (docs/WIRE.md ``late_refs``).
+
+        ``planning`` (a replan: its switch time is chosen before planning): ``--lead``, or
+        LEAD_MARGIN times (the recent slowest age of the states as they reach the planner +
+        the recent slowest planning time) when that is more.  Otherwise (the start is chosen
+        once the plan is ready, or a replan is checked after planning): half ``--lead``, or
+        LEAD_MARGIN times that age.  States and references are slow alike when the router
+        or the simulator wait for the CPU."""
+        if planning:
+            load = LEAD_MARGIN * (self._slow_transit + self._slow_planning)
+            return max(self.settings.lead, min(MAX_LEAD, load))
+        return max(0.5 * self.settings.lead, min(MAX_LEAD, LEAD_MARGIN * self._slow_transit))
 
     def _superseded(self, robot: str, plan_id: str) -> bool:
         """Whether another plan was streamed to ``robot`` after ``plan_id``."""
@@ -437,75 +483,121 @@ class PlannerService:
 
     # ------------------------------------------------------------------ planning
     def _plan_goal(self, robot: str | None, goal: Goal, wall_received: float) -> Outcome:
-        """Plan (and when ``goal.execute``, install and start streaming) one goal."""
-        s = self.settings
+        """Plan (and when ``goal.execute``, install and start streaming) one goal.
+
+        The planning runs under ``_plan_lock`` (one plan at a time: the core and its corner
+        cache), not under ``lock``: a plan of tens of ms must not hold back the streaming of
+        every other robot's windows (docs/WIRE.md ``ref_gaps``).  The result is installed
+        under ``lock`` if the robot's plan is still the one it started from; otherwise (the
+        plan ended meanwhile) it is planned again from the new situation."""
+        self._ensure_state(robot)
+        with self._plan_lock:
+            for _attempt in range(3):
+                out = self._plan_once(robot, goal, wall_received)
+                if out is not None:
+                    return out
+        raise RequestError("internal_error", "the robot's plan kept changing while planning",
+                           None)
+
+    def _ensure_state(self, robot: str | None) -> None:
+        """Drain the state ring now when the robot has no state yet (its first states may
+        still wait for the next drain); not under ``lock`` (the drain takes it)."""
         with self.lock:
             entry = self.robots.get(robot) if robot is not None else None
-            if entry is None or entry.state is None:
-                raise RequestError(
-                    "unknown_robot",
-                    f"robot {robot!r} is unknown to this planner (no state received)"
-                    if robot is not None else "a plan needs a concrete robot id in the key",
-                    "robot",
-                )
-            now = entry.state.sim_now(time.time())
-            began = time.monotonic()
-            opts = self._options(goal)
-            points = [list(p) for p in goal.points]
+            if entry is not None and entry.state is not None:
+                return
+        self._drain_states()
+
+    def _robot_state(self, robot: str | None) -> tuple[RobotEntry, MeasuredState]:
+        entry = self.robots.get(robot) if robot is not None else None
+        if entry is None or entry.state is None:
+            raise RequestError(
+                "unknown_robot",
+                f"robot {robot!r} is unknown to this planner (no state received)"
+                if robot is not None else "a plan needs a concrete robot id in the key",
+                "robot",
+            )
+        return entry, entry.state
+
+    def _plan_once(self, robot: str | None, goal: Goal, wall_received: float
+                   ) -> Outcome | None:
+        s = self.settings
+        with self.lock:
+            entry, state = self._robot_state(robot)
             current = entry.plan
-            replaces = None
+            now = state.sim_now(time.time())
+        began = time.monotonic()
+        opts = self._options(goal)
+        points = [list(p) for p in goal.points]
+        started_from = current
+        replaces = None
+        t_rel = 0.0
+        if current is not None:
+            k_sw = math.ceil((now + self._lead() - current.t0) / s.dt - 1e-9)
+            t_rel = max(k_sw, 0) * s.dt
+            if t_rel >= current.traj.duration:
+                current = None  # finished: plan from the measured pose
+        try:
             if current is not None:
-                k_sw = math.ceil((now + self._lead() - current.t0) / s.dt - 1e-9)
-                k_sw = max(k_sw, 0)
-                t_rel = k_sw * s.dt
-                if t_rel >= current.traj.duration:
-                    current = None  # finished: plan from the measured pose
-            try:
-                if current is not None:
-                    traj = self.core.replan(current.traj, t_rel, points, opts, append=goal.append)
-                    t0 = current.t0 + t_rel
-                    replaces = current.plan_id
-                else:
-                    x, y, yaw = entry.state.pose
-                    # Way-points within the measurement noise of the robot are where it is
-                    # (a goal 1e-6 m away must not make it turn towards the noise).
-                    while points and math.hypot(points[0][0] - x, points[0][1] - y) < AT_START:
-                        points.pop(0)
-                    if not points:
-                        raise WaypointError(
-                            f"points: every way-point is within {AT_START * 1e3:g} mm of the "
-                            "robot's position: nothing to do", field="points")
-                    start = planner.StartState(position=(x, y), heading=yaw, speed=0.0)
-                    traj = self.core.plan(start, points, opts)
-                    # A robot at rest can start at any time: from the clock after planning.
-                    t0 = entry.state.sim_now(time.time()) + s.lead
-            except PlannerError as exc:
-                raise RequestError(
-                    getattr(exc, "code", "planner_error"), str(exc),
-                    getattr(exc, "field", None), "plan_rejected",
-                ) from exc
-            except Exception as exc:
-                self.log.error(
-                    "planner core failed (%s; points=%s, opts=%s, t_switch=%s, "
-                    "current plan=%s, its start=%s, its waypoints=%s):\n%s",
-                    "replan" if current is not None else "plan", points, opts,
-                    t_rel if current is not None else None,
-                    current.plan_id if current is not None else None,
-                    _safe(lambda: current.traj.state_at(0.0)) if current else entry.state.pose,
-                    _safe(lambda: current.traj.waypoints) if current else None,
-                    traceback.format_exc(),
-                )
-                raise RequestError(
-                    "internal_error", f"internal error in the planner: "
-                    f"{type(exc).__name__}: {exc}", None,
-                ) from exc
-            self._planned_in(time.monotonic() - began)
-            if not traj.duration <= s.max_duration:
-                raise RequestError(
-                    "plan_too_long",
-                    f"points: the plan would last {float(traj.duration):.1f} s, more than the "
-                    f"limit of {s.max_duration:g} s (split the goal)", "points", "plan_rejected",
-                )
+                traj = self.core.replan(current.traj, t_rel, points, opts, append=goal.append)
+                # A replan that took longer than the lead allowed for (a spike: the lead
+                # follows recent planning times) would start late: plan once more from a
+                # later switch, usually fast (the planner caches its corners).
+                later = state.sim_now(time.time()) + self._lead(planning=False)
+                if current.t0 + t_rel < later:
+                    k_late = math.ceil((later - current.t0) / s.dt - 1e-9)
+                    if k_late * s.dt < current.traj.duration:
+                        t_rel = k_late * s.dt
+                        traj = self.core.replan(current.traj, t_rel, points, opts,
+                                                append=goal.append)
+                t0 = current.t0 + t_rel
+                replaces = current.plan_id
+            else:
+                x, y, yaw = state.pose
+                # Way-points within the measurement noise of the robot are where it is
+                # (a goal 1e-6 m away must not make it turn towards the noise).
+                while points and math.hypot(points[0][0] - x, points[0][1] - y) < AT_START:
+                    points.pop(0)
+                if not points:
+                    raise WaypointError(
+                        f"points: every way-point is within {AT_START * 1e3:g} mm of the "
+                        "robot's position: nothing to do", field="points")
+                start = planner.StartState(position=(x, y), heading=yaw, speed=0.0)
+                traj = self.core.plan(start, points, opts)
+                t0 = math.nan  # a robot at rest can start at any time: set at install
+        except PlannerError as exc:
+            raise RequestError(
+                getattr(exc, "code", "planner_error"), str(exc),
+                getattr(exc, "field", None), "plan_rejected",
+            ) from exc
+        except Exception as exc:
+            self.log.error(
+                "planner core failed (%s; points=%s, opts=%s, t_switch=%s, "
+                "current plan=%s, its start=%s, its waypoints=%s):\n%s",
+                "replan" if current is not None else "plan", points, opts,
+                t_rel if current is not None else None,
+                current.plan_id if current is not None else None,
+                _safe(lambda: current.traj.state_at(0.0)) if current else state.pose,
+                _safe(lambda: current.traj.waypoints) if current else None,
+                traceback.format_exc(),
+            )
+            raise RequestError(
+                "internal_error", f"internal error in the planner: "
+                f"{type(exc).__name__}: {exc}", None,
+            ) from exc
+        self._planned_in(time.monotonic() - began)
+        if not traj.duration <= s.max_duration:
+            raise RequestError(
+                "plan_too_long",
+                f"points: the plan would last {float(traj.duration):.1f} s, more than the "
+                f"limit of {s.max_duration:g} s (split the goal)", "points", "plan_rejected",
+            )
+        with self.lock:
+            entry, state = self._robot_state(robot)
+            if goal.execute and entry.plan is not started_from:
+                return None  # the plan ended (or was cancelled) while planning: again
+            if math.isnan(t0):
+                t0 = state.sim_now(time.time()) + self._lead(planning=False)
             plan_id = self._new_plan_id(entry)
             timing: dict[str, float | None] = {
                 "wall_received": wall_received, "wall_accepted": time.time(),
@@ -557,13 +649,14 @@ class PlannerService:
         with self.lock:
             entry = self.robots.get(robot)
         payload = (doc.payload if doc is not None
-                   else build_document(traj, plan_id, t0, timing).payload)
+                   else build_document(traj, plan_id, t0, timing,
+                                       self.settings.trajectory_format).payload)
         assert payload is not None
         if entry is not None:
             entry.pub_traj.put(payload)
         else:
             self.session.put(Keys(robot, self.settings.prefix).trajectory, payload,
-                             encoding=zenoh.Encoding.APPLICATION_JSON)
+                             encoding=_zenc(self.settings.trajectory_format))
 
     def handle_goal(self, robot: str | None, payload: bytes, wall_received: float
                     ) -> tuple[Goal, Outcome, str]:
@@ -649,22 +742,47 @@ class PlannerService:
                 query.drop()
 
     # ------------------------------------------------------------------ callbacks
-    def _on_state(self, sample: zenoh.Sample) -> None:
+    def _state_loop(self) -> None:
+        while not self._stop.wait(STATE_PERIOD):
+            try:
+                self._drain_states()
+            except Exception:
+                self.log.error("state intake failed:\n%s", traceback.format_exc())
+
+    def _drain_states(self) -> None:
+        """Take every state received since the last drain and decode the newest one of each
+        robot: the sim clock is extrapolated and plans start from the plan's own state, so
+        the newest state is all the planner needs (and, in a fleet, decoding every one
+        would cost a large share of this process's CPU).  Also called before planning."""
+        sub = self._state_sub
+        if sub is None:
+            return
+        with self._state_lock:
+            newest: dict[str, bytes] = {}
+            sample = sub.try_recv()
+            while sample is not None:
+                if sample.kind == zenoh.SampleKind.PUT:
+                    newest[str(sample.key_expr)] = sample.payload.to_bytes()
+                sample = sub.try_recv()
+            wall = time.time()
+            oldest = 0.0
+            for key, payload in newest.items():
+                age = self._take_state(key, payload, wall)
+                if age is not None:
+                    oldest = max(oldest, age)
+            if newest:
+                self._transited(oldest)
+
+    def _take_state(self, key: str, payload: bytes, wall_now: float) -> float | None:
+        """Install one robot's newest state; returns its age (wall s since the simulator
+        published it), None when it was ignored."""
         try:
-            key = str(sample.key_expr)
-            now = time.monotonic()
-            # States come at >= 100 Hz per robot; the sim clock is extrapolated and plans
-            # start from the plan's own state, so decoding at most every STATE_PERIOD is
-            # enough and, in a fleet, saves a large share of this process's CPU.
-            if now - self._state_seen.get(key, -1.0) < STATE_PERIOD:
-                return
             robot = self._robot_from_key(key)
             if robot is None or robot.startswith("_"):
-                return
-            msg, _ = decode(sample.payload.to_bytes())
+                return None
+            msg, _ = decode(payload)
             if not isinstance(msg, dict):
-                return
-            self._state_seen[key] = now
+                return None
             pose = msg.get("pose") or (0.0, 0.0, 0.0)
             state = MeasuredState(
                 t=float(msg["t"]),
@@ -672,16 +790,19 @@ class PlannerService:
                 time_scale=float(msg.get("time_scale", 1.0) or 0.0),
                 pose=(float(pose[0]), float(pose[1]), float(pose[2])),
                 status=msg.get("status"),
+                lag=float(msg.get("lag", 0.0) or 0.0),
             )
             if not all(math.isfinite(v) for v in (state.t, state.wall, state.time_scale,
-                                                   *state.pose)):
-                return
+                                                   state.lag, *state.pose)):
+                return None
             with self.lock:
                 self._entry(robot).state = state
+            return wall_now - state.wall
         except (DecodeError, KeyError, TypeError, ValueError, IndexError, OverflowError):
-            self.log.debug("ignored malformed state on %s", sample.key_expr, exc_info=True)
+            self.log.debug("ignored malformed state on %s", key, exc_info=True)
         except Exception:
-            self.log.error("state callback failed:\n%s", traceback.format_exc())
+            self.log.error("state intake failed on %s:\n%s", key, traceback.format_exc())
+        return None
 
     def _on_waypoints(self, sample: zenoh.Sample) -> None:
         wall_received = time.time()
@@ -763,7 +884,9 @@ class PlannerService:
 
     def handle_stop(self, robot: str | None, wall_received: float, encoding: str = JSON) -> None:
         s = self.settings
-        with self.lock:
+        self._ensure_state(robot)
+        # After any plan in progress (it is installed first, then stopped: the stop came last).
+        with self._plan_lock, self.lock:
             entry = self.robots.get(robot) if robot is not None else None
             if entry is None or entry.state is None:
                 raise RequestError("unknown_robot",
@@ -774,7 +897,8 @@ class PlannerService:
                 body = {"plan_id": None, "reason": "idle"}
                 halt = None
             else:
-                k_sw = max(0, math.ceil((now + s.lead - current.t0) / s.dt - 1e-9))
+                k_sw = max(0, math.ceil((now + self._lead(planning=False) - current.t0)
+                                        / s.dt - 1e-9))
                 t_rel = k_sw * s.dt
                 if t_rel >= current.traj.duration:
                     body = {"plan_id": current.plan_id, "reason": "already_ending"}
@@ -810,6 +934,9 @@ class PlannerService:
             if sample.kind != zenoh.SampleKind.DELETE:
                 self.log.info("simulator of %s is alive", robot)
                 return
+            # States that came before the token went are in the ring: take them now, so
+            # that a later drain cannot bring the gone simulator's last state back.
+            self._drain_states()
             with self.lock:
                 entry = self.robots.get(robot)
                 if entry is None:
@@ -907,19 +1034,38 @@ class DocResult:
     payload: bytes | None
 
 
-def build_document(traj: Any, plan_id: str, t0: float,
-                   timing: dict[str, float | None]) -> DocResult:
-    """The ``trajectory`` message of a plan (in the document worker, or in-process)."""
-    doc = traj.to_dict(sample_rate=DOC_RATE)
+def build_document(traj: Any, plan_id: str, t0: float, timing: dict[str, float | None],
+                   fmt: str = MSGPACK) -> DocResult:
+    """The ``trajectory`` message of a plan (in the document worker, or in-process).
+
+    ``fmt`` MSGPACK (the default): msgpack whose ``samples`` arrays are packed float64
+    (docs/WIRE.md), built and decoded at the cost of a copy; JSON: the same document with
+    lists, several times dearer for both ends (float formatting and parsing dominate)."""
+    if fmt == JSON:
+        doc = traj.to_dict(sample_rate=DOC_RATE)
+    else:
+        doc = traj.to_dict(sample_rate=None)
+        rate = min(DOC_RATE, MAX_SAMPLES / max(float(traj.duration), 1e-9))
+        smp = traj.sample_uniform(rate)
+        packed: dict[str, Any] = {"rate": rate, "count": len(smp)}
+        for name in smp.__dataclass_fields__:
+            packed[name] = pack_f8(getattr(smp, name))
+        doc["samples"] = packed
     doc.update({"plan_id": plan_id, "t0": t0, "timing": timing})
-    return DocResult(doc.get("metrics"), encode(doc, JSON))
+    return DocResult(doc.get("metrics"), encode(doc, fmt))
 
 
 def _doc_worker_init() -> None:
     # Documents are best effort: the simulators, the planner's streaming and the planning
-    # itself come first on the CPU.  The planner stops its workers itself.
+    # itself come first on the CPU.  SCHED_IDLE (Linux) runs the worker only on a core that
+    # nothing else wants, and any other thread that wakes up preempts it at once; at nice 10
+    # it still took time slices from the simulator and the Zenoh threads, which delayed
+    # references by tens of ms under load.  The planner stops its workers itself.
     with contextlib.suppress(OSError):
         os.nice(10)
+    if hasattr(os, "sched_setscheduler") and hasattr(os, "SCHED_IDLE"):
+        with contextlib.suppress(OSError):
+            os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)  # not the forked planner's handler
     parent = os.getppid()
@@ -945,7 +1091,9 @@ class DocumentQueue:
     """
 
     def __init__(self, workers: int, later: Any, superseded: Any,
-                 log: logging.Logger, pool: ProcessPoolExecutor | None = None) -> None:
+                 log: logging.Logger, pool: ProcessPoolExecutor | None = None,
+                 fmt: str = MSGPACK) -> None:
+        self._fmt = fmt
         self._later = later
         self._superseded = superseded
         self.log = log
@@ -1011,13 +1159,14 @@ class DocumentQueue:
             if pool is None:
                 raise RuntimeError("document workers closed")
             if self._ready.done():
-                return pool.submit(build_document, traj, plan_id, t0, timing).result(
+                return pool.submit(build_document, traj, plan_id, t0, timing,
+                                   self._fmt).result(
                     DOC_TIMEOUT)
         except Exception:
             self.log.warning("document worker failed for %s; building it here:\n%s",
                              plan_id, traceback.format_exc())
         try:
-            return build_document(traj, plan_id, t0, timing)
+            return build_document(traj, plan_id, t0, timing, self._fmt)
         except Exception:
             self.log.error("cannot build the document of %s:\n%s", plan_id,
                            traceback.format_exc())
@@ -1131,15 +1280,19 @@ def build_parser() -> argparse.ArgumentParser:
                         help="preview window per wheels/ref message (default 0.25 s)")
     parser.add_argument("--publish-rate", type=_positive, default=20.0, metavar="HZ",
                         help="wheels/ref messages per second per robot (default 20)")
-    parser.add_argument("--lead", type=_non_negative, default=0.02, metavar="SECONDS",
-                        help="a new plan starts this far ahead of the estimated sim time "
-                        "(default 0.02 s)")
+    parser.add_argument("--lead", type=_non_negative, default=0.04, metavar="SECONDS",
+                        help="a new plan starts at least this far ahead of the estimated sim "
+                        "time, more on a loaded machine (default 0.04 s)")
     parser.add_argument("--max-duration", type=_positive, default=MAX_PLAN_DURATION,
                         metavar="SECONDS", help="refuse plans longer than this (default "
                         f"{MAX_PLAN_DURATION:g} s)")
     parser.add_argument("--doc-workers", type=int, default=1, metavar="N",
                         help="processes that build the trajectory documents (default 1; 0 = "
                         "in the planner's own follow-up thread)")
+    parser.add_argument("--trajectory-format", choices=["msgpack", "json"], default="msgpack",
+                        help="encoding of the trajectory messages: msgpack with packed float64 "
+                        "samples (default), or JSON (lists; several times the CPU for the "
+                        "planner and every subscriber, docs/WIRE.md)")
     parser.add_argument("--log-level", default="INFO", help="logging level (default INFO)")
     add_zenoh_args(parser)
     return parser
@@ -1160,7 +1313,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     settings = Settings(prefix=args.prefix, robots=args.robots, ref_rate=args.ref_rate,
                         preview=args.preview, publish_rate=args.publish_rate, lead=args.lead,
-                        max_duration=args.max_duration, doc_workers=max(0, args.doc_workers))
+                        max_duration=args.max_duration, doc_workers=max(0, args.doc_workers),
+                        trajectory_format=JSON if args.trajectory_format == "json" else MSGPACK)
     stop = threading.Event()
 
     def _on_signal(signum: int, _frame: object) -> None:

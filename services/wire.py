@@ -19,8 +19,10 @@ their fields are documented in ``docs/WIRE.md``.
 
 from __future__ import annotations
 
+import array
 import json
 import math
+import sys
 from dataclasses import dataclass
 from typing import Any
 
@@ -156,6 +158,52 @@ def _json_safe(value: Any) -> Any:
     if hasattr(value, "tolist"):
         return _json_safe(value.tolist())
     return value
+
+
+# ---------------------------------------------------------------------- packed arrays
+# Bulk float arrays (wheels/ref samples, the trajectory document's samples) travel as msgpack
+# ``bin`` values of little-endian IEEE-754 float64, pairs interleaved (right, left, right,
+# ...): packing and unpacking them is a copy, where a msgpack or JSON list costs a Python
+# float object per number (docs/WIRE.md "Packed arrays").
+PACKED_DTYPE = "<f8"
+
+
+def pack_f8(values: Any) -> bytes:
+    """Little-endian float64 bytes of ``values`` (a numpy array or a flat/nested sequence),
+    row-major: an (N, 2) array of pairs becomes right0, left0, right1, left1, ..."""
+    import numpy as np  # the services that pack have numpy; the simulator only unpacks
+
+    return np.ascontiguousarray(values, dtype=PACKED_DTYPE).tobytes()
+
+
+def unpack_f8(raw: bytes | bytearray | memoryview, field: str, width: int = 1) -> array.array:
+    """The float64 values of a packed array, as an ``array('d')`` (no numpy needed).
+
+    Raises :class:`DecodeError` naming ``field`` when the byte count is not a multiple of
+    ``8 * width`` (``width`` values per sample, 2 for pairs) or when the array is empty;
+    finiteness is the caller's check (:func:`all_finite`)."""
+    n = len(raw)
+    if n == 0:
+        raise DecodeError(f"{field}: packed array is empty", field=field)
+    if n % (8 * width):
+        what = "pairs of float64" if width == 2 else "float64 values"
+        raise DecodeError(f"{field}: packed array of {n} bytes is not a whole number of "
+                          f"{what} ({8 * width} bytes each)", field=field)
+    values = array.array("d")
+    values.frombytes(raw)
+    if sys.byteorder == "big":
+        values.byteswap()
+    return values
+
+
+def all_finite(values: Any) -> bool:
+    """Whether every float in ``values`` is finite (fast path: one sum)."""
+    try:
+        if math.isfinite(math.fsum(values)):
+            return True
+    except (OverflowError, ValueError):  # inf - inf, or finite values summing past 1e308
+        pass
+    return all(math.isfinite(v) for v in values)
 
 
 def error_body(code: str, message: str, field: str | None = None) -> dict[str, Any]:

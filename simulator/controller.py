@@ -1,8 +1,8 @@
 """Per-robot wheel controller: reference timeline, feed-forward + feedback, clipping, watchdog.
 
-It knows only wire messages (docs/WIRE.md ``wheels/ref``) and the robot's limits; no planner
-algorithm.  Everything on the per-step path is plain Python floats (numpy per step is ~4x
-slower, PYBULLET-NOTES "Speed").
+It knows only wire messages (docs/WIRE.md ``wheels/ref``, sample pairs as lists or packed
+float64) and the robot's limits; no planner algorithm.  Everything on the per-step path is
+plain Python floats (numpy per step is ~4x slower, PYBULLET-NOTES "Speed").
 """
 
 from __future__ import annotations
@@ -11,6 +11,8 @@ import math
 from bisect import bisect_right
 from dataclasses import dataclass, field
 from typing import Any
+
+from services.wire import DecodeError, all_finite, unpack_f8
 
 Pair = tuple[float, float]
 
@@ -57,8 +59,11 @@ class Segment:
 
 def _pairs(msg: dict[str, Any], key: str, n: int | None) -> list[Pair]:
     raw = msg.get(key)
+    if isinstance(raw, bytes | bytearray | memoryview):
+        return _packed_pairs(raw, key, n)
     if not isinstance(raw, list) or not raw:
-        raise BadReferenceError(f"{key} must be a non-empty list of [right, left]", key)
+        raise BadReferenceError(f"{key} must be a non-empty list of [right, left] or packed "
+                                "float64 pairs", key)
     if n is not None and len(raw) != n:
         raise BadReferenceError(f"{key} has {len(raw)} samples, qd has {n}", key)
     out: list[Pair] = []
@@ -73,6 +78,19 @@ def _pairs(msg: dict[str, Any], key: str, n: int | None) -> list[Pair]:
             raise BadReferenceError(f"{key} holds a non-finite value", key)
         out.append((a, b))
     return out
+
+
+def _packed_pairs(raw: bytes | bytearray | memoryview, key: str, n: int | None) -> list[Pair]:
+    """Pairs from a packed array (docs/WIRE.md: little-endian float64, right, left, ...)."""
+    try:
+        values = unpack_f8(raw, key, width=2)
+    except DecodeError as exc:
+        raise BadReferenceError(str(exc), key) from exc
+    if n is not None and len(values) != 2 * n:
+        raise BadReferenceError(f"{key} has {len(values) // 2} samples, qd has {n}", key)
+    if not all_finite(values):
+        raise BadReferenceError(f"{key} holds a non-finite value", key)
+    return list(zip(values[0::2], values[1::2], strict=True))
 
 
 def parse_reference(msg: Any) -> Segment:
@@ -149,9 +167,13 @@ class Timeline:
         )
 
     def held(self, t: float) -> Segment | None:
-        """The last segment if it is a ``hold`` segment that ended before ``t``."""
-        if self.segments:
-            seg = self.segments[-1]
+        """The segment in force at ``t`` (the last one starting at or before ``t``) if it is
+        a ``hold`` segment that ended before ``t``.  Not only the last segment: a plan that
+        ended holds its last sample until the next plan's ``t0``, which the planner puts a
+        little ahead of the time it sends it (docs/WIRE.md)."""
+        i = bisect_right(self._starts, t) - 1
+        if i >= 0:
+            seg = self.segments[i]
             if seg.hold and t >= seg.end:
                 return seg
         return None

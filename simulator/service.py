@@ -12,12 +12,11 @@ from __future__ import annotations
 
 import argparse
 import math
-import queue
 import signal
 import sys
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -185,36 +184,53 @@ def options_from_args(args: argparse.Namespace) -> SimOptions:
     )
 
 
+REF_RING = 256  # wheels/ref messages kept per robot between two steps (20 Hz: plenty)
+
+
+def parse_ref_payload(payload: bytes, rid: str) -> tuple[Segment | None, dict[str, Any]]:
+    """A wheels/ref payload -> (segment, meta); (None, meta with ``error``) when it is bad."""
+    meta: dict[str, Any] = {}
+    try:
+        msg, _ = wire.decode(payload)
+        if isinstance(msg, dict):
+            meta = {"epoch": msg.get("epoch"), "seq": msg.get("seq"),
+                    "plan_id": msg.get("plan_id")}
+            if msg.get("robot") not in (None, rid):
+                raise BadReferenceError(
+                    f"message for robot {msg.get('robot')!r} on {rid}'s key", "robot"
+                )
+        return parse_reference(msg), meta
+    except (ValueError, TypeError, OverflowError) as exc:  # DecodeError, BadReference
+        meta["error"] = wire.error_body(
+            "bad_reference", str(exc), getattr(exc, "field", None)
+        )["error"]
+        return None, meta
+
+
 class _Inbox:
-    """Zenoh callbacks push decoded references here; the step loop drains it (no blocking)."""
+    """The robots' wheels/ref subscribers, polled by the step loop once per step.
 
-    def __init__(self) -> None:
-        self.q: queue.SimpleQueue[tuple[int, Segment | None, dict[str, Any]]] = (
-            queue.SimpleQueue()
-        )
+    Each subscriber fills a Zenoh ring channel without Python (no GIL): with Python
+    callbacks, every message had to take the GIL from the step loop, which under load
+    delayed references by tens of ms (a new plan then started late, docs/WIRE.md
+    ``late_refs``).  Polling costs well under a microsecond per robot and step when
+    nothing came; the decoding happens here, in the loop's thread."""
 
-    def callback(self, index: int, rid: str) -> Callable[[zenoh.Sample], None]:
-        def on_sample(sample: zenoh.Sample) -> None:
-            meta: dict[str, Any] = {}
-            try:
-                msg, _ = wire.decode(sample.payload.to_bytes())
-                if isinstance(msg, dict):
-                    meta = {"epoch": msg.get("epoch"), "seq": msg.get("seq"),
-                            "plan_id": msg.get("plan_id")}
-                    if msg.get("robot") not in (None, rid):
-                        raise BadReferenceError(
-                            f"message for robot {msg.get('robot')!r} on {rid}'s key", "robot"
-                        )
-                seg = parse_reference(msg)
-            except (ValueError, TypeError, OverflowError) as exc:  # DecodeError, BadReference
-                meta["error"] = wire.error_body(
-                    "bad_reference", str(exc), getattr(exc, "field", None)
-                )["error"]
-                self.q.put((index, None, meta))
-                return
-            self.q.put((index, seg, meta))
+    def __init__(self, session: zenoh.Session, keys: list[wire.Keys]) -> None:
+        self.robots = [k.robot for k in keys]
+        self.subs = [session.declare_subscriber(k.wheels_ref,
+                                                zenoh.handlers.RingChannel(REF_RING))
+                     for k in keys]
 
-        return on_sample
+    def drain(self) -> Iterator[tuple[int, Segment | None, dict[str, Any]]]:
+        """Every message received since the last call, per robot in arrival order."""
+        for i, sub in enumerate(self.subs):
+            sample = sub.try_recv()
+            while sample is not None:
+                if sample.kind == zenoh.SampleKind.PUT:
+                    seg, meta = parse_ref_payload(sample.payload.to_bytes(), self.robots[i])
+                    yield i, seg, meta
+                sample = sub.try_recv()
 
 
 def run(args: argparse.Namespace, stop: threading.Event) -> int:
@@ -231,12 +247,8 @@ def run(args: argparse.Namespace, stop: threading.Event) -> int:
             print("twr-simulator: stopped before the router answered", flush=True)
             return 0
         with session:
-            inbox = _Inbox()
+            inbox = _Inbox(session, keys)
             pubs = [session.declare_publisher(k.state, encoding=msgpack_enc) for k in keys]
-            subs = [
-                session.declare_subscriber(k.wheels_ref, inbox.callback(i, k.robot))
-                for i, k in enumerate(keys)
-            ]
             tokens = [session.liveliness().declare_token(k.alive(SOURCE)) for k in keys]
 
             def event(i: int, body: dict[str, Any]) -> None:
@@ -250,7 +262,7 @@ def run(args: argparse.Namespace, stop: threading.Event) -> int:
                 f"time scale {opts.time_scale or 'max'}; ready", flush=True,
             )
             _loop(sim, opts, inbox, pubs, event, stop)
-            del subs, tokens  # undeclared when the session closes
+            del inbox, tokens  # undeclared when the session closes
     finally:
         sim.close()
     print("twr-simulator: stopped", flush=True)
@@ -300,11 +312,7 @@ def _loop(
         sim.controllers, sim.bodies, sim.commands, sim.measured
     )
     while not stop.is_set():
-        while True:
-            try:
-                i, seg, meta = inbox.q.get_nowait()
-            except queue.Empty:
-                break
+        for i, seg, meta in inbox.drain():
             if seg is None:
                 event(i, {"type": "error", "plan_id": meta.get("plan_id"),
                           "error": meta["error"]})
@@ -335,11 +343,15 @@ def _loop(
         k = sim.steps
         if k % stride == 0:
             t = k * dt
+            # How far (wall s) the loop is behind its schedule for t: it catches up, so the
+            # sim clock will run that much ahead of a plain extrapolation (docs/WIRE.md).
+            lag = max(0.0, time.monotonic() - (wall0 + t / scale)) if scale > 0.0 else 0.0
             for i in range(n):
                 cmd = commands[i]
                 assert cmd is not None
                 msg = state_message(opts.robot_ids[i], t, seqs[i], bodies[i], measured[i], cmd,
                                     shown_scale)
+                msg["lag"] = lag
                 msg["late_refs"] = controllers[i].late_refs
                 msg["ref_gaps"] = controllers[i].ref_gaps
                 seqs[i] += 1

@@ -152,6 +152,20 @@ class Collector:
             return [v for _, v in self.items]
 
 
+def unpack_ref(msg: object) -> object:
+    """A wheels/ref message with its packed sample arrays (docs/WIRE.md: little-endian
+    float64 pairs) turned into lists of [right, left], as the list form of the wire has them;
+    anything else is returned unchanged."""
+    if isinstance(msg, dict):
+        import numpy as np
+
+        for key in ("qd", "qdd", "tau_ff"):
+            raw = msg.get(key)
+            if isinstance(raw, bytes | bytearray):
+                msg[key] = np.frombuffer(raw, dtype="<f8").reshape(-1, 2).tolist()
+    return msg
+
+
 class WireRecorder:
     """States, events and wheel references seen by a test's own session (Zenoh callbacks).
 

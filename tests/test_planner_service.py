@@ -23,7 +23,15 @@ import zenoh
 
 import planner
 from services.wire import decode
-from tests.procs import ProcGroup, endpoint, free_port, proc_group, router_config, wait_for
+from tests.procs import (
+    ProcGroup,
+    endpoint,
+    free_port,
+    proc_group,
+    router_config,
+    unpack_ref,
+    wait_for,
+)
 
 pytestmark = pytest.mark.system
 
@@ -74,14 +82,20 @@ class StateStream:
 class Inbox:
     """Decoded samples of one key expression, with waiting helpers."""
 
-    def __init__(self) -> None:
+    def __init__(self, transform: Any = None) -> None:
         self._lock = threading.Lock()
         self._cond = threading.Condition(self._lock)
         self.items: list[tuple[str, Any, float]] = []
+        self.raw: list[bytes] = []
+        self._transform = transform
 
     def __call__(self, sample: zenoh.Sample) -> None:
-        value, _ = decode(sample.payload.to_bytes())
+        raw = sample.payload.to_bytes()
+        value, _ = decode(raw)
+        if self._transform is not None:
+            value = self._transform(value)
         with self._cond:
+            self.raw.append(raw)
             self.items.append((str(sample.key_expr), value, time.time()))
             self._cond.notify_all()
 
@@ -150,7 +164,7 @@ def rig() -> Iterator[Rig]:
     port = free_port()
     ep = endpoint(port)
     with zenoh.open(router_config(ep)) as session, proc_group() as group:
-        refs, events, trajs = Inbox(), Inbox(), Inbox()
+        refs, events, trajs = Inbox(unpack_ref), Inbox(), Inbox()
         subs = [session.declare_subscriber("twr/*/wheels/ref", refs),
                 session.declare_subscriber("twr/*/events", events),
                 session.declare_subscriber("twr/*/trajectory", trajs)]
@@ -234,6 +248,19 @@ def test_goal_streams_the_core_samples(rig: Rig) -> None:
     assert doc["t0"] == pytest.approx(acc["t0"])
     core = core_plan(points)
     assert acc["duration"] == pytest.approx(core.duration, rel=1e-9)
+    # On the wire: packed float64 pairs in wheels/ref, a msgpack document with packed samples.
+    raw_first = msgpack.unpackb(next(r for r in rig.refs.raw if plan_id.encode() in r))
+    assert isinstance(raw_first["qd"], bytes) and len(raw_first["qd"]) == 16 * PREVIEW_SAMPLES
+    smp = doc["samples"]
+    assert smp["count"] == len(smp["t"]) // 8 and smp["rate"] == pytest.approx(100.0)
+    expect = core.sample_uniform(smp["rate"])
+    for name in ("t", "x", "y", "yaw", "R_p"):
+        np.testing.assert_allclose(np.frombuffer(smp[name], "<f8"), getattr(expect, name),
+                                   atol=1e-9, rtol=0, err_msg=name)
+    np.testing.assert_allclose(np.frombuffer(smp["qd"], "<f8").reshape(-1, 2), expect.qd,
+                               atol=1e-9, rtol=0)
+    raw_doc = next(r for r in rig.trajs.raw if plan_id.encode() in r)
+    assert planner.Trajectory.from_msgpack(raw_doc).duration == pytest.approx(core.duration)
     time.sleep(0.3)
     msgs = [m for m in rig.refs.snapshot() if m.get("plan_id") == plan_id]
     assert len(msgs) >= 5, "streaming at about 20 Hz (--publish-rate default)"

@@ -204,6 +204,56 @@ def test_bad_reference_is_refused() -> None:
         assert info.value.field == field
 
 
+def packed(pairs: list[list[float]]) -> bytes:
+    return np.asarray(pairs, dtype="<f8").tobytes()
+
+
+def test_packed_reference_equals_the_list_form() -> None:
+    qd = [[0.0, 0.5], [1.0, 2.0], [2.5, -4.0]]
+    tau = [[0.01, 0.0], [0.02, -0.01], [0.0, 0.03]]
+    as_lists = parse_reference({"t0": 1.0, "dt": 0.1, "qd": qd, "tau_ff": tau, "plan_id": "a"})
+    as_bytes = parse_reference({"t0": 1.0, "dt": 0.1, "qd": packed(qd), "tau_ff": packed(tau),
+                                "qdd": packed(qd), "plan_id": "a"})
+    assert as_bytes.qd == as_lists.qd and as_bytes.tau_ff == as_lists.tau_ff
+    assert all(type(v) is float for pair in as_bytes.qd for v in pair)
+
+
+def test_bad_packed_reference_is_refused_naming_the_field() -> None:
+    from simulator.controller import BadReferenceError
+
+    good = packed([[0.0, 0.0], [1.0, 1.0]])
+    for msg, field, words in [
+        ({"t0": 0, "dt": 0.1, "qd": b""}, "qd", "empty"),
+        ({"t0": 0, "dt": 0.1, "qd": good[:-8]}, "qd", "pairs of float64"),
+        ({"t0": 0, "dt": 0.1, "qd": packed([[0.0, math.nan]])}, "qd", "non-finite"),
+        ({"t0": 0, "dt": 0.1, "qd": packed([[0.0, math.inf]])}, "qd", "non-finite"),
+        ({"t0": 0, "dt": 0.1, "qd": good, "tau_ff": packed([[0.0, 0.0]])}, "tau_ff",
+         "1 samples"),
+        ({"t0": 0, "dt": 0.1, "qd": good, "tau_ff": good[:-1]}, "tau_ff", "bytes"),
+    ]:
+        with pytest.raises(BadReferenceError) as info:
+            parse_reference(msg)
+        assert info.value.field == field and field in str(info.value)
+        assert words in str(info.value), str(info.value)
+
+
+def test_a_finished_plan_holds_until_the_next_plan_starts() -> None:
+    """A plan that ended (hold) and a new plan sent ahead of its t0: holding in between,
+    no uncovered step (ref_gaps)."""
+    ctl = WheelController(ROBOT.wheel_torque_max, ControllerParams(watchdog_timeout=0.2))
+    ctl.add_reference(parse_reference({"t0": 1.0, "dt": 0.1, "qd": [[1, 1], [0, 0]],
+                                       "hold": True, "plan_id": "a"}), 1.0)
+    assert ctl.step(1.05, (1.0, 1.0)).status == "tracking"
+    assert ctl.step(1.5, (0.0, 0.0)).status == "holding"
+    ctl.add_reference(parse_reference({"t0": 1.6, "dt": 0.1, "qd": [[0, 0], [1, 1]],
+                                       "plan_id": "b"}), 1.52)
+    cmd = ctl.step(1.55, (0.0, 0.0))
+    assert cmd.status == "holding" and cmd.plan_id == "a"
+    cmd = ctl.step(1.65, (0.0, 0.0))
+    assert cmd.status == "tracking" and cmd.plan_id == "b"
+    assert ctl.ref_gaps == 0 and ctl.late_refs == 0
+
+
 def trapezoid(qd_top: tuple[float, float], accel: float, t_cruise: float, dt: float):
     """Wheel-speed trapezoid (qd, qdd, tau_ff from the model) sampled every ``dt``."""
     scale = np.array(qd_top) / max(abs(qd_top[0]), abs(qd_top[1]))
