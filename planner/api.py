@@ -12,7 +12,7 @@ import numpy as np
 from .algorithm1 import V_EPS, fold
 from .braking import brake
 from .curve_speed import CurveSpeedCache
-from .errors import WaypointError
+from .errors import PathParameterError, WaypointError
 from .jerk_ramps import LineBounds, retime_lines
 from .model import DiffDriveModel
 from .optimal import DEFAULT_SETTINGS, RetimeCache, retime
@@ -60,6 +60,13 @@ class Planner:
         options.validate()
         start.validate()
         pts = validate_points(points)
+        top = self.line_limits.v_max
+        if options.v_final > top * (1.0 + 1e-9):
+            raise PathParameterError(
+                f"v_final = {options.v_final:g} m/s is above the robot's top speed on a line "
+                f"({top:.4g} m/s, from its wheel speed limit)",
+                field="v_final",
+            )
         route = self._route(np.asarray(start.position, dtype=float), start, pts, options)
         segs, info = fold(
             self.model,

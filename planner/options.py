@@ -9,6 +9,10 @@ from .errors import ModeError, PathParameterError, WaypointError
 from .spline import KnotRule
 from .waypoints import MAX_COORDINATE
 
+# [m/s] speeds above this are input errors, not robots (they would overflow the
+# kinematics; whether a robot reaches a lower one is the planner's to say)
+MAX_SPEED = 100.0
+
 MODES = ("paper", "optimal")
 DEFAULT_R = 0.1  # [m] corner distance when none is given (clipped to the room available)
 
@@ -50,9 +54,10 @@ class StartState:
                 f"start heading must be a finite number or None, got {self.heading!r}",
                 field="start.heading",
             )
-        if not (_is_number(self.speed) and math.isfinite(self.speed)) or self.speed < 0.0:
+        if (not (_is_number(self.speed) and math.isfinite(self.speed)) or self.speed < 0.0
+                or self.speed > MAX_SPEED):
             raise PathParameterError(
-                f"start speed must be a finite number >= 0, got {self.speed!r}",
+                f"start speed must be a number in [0, {MAX_SPEED:g}] m/s, got {self.speed!r}",
                 field="start.speed",
             )
         if self.speed > 0.0 and self.heading is None:
@@ -112,9 +117,11 @@ class PlanOptions:
             or not isinstance(self.v_final, int | float)
             or not math.isfinite(self.v_final)
             or self.v_final < 0.0
+            or self.v_final > MAX_SPEED
         ):
             raise PathParameterError(
-                f"v_final must be a finite number >= 0, got {self.v_final!r}", field="v_final"
+                f"v_final must be a number in [0, {MAX_SPEED:g}] m/s, got {self.v_final!r}",
+                field="v_final",
             )
         if not 0.0 < self.pivot_angle <= math.pi:
             raise PathParameterError("pivot_angle must be in (0, pi]", field="pivot_angle")

@@ -271,6 +271,9 @@ def test_stop_brakes_along_the_path_within_limits() -> None:
         ([[1.0, 0.0]], PlanOptions(mode="fast"), ModeError, "unknown mode 'fast'"),
         ([[0.1, 0.0]], PlanOptions(v_final=0.2), InfeasibleError, "v_final"),
         ([[1.0, 0.0]], PlanOptions(v_final=-1.0), PathParameterError, "v_final"),
+        ([[1.0, 0.0]], PlanOptions(v_final=0.5), PathParameterError, "top speed"),
+        ([[1.0, 0.0]], PlanOptions(v_final=1e300, final_heading=0.5), PathParameterError,
+         "v_final"),
         ([[1e12, 0.0]], PlanOptions(), WaypointError, "workspace"),
     ],
 )
@@ -363,3 +366,10 @@ def test_sharp_turns_take_the_faster_of_curve_and_pivot(turn_deg: float) -> None
     check_limits(auto)
     if turn_deg <= 120.0:
         assert auto.segment_kinds() == ["line", "bezier5", "line"]
+
+
+def test_absurd_speeds_are_refused_not_overflowed() -> None:
+    """Found by tests/test_fuzz.py: a start speed of 1e300 m/s overflowed v**2."""
+    with pytest.raises(PathParameterError, match="start speed") as info:
+        PLANNER.plan(StartState((0.0, 0.0), 0.0, 1e300), [[1.0, 0.0], [1.0, 1.0]])
+    assert info.value.field == "start.speed"
