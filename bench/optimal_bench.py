@@ -179,8 +179,8 @@ def chain_rows(planner: Planner, model, args) -> list[dict]:
 
 def case_one_replan(planner: Planner, runs: int) -> dict[str, float]:
     """As bench/planner_bench.py: one Algorithm 1 replan for Case I, warm, in-process; also
-    with the corner not cached (the fold's curve-speed cache and the retiming's line and curve
-    caches cleared before every call)."""
+    with the corner not cached (the fold's curve-speed cache and the retiming's curve cache
+    cleared before every call; the line staircases are the robot's, made with the Planner)."""
     case = json.loads(
         (resources.files("services") / "scenarios" / "case_I.json").read_text("utf-8")
     )
@@ -198,7 +198,7 @@ def case_one_replan(planner: Planner, runs: int) -> dict[str, float]:
             for _ in range(runs):
                 if cold:
                     planner.curve_cache.clear()
-                    planner.retime_cache.clear()
+                    planner.retime_cache.clear_curves()
                 t0 = time.perf_counter()
                 planner.replan(cur, t_new, route, opts)
                 times.append(time.perf_counter() - t0)

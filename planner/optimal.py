@@ -509,6 +509,11 @@ class RetimeCache:
             self._lines.clear()
             self._curves.clear()
 
+    def clear_curves(self) -> None:
+        """Forget the curves only (for benchmarks of a corner never seen before)."""
+        with self._lock:
+            self._curves.clear()
+
     def warm(self, st: RetimeSettings) -> None:
         """Compute the line staircases now (the robot's constants), not at the first plan."""
         self.line(Line((0.0, 0.0), (1.0, 0.0)), self.model.tau_max * (1.0 - st.torque_margin), st)
