@@ -199,6 +199,7 @@ class RunResult:
     reached: int = 0
     watchdog: int = 0
     late_refs: int = 0
+    late_max: float = 0.0  # [s] the largest lateness of a late plan start (any robot)
     ref_gaps: int = 0
     core_ms: list[float] = field(default_factory=list)
     service_ms: list[float] = field(default_factory=list)
@@ -337,6 +338,8 @@ def run_fleet(n: int, seconds: float, seed: int, sim_procs: int, log_dir: Path,
         if span_wall > 0:
             result.rtf.append((float(m1["t"]) - float(m0["t"])) / span_wall)
         result.late_refs += int(m1.get("late_refs", 0)) - int(m0.get("late_refs", 0))
+        if int(m1.get("late_refs", 0)) > int(m0.get("late_refs", 0)):
+            result.late_max = max(result.late_max, float(m1.get("late_max", 0.0)))
         result.ref_gaps += int(m1.get("ref_gaps", 0)) - int(m0.get("ref_gaps", 0))
     if check_refs:
         print(f"  {n} robot(s): wheels/ref lost on the way to this process: {obs.ref_lost}, "
@@ -385,6 +388,7 @@ def report(runs: list[RunResult]) -> None:
         ("received->first ref p50 [ms]", [pct(r.first_ref_ms, 50) for r in runs], ".2f"),
         ("received->first ref p99 [ms]", [pct(r.first_ref_ms, 99) for r in runs], ".2f"),
         ("late_refs (plans started late)", [r.late_refs for r in runs], "d"),
+        ("  the latest of them [ms]", [1e3 * r.late_max for r in runs], ".1f"),
         ("ref_gaps (uncovered steps)", [r.ref_gaps for r in runs], "d"),
         ("watchdog events", [r.watchdog for r in runs], "d"),
         ("state rate/robot min [Hz]", [min(r.state_rate, default=None) for r in runs], ".1f"),

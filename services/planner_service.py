@@ -36,6 +36,7 @@ import argparse
 import bisect
 import collections
 import contextlib
+import gc
 import logging
 import math
 import multiprocessing
@@ -98,7 +99,7 @@ class Settings:
     ref_rate: float = 200.0
     preview: float = 0.25
     publish_rate: float = 20.0  # each sample is in preview/period = 5 messages
-    lead: float = 0.04
+    lead: float = 0.06
     max_duration: float = MAX_PLAN_DURATION
     doc_workers: int = 1  # processes building trajectory documents; 0: the follow-up thread
     trajectory_format: str = MSGPACK  # of the trajectory message: packed msgpack, or JSON
@@ -1280,9 +1281,9 @@ def build_parser() -> argparse.ArgumentParser:
                         help="preview window per wheels/ref message (default 0.25 s)")
     parser.add_argument("--publish-rate", type=_positive, default=20.0, metavar="HZ",
                         help="wheels/ref messages per second per robot (default 20)")
-    parser.add_argument("--lead", type=_non_negative, default=0.04, metavar="SECONDS",
+    parser.add_argument("--lead", type=_non_negative, default=0.06, metavar="SECONDS",
                         help="a new plan starts at least this far ahead of the estimated sim "
-                        "time, more on a loaded machine (default 0.04 s)")
+                        "time, more on a loaded machine (default 0.06 s)")
     parser.add_argument("--max-duration", type=_positive, default=MAX_PLAN_DURATION,
                         metavar="SECONDS", help="refuse plans longer than this (default "
                         f"{MAX_PLAN_DURATION:g} s)")
@@ -1326,6 +1327,10 @@ def main(argv: list[str] | None = None) -> int:
     sys.setswitchinterval(0.001)  # callbacks wait less for the GIL (ZENOH-NOTES.md)
     conf = config_from_args(args, retry_connect=True)
     pool = make_doc_pool(settings.doc_workers) if settings.doc_workers > 0 else None
+    # Everything imported so far (numpy, zenoh, the planner: most of the heap) lives as long
+    # as the process: out of the collector's reach, a full collection scans only what the
+    # plans allocate, instead of pausing every thread (the streaming too) for tens of ms.
+    gc.freeze()
     try:
         with (zenoh.open(conf) as session,
               PlannerService(session, robot, settings, log, pool) as service):

@@ -215,6 +215,7 @@ class WheelController:
         # Deadline misses (docs/WIRE.md, state ``late_refs`` / ``ref_gaps``).
         self.late_refs = 0  # first messages of a plan whose t0 had passed when they came in
         self.ref_gaps = 0  # steps with a plan active but no sample of it covering t
+        self.late_max = 0.0  # [s] the largest lateness of a late_refs message
         self._plan_in: str | None = None  # plan_id of the last inserted message
 
     def add_reference(self, seg: Segment, now: float | None = None) -> None:
@@ -222,6 +223,7 @@ class WheelController:
         that can use it (counts a new plan starting before ``now`` in ``late_refs``)."""
         if now is not None and seg.plan_id != self._plan_in and seg.t0 < now - 1e-9:
             self.late_refs += 1
+            self.late_max = max(self.late_max, now - seg.t0)
         self._plan_in = seg.plan_id
         self.timeline.insert(seg)
 

@@ -353,6 +353,7 @@ def _loop(
                                     shown_scale)
                 msg["lag"] = lag
                 msg["late_refs"] = controllers[i].late_refs
+                msg["late_max"] = controllers[i].late_max
                 msg["ref_gaps"] = controllers[i].ref_gaps
                 seqs[i] += 1
                 pubs[i].put(wire.encode(msg, wire.MSGPACK))
