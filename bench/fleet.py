@@ -18,7 +18,7 @@ the current plan, the rest replace it), and the script measures:
 * state messages per robot per wall second as received here, and the simulators'
   real-time factor (sim seconds per wall second);
 * CPU per process (``utime + stime`` from ``/proc/<pid>/stat`` over the run, in % of one core;
-  the planner's line includes its document worker process).
+  the planner's document worker process on a line of its own).
 
 The same run is made with one robot first (the baseline) and the two are printed side by
 side with their ratio.  Everything stops by itself; only the processes started here are
@@ -76,8 +76,8 @@ def cpu_seconds(pid: int) -> float | None:
 
 
 def cpu_with_children(pids: dict[str, int]) -> dict[str, float | None]:
-    """cpu_seconds of each process plus that of its live child processes (the planner's
-    document worker)."""
+    """cpu_seconds of each process, and as ``"<name> workers"`` that of its live child
+    processes (the planner's document worker)."""
     children: dict[int, list[int]] = {}
     for stat in Path("/proc").glob("[0-9]*/stat"):
         try:
@@ -88,10 +88,9 @@ def cpu_with_children(pids: dict[str, int]) -> dict[str, float | None]:
         children.setdefault(ppid, []).append(int(stat.parent.name))
     out: dict[str, float | None] = {}
     for name, pid in pids.items():
-        own = cpu_seconds(pid)
-        if own is not None and name != "bench":
-            own += sum(cpu_seconds(c) or 0.0 for c in children.get(pid, []))
-        out[name] = own
+        out[name] = cpu_seconds(pid)
+        if name != "bench" and children.get(pid):
+            out[f"{name} workers"] = sum(cpu_seconds(c) or 0.0 for c in children[pid])
     return out
 
 
@@ -286,8 +285,9 @@ def run_fleet(n: int, seconds: float, seed: int, sim_procs: int, log_dir: Path,
             wall = time.monotonic() - wall0
             seen = obs.stop_counting()
             cpu1 = cpu_with_children(pids)
-            for name in pids:
-                a, b = cpu0.get(name), cpu1.get(name)
+            for name, b in cpu1.items():
+                # A worker process is started at the first job, after cpu0 was read.
+                a = cpu0.get(name, 0.0 if name.endswith(" workers") else None)
                 if a is not None and b is not None:
                     result.cpu[name] = 100.0 * (b - a) / wall
             time.sleep(1.5)  # the answers to the last goals, the monitor's last records

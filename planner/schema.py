@@ -31,14 +31,19 @@ from .errors import ScheduleError
 from .path import segment_from_dict
 from .profile import PhaseProfile
 from .robot import RobotParams
-from .trajectory import MAX_SAMPLES, TimedSegment, Trajectory
+from .trajectory import MAX_SAMPLES, METRICS_RATE, TimedSegment, Trajectory
 
 SCHEMA = "twr.trajectory"
 VERSION = 1
 
 
-def to_dict(traj: Trajectory, sample_rate: float | None = 100.0) -> dict[str, Any]:
-    """The document of ``traj``; ``sample_rate=None`` leaves the samples out."""
+def to_dict(
+    traj: Trajectory, sample_rate: float | None = 100.0, metrics_rate: float = METRICS_RATE
+) -> dict[str, Any]:
+    """The document of ``traj``; ``sample_rate=None`` leaves the samples out.
+
+    ``metrics`` are eq. 25 on a uniform grid at ``metrics_rate`` Hz
+    (:meth:`Trajectory.metrics`)."""
     doc: dict[str, Any] = {
         "schema": SCHEMA,
         "version": VERSION,
@@ -59,7 +64,7 @@ def to_dict(traj: Trajectory, sample_rate: float | None = 100.0) -> dict[str, An
             }
             for i, seg in enumerate(traj.segments)
         ],
-        "metrics": traj.metrics().to_dict(),
+        "metrics": traj.metrics(metrics_rate).to_dict(),
         "info": _plain(traj.info),
     }
     if sample_rate:

@@ -20,6 +20,7 @@ from .profile import PhaseProfile
 from .robot import RobotParams
 
 MAX_SAMPLES = 200_000  # metrics and exports never sample more points than this
+METRICS_RATE = 2000.0  # [Hz] default grid of the eq. 25 averages (Trajectory.metrics)
 
 
 @dataclass(frozen=True, eq=False)
@@ -212,7 +213,7 @@ class Trajectory:
         return float(smp.x[0]), float(smp.y[0]), float(smp.yaw[0])
 
     # ------------------------------------------------------------------ metrics
-    def metrics(self, rate: float = 2000.0) -> Metrics:
+    def metrics(self, rate: float = METRICS_RATE) -> Metrics:
         """eq. 25 averages by the trapezoid rule on a uniform grid at ``rate`` Hz (lowered
         so that at most MAX_SAMPLES points are used on very long trajectories)."""
         smp = self.sample_uniform(min(rate, MAX_SAMPLES / max(self.duration, 1e-9)))
@@ -252,11 +253,13 @@ class Trajectory:
         return [seg.geometry.kind for seg in self.segments]
 
     # ------------------------------------------------------------------ export
-    def to_dict(self, sample_rate: float | None = 100.0) -> dict[str, Any]:
+    def to_dict(
+        self, sample_rate: float | None = 100.0, metrics_rate: float = METRICS_RATE
+    ) -> dict[str, Any]:
         """The trajectory document (see :mod:`planner.schema`)."""
         from .schema import to_dict
 
-        return to_dict(self, sample_rate)
+        return to_dict(self, sample_rate, metrics_rate)
 
     def to_json(self, sample_rate: float | None = 100.0) -> str:
         from .schema import to_json

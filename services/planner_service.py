@@ -80,13 +80,18 @@ MAX_PLAN_DURATION = 300.0  # [s] longer plans are refused (their documents cost 
 AT_START = 1e-3  # [m] leading way-points this close to an idle robot are dropped
 STOP_KEYS = frozenset({"id"})  # the only key a stop payload may carry (docs/WIRE.md)
 STATE_PERIOD = 0.02  # [s] the state ring is drained (newest state per robot decoded) this often
-STATE_RING = 4096  # states buffered between two drains (20 robots at 120 Hz: ~50 per drain)
+STATE_RING = 4096  # states buffered between two drains (20 robots at 60 Hz: ~24 per drain)
 REF_BLOCK = 1.0  # [s] of plan sampled at once for the streamed windows (see _ref_samples)
 PAIR_BYTES = 16  # one packed sample of a wheel pair: two little-endian float64
 DOC_RATE = 100.0  # [Hz] samples of the trajectory document
+# [Hz] grid of the document's eq. 25 metrics: within 2e-4 of the 2 kHz values on random
+# plans of both modes, at a quarter of the cost (at 2 kHz the metrics were 90 % of a
+# document: 30 ms of a core for a 17 s plan, 13 plans/s in the 20-robot fleet).
+DOC_METRICS_RATE = 500.0
 DOC_TIMEOUT = 60.0  # [s] a document the worker has not built by then is built here
 MAX_LEAD = 0.1  # [s] the adaptive lead of a new plan (PlannerService._lead) stays below this
 LEAD_MARGIN = 1.5  # the adaptive lead is this times the recent slowest transit (+ planning)
+LATE_RETRIES = 3  # replans from a later switch when planning outlasted the lead
 SLOW_DECAY = 0.9  # per plan, of that recent slowest planning time
 TRANSIT_HALF_LIFE = 2.0  # [s] of the recent slowest state age (PlannerService._transited)
 
@@ -238,7 +243,7 @@ class PlannerService:
     def start(self) -> None:
         s, z = self.settings, self.session
         self._declared.append(z.liveliness().declare_token(f"{s.prefix}/_planner/alive/planner"))
-        # States come at >= 100 Hz per robot (2400 messages/s for 20 robots): a Python
+        # States come at 60 Hz per robot (1200 messages/s for 20 robots): a Python
         # callback per message would take the GIL from the planning and streaming threads
         # each time.  A ring channel fills without Python; _state_loop drains it.
         self._state_sub = z.declare_subscriber(s.key("state"),
@@ -464,7 +469,7 @@ class PlannerService:
                 rbar_p = float(doc.metrics["rbar_p"])
         else:
             try:
-                rbar_p = float(traj.metrics().rbar_p)
+                rbar_p = float(traj.metrics(DOC_METRICS_RATE).rbar_p)
             except Exception:
                 self.log.error("metrics() failed for %s:\n%s", plan_id, traj_error())
         summary: dict[str, Any] = {
@@ -540,17 +545,24 @@ class PlannerService:
                 current = None  # finished: plan from the measured pose
         try:
             if current is not None:
+                tic = time.monotonic()
                 traj = self.core.replan(current.traj, t_rel, points, opts, append=goal.append)
                 # A replan that took longer than the lead allowed for (a spike: the lead
-                # follows recent planning times) would start late: plan once more from a
-                # later switch, usually fast (the planner caches its corners).
-                later = state.sim_now(time.time()) + self._lead(planning=False)
-                if current.t0 + t_rel < later:
-                    k_late = math.ceil((later - current.t0) / s.dt - 1e-9)
-                    if k_late * s.dt < current.traj.duration:
-                        t_rel = k_late * s.dt
-                        traj = self.core.replan(current.traj, t_rel, points, opts,
-                                                append=goal.append)
+                # follows recent planning times) would start late: plan again from a later
+                # switch, that much later again as the last try took (usually less: the
+                # planner caches its corners), until the start is far enough ahead.
+                for _ in range(LATE_RETRIES):
+                    took = min(time.monotonic() - tic, MAX_LEAD)
+                    later = state.sim_now(time.time()) + self._lead(planning=False)
+                    if current.t0 + t_rel >= later:
+                        break
+                    k_late = math.ceil((later + took - current.t0) / s.dt - 1e-9)
+                    if k_late * s.dt >= current.traj.duration:
+                        break
+                    t_rel = k_late * s.dt
+                    tic = time.monotonic()
+                    traj = self.core.replan(current.traj, t_rel, points, opts,
+                                            append=goal.append)
                 t0 = current.t0 + t_rel
                 replaces = current.plan_id
             else:
@@ -1043,9 +1055,9 @@ def build_document(traj: Any, plan_id: str, t0: float, timing: dict[str, float |
     (docs/WIRE.md), built and decoded at the cost of a copy; JSON: the same document with
     lists, several times dearer for both ends (float formatting and parsing dominate)."""
     if fmt == JSON:
-        doc = traj.to_dict(sample_rate=DOC_RATE)
+        doc = traj.to_dict(sample_rate=DOC_RATE, metrics_rate=DOC_METRICS_RATE)
     else:
-        doc = traj.to_dict(sample_rate=None)
+        doc = traj.to_dict(sample_rate=None, metrics_rate=DOC_METRICS_RATE)
         rate = min(DOC_RATE, MAX_SAMPLES / max(float(traj.duration), 1e-9))
         smp = traj.sample_uniform(rate)
         packed: dict[str, Any] = {"rate": rate, "count": len(smp)}

@@ -6,7 +6,7 @@ Keys (``prefix`` defaults to ``twr``, ``robot`` is the robot id)::
     {prefix}/{robot}/plan             get  -> planner      plan (dry run with "execute": false)
     {prefix}/{robot}/stop             put  -> planner      stop along the path in minimum time
     {prefix}/{robot}/wheels/ref       planner -> simulator wheel references with preview window
-    {prefix}/{robot}/state            simulator ->         measured state, >= 100 Hz
+    {prefix}/{robot}/state            simulator ->         measured state, 60 Hz
     {prefix}/{robot}/trajectory       planner ->           the accepted plan (trajectory schema)
     {prefix}/{robot}/events           all ->               accepted/rejected/reached/watchdog...
     {prefix}/{robot}/metrics          monitor queryable    summary; .../metrics/plans[/<id>]

@@ -50,7 +50,7 @@ class SimOptions:
 
     robot_ids: tuple[str, ...] = ("r1",)
     physics_rate: float = 240.0
-    state_rate: float = 100.0
+    state_rate: float = 60.0  # every 4th step at 240 Hz physics (docs/WIRE.md)
     time_scale: float = 1.0  # sim s per wall s; 0 = as fast as possible
     layout: str = "separate"  # one physics client per robot, or "shared" (one world)
     gui: bool = False
@@ -152,7 +152,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="robot TOML file (default: planner/robots/burger.toml)")
     ap.add_argument("--prefix", default=wire.DEFAULT_PREFIX)
     ap.add_argument("--physics-rate", type=_positive, default=240.0, metavar="HZ")
-    ap.add_argument("--state-rate", type=_positive, default=100.0, metavar="HZ",
+    ap.add_argument("--state-rate", type=_positive, default=60.0, metavar="HZ",
                     help="minimum state rate in sim time (every floor(physics/state) steps)")
     ap.add_argument("--time-scale", type=_time_scale, default=1.0, metavar="X",
                     help="sim seconds per wall second; 0 or 'max' = as fast as possible")

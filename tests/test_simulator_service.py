@@ -118,9 +118,10 @@ def test_states_rate_and_liveliness(rig: Rig) -> None:
     window = [(w, m) for w, m in rig.snapshot() if t_end - 1.0 <= m["t"] <= t_end]
     ts = np.array([m["t"] for _, m in window])
     walls = np.array([w for w, _ in window])
-    assert (len(ts) - 1) / (ts[-1] - ts[0]) >= 100.0  # sim-time rate
-    assert (len(ts) - 1) / (walls[-1] - walls[0]) >= 100.0  # wall-clock rate
-    assert np.diff(ts).max() <= 0.0101
+    # The default --state-rate 60: every 4th step of the 240 Hz physics.
+    assert (len(ts) - 1) / (ts[-1] - ts[0]) == pytest.approx(60.0, rel=1e-6)  # sim-time rate
+    assert (len(ts) - 1) / (walls[-1] - walls[0]) >= 50.0 * SCALE  # wall-clock rate
+    np.testing.assert_allclose(np.diff(ts), 4.0 / 240.0, rtol=1e-6)
     seqs = [m["seq"] for _, m in window]
     assert seqs == list(range(seqs[0], seqs[0] + len(seqs)))
     m = window[-1][1]

@@ -313,6 +313,11 @@ def test_metrics_match_an_independent_integral() -> None:
     r_tau = np.max(np.abs(tau) / MODEL.tau_max, axis=1)
     rbar = np.trapezoid(np.maximum(r_v, r_tau), smp.t) / traj.duration
     assert traj.metrics().rbar_p == pytest.approx(rbar, abs=2e-4)
+    # The planner service's documents use a coarser grid (DOC_METRICS_RATE, 500 Hz).
+    coarse = traj.to_dict(sample_rate=None, metrics_rate=500.0)["metrics"]
+    assert coarse == traj.metrics(500.0).to_dict() != traj.metrics().to_dict()
+    assert coarse["rbar_p"] == pytest.approx(rbar, abs=3e-4)
+    assert coarse["R_tau_max"] == pytest.approx(np.max(r_tau), abs=3e-4)
 
 
 @settings(max_examples=25, deadline=None)
