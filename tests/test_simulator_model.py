@@ -254,7 +254,6 @@ def test_a_finished_plan_holds_until_the_next_plan_starts() -> None:
     assert ctl.ref_gaps == 0 and ctl.late_refs == 0
 
 
-
 def test_a_plan_arriving_after_its_start_counts_as_late() -> None:
     """late_refs counts the first message of a plan whose t0 had passed, late_max keeps the
     largest lateness; later messages of the same plan and plans on time are not counted."""
