@@ -111,7 +111,11 @@ __all__ = [
 class RetimeSettings:
     """Discretisation of the retiming.
 
-    curve_nodes:   grid points per Bezier curve (curvature-based spacing).
+    curve_nodes:   grid points per Bezier curve (curvature-based spacing), before the ends
+                   are refined.
+    end_splits:    intervals at each end of a curve split in half (where the curve meets its
+                   line the coefficients bend fastest: a torque peak between two nodes there
+                   would otherwise cost a repair round on most curves).
     curvature_weight: share of the curve's grid placed by |kappa| and |kappa'| (half each;
                    the rest uniform in s).
     fine:          sub-samples per curve interval for the speed cap.
@@ -123,6 +127,7 @@ class RetimeSettings:
     """
 
     curve_nodes: int = 56
+    end_splits: int = 2
     curvature_weight: float = 0.6
     fine: int = 4
     ramp_step: float = 4e-3
@@ -166,8 +171,9 @@ class _Stairs:
 
 @dataclass(frozen=True, eq=False)
 class _ConstSeg:
-    """Line (in linear units: unit-line coefficients, ``length`` metres) or rotation (its own
-    s in [0, 1], ``length`` 1)."""
+    """Line (in linear units: unit-line coefficients, ``length`` metres) or rotation (in
+    angular units: unit-rotation coefficients, ``length`` |angle| rad; see
+    :meth:`RetimeCache.rotation`)."""
 
     m: tuple[float, float]
     b: tuple[float, float]
@@ -368,14 +374,22 @@ class _Tables:
     """Per interval k, as lists of Python floats for the sequential passes, with the
     interval's own torque limits (t0, t1) (lowered where a repair found an interior excess):
 
-    fwd[k] = (T0, B0, C0, T1, B1, C1,  A0, Bq0, K0, A1, Bq1, K1, t0, t1):
+    fwd[k] = (T0, B0, C0, T1, B1, C1,  A0, A1, Bq0, Bq1, K0, K1,  t0, t1):
              explicit bounds at node k (sgn(m) sdd <= T - B q - C sd) and the forward
-             quadratic at node k+1;
+             quadratic at node k+1 (A z^2 + Bq z - (t + K q_k) <= 0 per wheel);
     bwd[k] = the explicit bounds at node k+1 and the backward quadratic at node k.
+
+    Most pass steps start on the speed cap (95 % of the backward steps on the benchmark's
+    curves), so the step from the cap is computed once, vectorised: ``fcap[k]`` is the
+    largest q_{k+1} reachable from q_k = cap[k], ``bcap[k]`` the largest q_k from which
+    q_{k+1} = cap[k+1] is reachable (before the caps and the clipping at 0, which the passes
+    apply; the same floating-point operations as the passes' own steps).
     """
 
     fwd: list[list[float]]
     bwd: list[list[float]]
+    fcap: list[float]
+    bcap: list[float]
 
 
 _GRID_U = np.linspace(0.0, 1.0, 49)  # samples of the curvature for the node density
@@ -384,7 +398,8 @@ _GRID_U = np.linspace(0.0, 1.0, 49)  # samples of the curvature for the node den
 def _curve_grid(curve: Bezier5, st: RetimeSettings) -> np.ndarray:
     """Nodes in s with density 1 - w + (w/2) |kappa| / mean |kappa| + (w/2) |kappa'| /
     mean |kappa'| (w = curvature_weight): kappa' is largest where the curve leaves its lines,
-    where the coefficients change fastest."""
+    where the coefficients change fastest; then the first and last ``end_splits`` intervals
+    halved."""
     kap, dkap = curve.curvature_and_derivative(_GRID_U)
     kap, dkap = np.abs(kap), np.abs(dkap)
     w = st.curvature_weight
@@ -397,7 +412,14 @@ def _curve_grid(curve: Bezier5, st: RetimeSettings) -> np.ndarray:
     n = st.curve_nodes
     s = np.interp(np.arange(n) * (float(cum[-1]) / (n - 1)), cum, _GRID_U)
     s[0], s[-1] = 0.0, 1.0
-    return s
+    k = min(st.end_splits, (n - 1) // 2)
+    if k <= 0:
+        return s
+    mid = 0.5 * (s[:-1] + s[1:])
+    return np.concatenate((s[:1], np.column_stack((mid[:k], s[1 : k + 1])).ravel(),
+                           s[k + 1 : n - k - 1],
+                           np.column_stack((s[n - k - 1 : n - 1], mid[n - k - 1 :])).ravel(),
+                           s[-1:]))
 
 
 def _curve(model: DiffDriveModel, curve: Bezier5, tau: np.ndarray, st: RetimeSettings) -> _Curve:
@@ -486,7 +508,8 @@ class RetimeCache:
     """What the retiming of one robot can reuse (a :class:`~planner.api.Planner` owns one).
 
     * the line staircases from rest: every line of the robot shares them (in linear units:
-      lines differ by their length only), computed once per torque limit and settings;
+      lines differ by their length only), computed once per torque limit and settings; the
+      same for rotations in angular units (one staircase per direction of rotation);
     * each curve's grid and pass tables, keyed by the curve's shape: zeta'(s) and zeta''(s)
       (|f'|, kappa, kappa') do not change under a rigid motion, so the key is the control
       polygon moved to start at the origin along +x (rounded to 1e-12 m).  A replan that meets
@@ -515,8 +538,12 @@ class RetimeCache:
             self._curves.clear()
 
     def warm(self, st: RetimeSettings) -> None:
-        """Compute the line staircases now (the robot's constants), not at the first plan."""
-        self.line(Line((0.0, 0.0), (1.0, 0.0)), self.model.tau_max * (1.0 - st.torque_margin), st)
+        """Compute the line and rotation staircases now (the robot's constants), not at the
+        first plan."""
+        tau = self.model.tau_max * (1.0 - st.torque_margin)
+        self.line(Line((0.0, 0.0), (1.0, 0.0)), tau, st)
+        for sign in (1.0, -1.0):
+            self.rotation(Rotation((0.0, 0.0), 0.0, sign), tau, st)
 
     def line(self, geo: Line, tau: np.ndarray, st: RetimeSettings) -> _ConstSeg:
         key = (tuple(tau), st.ramp_step, st.max_phases)
@@ -526,6 +553,20 @@ class RetimeCache:
             with self._lock:
                 self._lines[key] = u
         return _ConstSeg(u.m, u.b, u.c, u.tau, u.top, geo.length, False, u.up, u.down)
+
+    def rotation(self, geo: Rotation, tau: np.ndarray, st: RetimeSettings) -> _ConstSeg:
+        """A rotation by ``angle`` in angular units: zeta' = [0, angle] makes w, m, c
+        proportional to the angle and b to its square, so in phi = |angle| s the rotation is
+        the unit rotation of its sign (+-1 rad) over a "length" of |angle| rad; the two unit
+        rotations' staircases are computed once."""
+        sign = 1.0 if geo.angle >= 0.0 else -1.0
+        key = ("rotation", sign, tuple(tau), st.ramp_step, st.max_phases)
+        u = self._lines.get(key)
+        if u is None:
+            u = _const_segment(self.model, Rotation((0.0, 0.0), 0.0, sign), tau, st)
+            with self._lock:
+                self._lines[key] = u
+        return _ConstSeg(u.m, u.b, u.c, u.tau, u.top, abs(geo.angle), True, u.up, u.down)
 
     def get(self, curve: Bezier5, turn: float, r: float, m: int, rule: object = None
             ) -> CurveSpeed:
@@ -537,15 +578,16 @@ class RetimeCache:
 
     def curve(self, curve: Bezier5, tau: np.ndarray, st: RetimeSettings
               ) -> tuple[_Curve, _Tables]:
-        cp = curve.control_points
-        d = cp[1] - cp[0]
-        ang = math.atan2(float(d[1]), float(d[0]))
+        pts = curve.control_points.tolist()  # (plain floats: six points, no numpy calls)
+        x0, y0 = pts[0]
+        ang = math.atan2(pts[1][1] - y0, pts[1][0] - x0)
         ca, sa = math.cos(ang), math.sin(ang)
-        rel = cp - cp[0]
-        canon = np.column_stack(
-            (ca * rel[:, 0] + sa * rel[:, 1], -sa * rel[:, 0] + ca * rel[:, 1])
-        )
-        key = (tuple(tau), st, np.round(canon, 12).tobytes())
+        canon = []
+        for x, y in pts:
+            dx, dy = x - x0, y - y0
+            canon.append(round(ca * dx + sa * dy, 12) + 0.0)  # + 0.0: no -0.0 in the key
+            canon.append(round(ca * dy - sa * dx, 12) + 0.0)
+        key = (tuple(tau.tolist()), st, tuple(canon))
         hit = self._curves.get(key)
         if hit is not None:
             return hit
@@ -558,8 +600,10 @@ class RetimeCache:
         return out
 
 
-def _tables(cv: _Curve, tau_int: np.ndarray) -> _Tables:
-    """Pass tables of a curve for per-interval torque limits ``tau_int`` (N-1, 2).
+def _table_rows(cv: _Curve, tau_int: np.ndarray, rows: np.ndarray | slice
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """Forward and backward table rows of the intervals ``rows`` (see :class:`_Tables`) for
+    their torque limits ``tau_int`` (one row of two limits per interval).
 
     Wheel with ``m_i ~ 0``: no sdd bound (T = inf, B = C = 0) and no quadratic (A = B = K = 0,
     which the root formula reads as 'never binding')."""
@@ -571,20 +615,72 @@ def _tables(cv: _Curve, tau_int: np.ndarray) -> _Tables:
     Ts = np.where(sing, np.inf, inv)
     sgb = sg * cv.b
     sgc = sg * cv.c
-    Bm = sgb * inv
-    Cm = sgc * inv
     # Per node, the explicit bound terms of both wheels in the table's order (T, B, C per
     # wheel): (N, 2, 3) -> (N, 6); T is scaled by the interval's torque limit below.
-    node = np.stack((Ts, Bm, Cm), axis=2).reshape(-1, 6)
+    node = np.stack((Ts, sgb * inv, sgc * inv), axis=2).reshape(-1, 6)
     tq = np.repeat(tau_int, 3, axis=1)
     tq[:, 1::3] = 1.0
     tq[:, 2::3] = 1.0
-    h2 = 2.0 * cv.h[:, None]
-    Kf = K[1:] / h2
-    Kb = K[:-1] / h2
-    F = np.concatenate((node[:-1] * tq, Kf + sgb[1:], sgc[1:], Kf, tau_int), axis=1)
-    B = np.concatenate((node[1:] * tq, Kb - sgb[:-1], -sgc[:-1], Kb, tau_int), axis=1)
-    return _Tables(F.tolist(), B.tolist())
+    h2 = 2.0 * cv.h[rows, None]
+    k0, k1 = K[:-1][rows], K[1:][rows]
+    Kf, Kb = k1 / h2, k0 / h2
+    F = np.concatenate(
+        (node[:-1][rows] * tq, Kf + sgb[1:][rows], sgc[1:][rows], Kf, tau_int), axis=1
+    )
+    B = np.concatenate(
+        (node[1:][rows] * tq, Kb - sgb[:-1][rows], -sgc[:-1][rows], Kb, tau_int), axis=1
+    )
+    return F, B
+
+
+def _cap_steps(F: np.ndarray, B: np.ndarray, h: np.ndarray, cap: np.ndarray
+               ) -> tuple[list[float], list[float]]:
+    """``(fcap, bcap)`` of :class:`_Tables`: the steps of :func:`_forward` from q_k = cap[k]
+    and of :func:`_backward` from q_{k+1} = cap[k+1], for all k at once."""
+    h2 = 2.0 * h
+
+    def step(rows: np.ndarray, x2: np.ndarray, sign: float) -> np.ndarray:
+        x = np.sqrt(x2)
+        if sign > 0:  # forward: the largest sdd, q_{k+1} <= q_k + 2h min_i(...)
+            e0 = rows[:, 0] - rows[:, 1] * x2 - rows[:, 2] * x
+            e1 = rows[:, 3] - rows[:, 4] * x2 - rows[:, 5] * x
+            out = x2 + h2 * np.minimum(e0, e1)
+        else:  # backward: the most negative sdd, q_k <= q_{k+1} - 2h max_i(...)
+            e0 = -rows[:, 0] - rows[:, 1] * x2 - rows[:, 2] * x
+            e1 = -rows[:, 3] - rows[:, 4] * x2 - rows[:, 5] * x
+            out = x2 - h2 * np.maximum(e0, e1)
+        for w in (0, 1):
+            a, b, k, t = rows[:, 6 + w], rows[:, 8 + w], rows[:, 10 + w], rows[:, 12 + w]
+            cc = t + k * x2
+            d = b * b + 4.0 * a * cc
+            r = b + np.sqrt(np.maximum(d, 0.0))
+            ok = (d >= 0.0) & (r > 0.0)
+            z = 2.0 * cc / np.where(ok, r, 1.0)
+            out = np.minimum(out, np.where(ok, z * z, np.inf))
+        return out
+
+    with np.errstate(invalid="ignore"):  # inf - inf where a wheel has no sdd bound
+        return step(F, cap[:-1], 1.0).tolist(), step(B, cap[1:], -1.0).tolist()
+
+
+def _tables(cv: _Curve, tau_int: np.ndarray) -> _Tables:
+    """Pass tables of a curve for per-interval torque limits ``tau_int`` (N-1, 2)."""
+    F, B = _table_rows(cv, tau_int, slice(None))
+    return _Tables(F.tolist(), B.tolist(), *_cap_steps(F, B, cv.h, cv.cap))
+
+
+def _patched(tb: _Tables, cv: _Curve, tau_int: np.ndarray, rows: np.ndarray,
+             cap: list[float]) -> _Tables:
+    """``tb`` with the rows of the intervals ``rows`` recomputed for their new torque limits
+    and the cap steps for the caps ``cap`` (a repair changes a few intervals and caps;
+    ``tb`` itself may be a cached table: not modified)."""
+    F, B = _table_rows(cv, tau_int[rows], rows)
+    fwd, bwd = list(tb.fwd), list(tb.bwd)
+    for i, j in enumerate(rows.tolist()):
+        fwd[j] = F[i].tolist()
+        bwd[j] = B[i].tolist()
+    steps = _cap_steps(np.array(fwd), np.array(bwd), cv.h, np.array(cap))
+    return _Tables(fwd, bwd, *steps)
 
 
 _SIGNS = np.array([[1.0], [-1.0]])
@@ -649,11 +745,18 @@ def _backward(tb: _Tables, h: list[float], q_end: float, cap: list[float]) -> li
     per interval, q_k <= q_{k+1} + 2h D_{k+1}(sd_{k+1}) and the quadratic bound at node k."""
     n = len(cap)
     rows = tb.bwd
+    bcap = tb.bcap
     sqrt = math.sqrt
     qb = [0.0] * n
     qb[-1] = min(q_end, cap[-1])
     for k in range(n - 2, -1, -1):
         y2 = qb[k + 1]
+        if y2 == cap[k + 1]:  # on the cap: the step is precomputed
+            u2 = bcap[k]
+            if u2 > cap[k]:
+                u2 = cap[k]
+            qb[k] = u2 if u2 > 0.0 else 0.0
+            continue
         y = sqrt(y2)
         T0, B0, C0, T1, B1, C1, a0, a1, b0, b1, k0, k1, t0, t1 = rows[k]
         lo = -T0 - B0 * y2 - C0 * y
@@ -683,16 +786,24 @@ def _backward(tb: _Tables, h: list[float], q_end: float, cap: list[float]) -> li
     return qb
 
 
-def _forward(tb: _Tables, h: list[float], q0: float, qb: list[float]) -> list[float]:
-    """Largest acceleration from q0, capped by the backward limit (itself below the MVC):
-    q_{k+1} <= q_k + 2h U_k(sd_k) and the quadratic bound at node k+1."""
+def _forward(tb: _Tables, h: list[float], q0: float, qb: list[float], cap: list[float]
+             ) -> list[float]:
+    """Largest acceleration from q0, capped by the backward limit qb (itself below the
+    caps ``cap``): q_{k+1} <= q_k + 2h U_k(sd_k) and the quadratic bound at node k+1."""
     n = len(qb)
     rows = tb.fwd
+    fcap = tb.fcap
     sqrt = math.sqrt
     q = [0.0] * n
     q[0] = q0
     for k in range(n - 1):
         x2 = q[k]
+        if x2 == cap[k]:  # on the cap: the step is precomputed
+            y2 = fcap[k]
+            if y2 > qb[k + 1]:
+                y2 = qb[k + 1]
+            q[k + 1] = y2 if y2 > 0.0 else 0.0
+            continue
         u = sqrt(x2)
         T0, B0, C0, T1, B1, C1, a0, a1, b0, b1, k0, k1, t0, t1 = rows[k]
         hi = T0 - B0 * x2 - C0 * u
@@ -780,24 +891,28 @@ def _retime(
         elif isinstance(g, Line):
             items.append(cache.line(g, tau, st))
         elif isinstance(g, Rotation):
-            items.append(_const_segment(model, g, tau, st))
+            items.append(cache.rotation(g, tau, st))
         else:
             raise TypeError(f"unknown segment type {type(g).__name__}")
     # A repair is due where an interval's torque exceeds tau_max (1 - margin / 2): the other
     # half of the margin is left for what the sub-samples do not see.
     tol = 0.5 * st.torque_margin / (1.0 - st.torque_margin)
     memo: dict = {}
+    passed: dict[int, np.ndarray] = {}  # curves whose profile (the memo's array) was checked
     brakes = _backward_chain(items, v_end, memo)
     for _ in range(_REPAIRS):
         out, grids = _forward_chain(items, segments, brakes, v_start, v_end, memo)
         repaired = False
         for k, q in grids.items():
+            if passed.get(k) is q:
+                continue
             cs = items[k]
             assert isinstance(cs, _CurveState)
             ratio = _violation(cs.cv, q, st.fine, tau)  # (N-1, 2), against tau (1 - margin)
             worst = np.maximum(ratio[:, 0], ratio[:, 1])
             bad = np.nonzero(worst > 1.0 + tol)[0]
             if not bad.size:
+                passed[k] = q
                 continue
             repaired = True
             # Interior excess (the coefficients vary between the nodes): lower that interval's
@@ -810,7 +925,7 @@ def _retime(
                     shrink = 1.0 - max(0.02, 2.0 * (float(worst[j]) - 1.0))
                     for node in (j, j + 1):
                         cs.cap[node] = min(cs.cap[node], float(q[node]) * shrink)
-            cs.tables = _tables(cs.cv, cs.tau)
+            cs.tables = _patched(cs.tables, cs.cv, cs.tau, bad, cs.cap)
             cs.version += 1
         if not repaired:
             return out
@@ -899,7 +1014,7 @@ def _forward_chain(
             q0 = (v / it.cv.scale0) ** 2
             if q0 > qb[0] * (1.0 + 2.0 * _TOL) + 1e-300:
                 raise RetimeInfeasibleError("junction speed above a curve's braking limit")
-            q = np.asarray(_forward(it.tables, it.h, min(q0, qb[0]), qb))
+            q = np.asarray(_forward(it.tables, it.h, min(q0, qb[0]), qb, it.cap))
             grids[k] = q
             prof = _profile_from_grid(it.cv.s, q)
             v = math.sqrt(q[-1]) * it.cv.scale1
