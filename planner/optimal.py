@@ -659,8 +659,8 @@ def _cap_steps(F: np.ndarray, B: np.ndarray, h: np.ndarray, cap: np.ndarray
             out = np.minimum(out, np.where(ok, z * z, np.inf))
         return out
 
-    with np.errstate(invalid="ignore"):  # inf - inf where a wheel has no sdd bound
-        return step(F, cap[:-1], 1.0).tolist(), step(B, cap[1:], -1.0).tolist()
+    # (A wheel without an sdd bound has T = +-inf and B = C = 0: no inf - inf arises.)
+    return step(F, cap[:-1], 1.0).tolist(), step(B, cap[1:], -1.0).tolist()
 
 
 def _tables(cv: _Curve, tau_int: np.ndarray) -> _Tables:
