@@ -156,6 +156,17 @@ class Observer:
                 self.state_count[key] = self.state_count.get(key, 0) + 1
                 self.first_state.setdefault(key, raw)
 
+    def drain_states(self, sub: Any, stop: threading.Event) -> None:
+        """Take the states from a ring channel every 20 ms (as the monitor does): a Python
+        callback per state would cost this process, and the machine, more than counting."""
+        while True:
+            sample = sub.try_recv()
+            while sample is not None:
+                self.on_state(sample)
+                sample = sub.try_recv()
+            if stop.wait(0.02):
+                return
+
     def on_event(self, sample: zenoh.Sample) -> None:
         try:
             msg, _ = wire.decode(sample.payload.to_bytes())
@@ -225,8 +236,13 @@ def run_fleet(n: int, seconds: float, seed: int, sim_procs: int, log_dir: Path,
         conf = client_config(ep)
         conf.insert_json5("connect/timeout_ms", "10000")
         with zenoh.open(conf) as session:
-            subs = [session.declare_subscriber("twr/*/state", obs.on_state),
-                    session.declare_subscriber("twr/*/events", obs.on_event)]
+            state_sub = session.declare_subscriber("twr/*/state",
+                                                   zenoh.handlers.RingChannel(16384))
+            drain_stop = threading.Event()
+            drainer = threading.Thread(target=obs.drain_states, args=(state_sub, drain_stop),
+                                       daemon=True)
+            drainer.start()
+            subs = [state_sub, session.declare_subscriber("twr/*/events", obs.on_event)]
             if check_refs:
                 subs.append(session.declare_subscriber("twr/*/wheels/ref", obs.on_ref))
             group.python("planner", "services.planner_service", *common, "--log-level",
@@ -293,6 +309,8 @@ def run_fleet(n: int, seconds: float, seed: int, sim_procs: int, log_dir: Path,
             time.sleep(1.5)  # the answers to the last goals, the monitor's last records
             seen["events"] = obs.take_events()
             records = monitor_records(session)
+            drain_stop.set()
+            drainer.join(timeout=5.0)
             for sub in subs:
                 sub.undeclare()
             for pub in pubs.values():

@@ -127,12 +127,26 @@ class PhaseProfile:
                 out.append((hi - lo, a0, float(self.sddd[k])))
         return out
 
+    def _cut(self, t_from: float) -> tuple[int, float, float, float]:
+        """(k, s, sd, sdd) at t_from inside phase k (t[k] <= t_from < t[k+1])."""
+        k = min(max(int(np.searchsorted(self.t, t_from, side="right")) - 1, 0), len(self.s) - 1)
+        s, sd, sdd = self.scalar(t_from)
+        return k, s, sd, sdd
+
     def truncated(self, t_from: float) -> PhaseProfile:
-        """The same motion from time t_from on, re-based to start at 0."""
+        """The same motion from time t_from on, re-based to start at 0 (the phases after the
+        cut are kept as they are: a committed curve of optimal mode has about 60)."""
         t_from = min(max(float(t_from), 0.0), self.duration)
-        s0, sd0, _ = self.evaluate(np.array([t_from]))
-        return PhaseProfile.from_phases(
-            float(s0[0]), float(sd0[0]), self._pieces(t_from, self.duration)
+        if t_from >= self.duration:
+            s0, sd0, _ = self._end()
+            return PhaseProfile.from_phases(s0, sd0, [])
+        k, s0, sd0, a0 = self._cut(t_from)
+        return PhaseProfile(
+            np.concatenate(([0.0], self.t[k + 1 :] - t_from)),
+            np.concatenate(([s0], self.s[k + 1 :])),
+            np.concatenate(([sd0], self.sd[k + 1 :])),
+            np.concatenate(([a0], self.sdd[k + 1 :])),
+            self.sddd[k:],
         )
 
     def until(self, t_cut: float) -> PhaseProfile:

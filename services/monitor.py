@@ -26,6 +26,7 @@ import argparse
 import array
 import logging
 import math
+import os
 import signal
 import sys
 import threading
@@ -47,6 +48,12 @@ LIMIT_TOL = 1e-3
 DEFAULT_DB = "./twr-metrics.db"
 TRAJECTORY_MAX_BYTES = 64 << 20  # a 200 000-sample document is about 40 MiB of JSON
 MAX_SAMPLES_PER_PLAN = 360_000  # one hour at 100 Hz; 8 bytes per value (array 'd')
+# States queue in a ring channel (filled without Python) that a thread drains every
+# STATE_DRAIN_PERIOD: 20 robots at 60 Hz are 1200 states/s, and a Python callback per state
+# took the GIL from the other threads each time.  The ring holds about 13 s of that fleet.
+STATE_RING = 16384
+STATE_DRAIN_PERIOD = 0.02  # [s]
+DEFAULT_NICE = 10  # the monitor records; the simulator and the planner come first on the CPU
 CSV = "text/csv"
 
 EVENT_OUTCOME = {
@@ -742,7 +749,6 @@ class MonitorService:
         self._tokens: dict[str, Any] = {}
         self._entities: list[Any] = []
         handlers = {
-            "state": self.core.on_state,
             "events": self.core.on_event,
             "trajectory": self.core.on_trajectory,
             "wheels/ref": self.core.on_wheels_ref,
@@ -753,6 +759,16 @@ class MonitorService:
                     f"{prefix}/*/{suffix}", self._sub_callback(suffix, handler)
                 )
             )
+        self._state_sub = session.declare_subscriber(
+            f"{prefix}/*/state", zenoh.handlers.RingChannel(STATE_RING)
+        )
+        self._entities.append(self._state_sub)
+        self._drain_lock = threading.Lock()
+        self._drain_stop = threading.Event()
+        self._drain_thread = threading.Thread(
+            target=self._drain_loop, name="twr-monitor-states", daemon=True
+        )
+        self._drain_thread.start()
         self._entities.append(
             session.declare_queryable(f"{prefix}/*/metrics", self._query_callback(deep=False))
         )
@@ -768,23 +784,39 @@ class MonitorService:
             raise ValueError(f"key {key!r} is not under prefix {self.prefix!r}")
         return key[len(self.prefix) + 1:].split("/", 1)[0]
 
-    def _sub_callback(self, channel: str, handler: Any) -> Any:
-        zenoh = self._zenoh
+    def _handle(self, channel: str, handler: Any, sample: Any) -> None:
+        key = str(sample.key_expr)
+        try:
+            if sample.kind != self._zenoh.SampleKind.PUT:
+                return
+            # Trajectory documents of long plans exceed the 1 MiB limit for goals; they
+            # come from the planner and are bounded by its sample cap.
+            limit = TRAJECTORY_MAX_BYTES if channel == "trajectory" else wire.MAX_PAYLOAD_BYTES
+            value, _enc = wire.decode(sample.payload.to_bytes(), max_bytes=limit)
+            handler(self._robot_of(key), value)
+        except Exception as exc:  # never let a message kill the callback thread
+            self.core.bad_message(channel, key, exc)
 
+    def _sub_callback(self, channel: str, handler: Any) -> Any:
         def callback(sample: Any) -> None:
-            key = str(sample.key_expr)
-            try:
-                if sample.kind != zenoh.SampleKind.PUT:
-                    return
-                # Trajectory documents of long plans exceed the 1 MiB limit for goals; they
-                # come from the planner and are bounded by its sample cap.
-                limit = TRAJECTORY_MAX_BYTES if channel == "trajectory" else wire.MAX_PAYLOAD_BYTES
-                value, _enc = wire.decode(sample.payload.to_bytes(), max_bytes=limit)
-                handler(self._robot_of(key), value)
-            except Exception as exc:  # never let a message kill the callback thread
-                self.core.bad_message(channel, key, exc)
+            self._handle(channel, handler, sample)
 
         return callback
+
+    def drain_states(self) -> int:
+        """Handle every state received since the last drain, in arrival order."""
+        with self._drain_lock:
+            n = 0
+            sample = self._state_sub.try_recv()
+            while sample is not None:
+                self._handle("state", self.core.on_state, sample)
+                n += 1
+                sample = self._state_sub.try_recv()
+            return n
+
+    def _drain_loop(self) -> None:
+        while not self._drain_stop.wait(STATE_DRAIN_PERIOD):
+            self.drain_states()
 
     def _reply_format(self, query: Any) -> str:
         fmt = query.parameters.get("format") if query.parameters is not None else None
@@ -881,6 +913,11 @@ class MonitorService:
                     LOG.warning("cannot declare the liveliness token of %s: %s", robot, exc)
 
     def close(self) -> None:
+        if self._drain_stop.is_set():
+            return
+        self._drain_stop.set()
+        self._drain_thread.join(timeout=5.0)
+        self.drain_states()  # what came in since the last drain is recorded too
         for ent in self._entities:
             try:
                 ent.undeclare()
@@ -911,6 +948,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--flush-interval", type=float, default=1.0,
                    help="seconds between writes of the running plans' metrics")
     p.add_argument("--log-level", default="INFO")
+    p.add_argument("--nice", type=int, default=DEFAULT_NICE,
+                   help="raise the process's niceness by this much at start (default "
+                   f"{DEFAULT_NICE}: the simulator and the planner first; 0 keeps it)")
     add_zenoh_args(p)
     return p
 
@@ -988,6 +1028,11 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
 
+    if args.nice > 0:
+        try:
+            os.nice(args.nice)
+        except OSError as exc:
+            LOG.warning("cannot lower the monitor's priority (--nice %d): %s", args.nice, exc)
     conf = config_from_args(args, retry_connect=True)
     store = MetricsStore(args.db, synchronous="FULL")
     core = MonitorCore(store, Limits.from_robot(robot), series_hz=args.series_hz)

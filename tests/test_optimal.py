@@ -279,3 +279,124 @@ def test_cache_of_another_robot_is_refused() -> None:
     traj = PLANNER.plan(StartState(), [[0.5, 0.0]])
     with pytest.raises(ValueError, match="another robot"):
         retime(PLANNER.model, traj.segments, 0.0, 0.0, cache=RetimeCache(other.model))
+
+
+# ---------------------------------------------------------------------- pass internals
+def _step(row: list[float], x2: float, h: float, forward: bool) -> float:
+    """One pass step from q = x2 at the interval's known node, written out from the
+    _Tables docstring: explicit bounds at the known node, quadratics at the unknown one."""
+    T0, B0, C0, T1, B1, C1, a0, a1, b0, b1, k0, k1, t0, t1 = row
+    x = math.sqrt(x2)
+    if forward:
+        out = x2 + 2.0 * h * min(T0 - B0 * x2 - C0 * x, T1 - B1 * x2 - C1 * x)
+    else:
+        out = x2 - 2.0 * h * max(-T0 - B0 * x2 - C0 * x, -T1 - B1 * x2 - C1 * x)
+    for a, b, k, t in ((a0, b0, k0, t0), (a1, b1, k1, t1)):
+        cc = t + k * x2
+        d = b * b + 4.0 * a * cc
+        if d >= 0.0 and b + math.sqrt(d) > 0.0:
+            out = min(out, (2.0 * cc / (b + math.sqrt(d))) ** 2)
+    return out
+
+
+def _corner(turn_deg: float, r: float) -> Bezier5:
+    turn = math.radians(turn_deg)
+    return Bezier5.corner((-r, 0.0), (0.0, 0.0), (r * math.cos(turn), r * math.sin(turn)), 3)
+
+
+@pytest.mark.parametrize("turn_deg, r", [(30.0, 0.1), (90.0, 0.1), (150.0, 0.03), (-120.0, 0.05)])
+def test_passes_agree_with_plain_steps(turn_deg: float, r: float) -> None:
+    """The steps from the cap, precomputed per curve, and the passes that use them give what
+    a plain step-by-step pass gives (150 deg, r = 3 cm crosses zero effective inertia)."""
+    from planner import optimal as po
+
+    st = po.DEFAULT_SETTINGS
+    tau = MODEL.tau_max * (1.0 - st.torque_margin)
+    cv, tb = RetimeCache(MODEL).curve(_corner(turn_deg, r), tau, st)
+    cap, h = cv.cap.tolist(), cv.h.tolist()
+    n = len(cap)
+    for k in range(n - 1):
+        assert tb.fcap[k] == pytest.approx(_step(tb.fwd[k], cap[k], h[k], True), rel=1e-14)
+        assert tb.bcap[k] == pytest.approx(_step(tb.bwd[k], cap[k + 1], h[k], False), rel=1e-14)
+    for q_end, q0 in ((0.0, 0.0), (0.3 * cap[-1], 0.5 * cap[0]), (cap[-1], cap[0])):
+        plain_b = [0.0] * n
+        plain_b[-1] = min(q_end, cap[-1])
+        for k in range(n - 2, -1, -1):
+            plain_b[k] = max(0.0, min(cap[k], _step(tb.bwd[k], plain_b[k + 1], h[k], False)))
+        qb = po._backward(tb, h, q_end, cap)
+        np.testing.assert_allclose(qb, plain_b, rtol=1e-13, atol=0.0)
+        plain_f = [min(q0, qb[0])] + [0.0] * (n - 1)
+        for k in range(n - 1):
+            plain_f[k + 1] = max(0.0, min(qb[k + 1], _step(tb.fwd[k], plain_f[k], h[k], True)))
+        np.testing.assert_allclose(po._forward(tb, h, plain_f[0], qb, cap), plain_f,
+                                   rtol=1e-13, atol=0.0)
+        assert any(a == b for a, b in zip(qb, cap, strict=True))  # the fast path was taken
+
+
+def test_curve_grid_halves_the_end_intervals() -> None:
+    from planner import optimal as po
+
+    curve = _corner(70.0, 0.1)
+    plain = po._curve_grid(curve, dataclasses.replace(po.DEFAULT_SETTINGS, end_splits=0))
+    s = po._curve_grid(curve, po.DEFAULT_SETTINGS)
+    assert s.size == plain.size + 4 and s[0] == 0.0 and s[-1] == 1.0
+    assert np.all(np.diff(s) > 0.0)
+    np.testing.assert_allclose(s[[2, 4, -5, -3]], plain[[1, 2, -3, -2]])
+    np.testing.assert_allclose(np.diff(s)[:4], np.repeat(np.diff(plain)[:2] / 2, 2))
+
+
+@pytest.mark.parametrize("turn_deg", [30.0, 68.0, 100.0, -45.0])
+def test_plain_corners_need_no_repair_round(turn_deg: float, monkeypatch) -> None:
+    """With the curve's end intervals halved, the interior torque check passes at the first
+    try on corners of moderate turn (the repair loop remains for sharp ones)."""
+    from planner import optimal as po
+
+    rounds = []
+    real = po._forward_chain
+    monkeypatch.setattr(po, "_forward_chain", lambda *a: rounds.append(1) or real(*a))
+    pts = chain_points([turn_deg], [1.0, 0.8])
+    traj = Planner(ROBOT).plan(StartState(), pts[1:], OPT)
+    assert traj.segment_kinds().count("bezier5") == 1 and len(rounds) == 1
+    check_limits(traj)
+
+
+@pytest.mark.parametrize("angle", [2.1, -0.4, math.pi])
+def test_rotation_in_angular_units_matches_its_own_parametrisation(angle: float) -> None:
+    """The cached unit rotation over |angle| rad gives the rotation's own profile."""
+    from planner import optimal as po
+    from planner.path import Rotation
+
+    st = po.DEFAULT_SETTINGS
+    tau = MODEL.tau_max * (1.0 - st.torque_margin)
+    rot = Rotation((0.3, -0.2), 0.5, angle)
+    own = po._const_segment(MODEL, rot, tau, st)
+    unit = RetimeCache(MODEL).rotation(rot, tau, st)
+    a = po._const_profile(own, 0.0, po._ramp(own, 0.0, False))
+    b = po._const_profile(unit, 0.0, po._ramp(unit, 0.0, False))
+    assert b.duration == pytest.approx(a.duration, rel=1e-12)
+    ts = np.linspace(0.0, a.duration, 50)
+    for got, want in zip(b.evaluate(ts), a.evaluate(ts), strict=True):  # s, sd, sdd
+        np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-12)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.lists(st.tuples(st.floats(0.0, 1.0), st.floats(-2.0, 2.0), st.floats(-5.0, 5.0)),
+             min_size=1, max_size=8),
+    st.floats(0.0, 1.0),
+)
+def test_truncated_profile_is_the_rest_of_the_motion(phases, frac) -> None:
+    """A profile cut at t_from moves as the original from t_from on (s, sd, sdd), also when
+    the cut is on a phase boundary or at the end."""
+    prof = PhaseProfile.from_phases(0.2, 0.4, phases)
+    cuts = [frac * prof.duration, prof.duration, *prof.t[1:-1].tolist()]
+    for t_from in cuts:
+        rest = prof.truncated(t_from)
+        assert rest.duration == pytest.approx(prof.duration - t_from, abs=1e-12)
+        ts = np.linspace(0.0, rest.duration, 25)
+        for a, b in list(zip(rest.evaluate(ts), prof.evaluate(ts + t_from), strict=True))[:2]:
+            np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-9)  # s, sd
+        if rest.duration > 0.0:  # (an empty rest, cut at the end, has no acceleration)
+            mid = 0.5 * (rest.t[1:] + rest.t[:-1])  # sdd steps at phase boundaries
+            np.testing.assert_allclose(rest.evaluate(mid)[2], prof.evaluate(mid + t_from)[2],
+                                       rtol=1e-9, atol=1e-9)
