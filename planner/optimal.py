@@ -132,7 +132,7 @@ class RetimeSettings:
     fine: int = 4
     ramp_step: float = 4e-3
     max_phases: int = 600
-    torque_margin: float = 3e-4
+    torque_margin: float = 5e-4
     mvc_margin: float = 2e-3
 
 
@@ -465,10 +465,21 @@ def _curve(model: DiffDriveModel, curve: Bezier5, tau: np.ndarray, st: RetimeSet
     sing = am <= SINGULAR_RTOL * float(am.max())
     cap_tq = ((1.0 - st.mvc_margin) * _torque_mvc(m, b, c, tau, sing)) ** 2
     cap = np.minimum(cap_speed, cap_tq)
+    fine_b, fine_c = b_f[win_idx], c_f[win_idx]
+    fv = first_violation_speed(fine_b, fine_c, tau)  # (N-1, f+1, 2): sd limit at sdd = 0
+    # Where a wheel's m_i(s) changes sign inside an interval, a constant sdd cannot meet the
+    # torque bounds of both nodes above that wheel's sdd = 0 limit (at m_i = 0 it binds
+    # whatever sdd is: there the MVC is that limit); the node MVC misses it and a repair
+    # round used to find it.  Both nodes are capped there up front.
+    flip = m[:-1] * m[1:] < 0.0
+    if flip.any():
+        k, i = np.nonzero(flip)
+        lim = ((1.0 - st.mvc_margin) * fv[k, :, i].min(axis=1)) ** 2
+        np.minimum.at(cap, k, lim)
+        np.minimum.at(cap, k + 1, lim)
     lo_cap, hi_cap = float(cap.min()), float(cap.max())
     if not (lo_cap > 0.0 and hi_cap < math.inf):
         raise RetimeInfeasibleError("maximum velocity curve not positive on a curve")
-    fine_b, fine_c = b_f[win_idx], c_f[win_idx]
     return _Curve(
         s=s,
         h=h,
@@ -482,19 +493,17 @@ def _curve(model: DiffDriveModel, curve: Bezier5, tau: np.ndarray, st: RetimeSet
         fine_m=m_f[win_idx],
         fine_b=fine_b,
         fine_c=fine_c,
-        speed=_constant_speed(math.sqrt(lo_cap), math.sqrt(float(cap_speed.min())), fine_b,
-                              fine_c, tau),
+        speed=_constant_speed(math.sqrt(lo_cap), math.sqrt(float(cap_speed.min())), fv),
     )
 
 
-def _constant_speed(sd_cap: float, sd_kin: float, fine_b: np.ndarray, fine_c: np.ndarray,
-                    tau: np.ndarray) -> CurveSpeed:
+def _constant_speed(sd_cap: float, sd_kin: float, fv: np.ndarray) -> CurveSpeed:
     """Eq. 24 on the true coefficients at every sub-sample (no splines): the largest sd with
     ``|b_i sd^2 + c_i sd| <= tau_i`` (sdd = 0) there and ``sd`` below the node caps
     (``sd_cap``: the speed limit's chords and the torque MVC; ``sd_kin``: the speed limit's
     alone).  Optimal mode's fold takes its corner decisions (step 9's back-off of r, curve
-    or stop) with it; the retiming then replaces the constant speed by a variable one."""
-    fv = first_violation_speed(fine_b, fine_c, tau)
+    or stop) with it; the retiming then replaces the constant speed by a variable one.
+    ``fv``: the sdd = 0 limit of every sub-sample and wheel (first_violation_speed)."""
     dyn = np.minimum(fv[..., 0], fv[..., 1])  # (N-1, f+1)
     sd_boundary = min(float(dyn[0, 0]), float(dyn[-1, -1]))
     sd_dyn = float(dyn.min())

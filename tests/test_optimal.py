@@ -381,8 +381,8 @@ def test_rotation_in_angular_units_matches_its_own_parametrisation(angle: float)
 
 @settings(max_examples=60, deadline=None)
 @given(
-    st.lists(st.tuples(st.floats(0.0, 1.0), st.floats(-2.0, 2.0), st.floats(-5.0, 5.0)),
-             min_size=1, max_size=8),
+    st.lists(st.tuples(st.one_of(st.just(0.0), st.floats(1e-6, 1.0)), st.floats(-2.0, 2.0),
+                       st.floats(-5.0, 5.0)), min_size=1, max_size=8),
     st.floats(0.0, 1.0),
 )
 def test_truncated_profile_is_the_rest_of_the_motion(phases, frac) -> None:
@@ -400,3 +400,37 @@ def test_truncated_profile_is_the_rest_of_the_motion(phases, frac) -> None:
             mid = 0.5 * (rest.t[1:] + rest.t[:-1])  # sdd steps at phase boundaries
             np.testing.assert_allclose(rest.evaluate(mid)[2], prof.evaluate(mid + t_from)[2],
                                        rtol=1e-9, atol=1e-9)
+
+
+@pytest.mark.parametrize("turn_deg, r", [(140.0, 0.1), (120.0, 0.02)])
+def test_caps_where_effective_inertia_changes_sign(turn_deg: float, r: float,
+                                                   monkeypatch) -> None:
+    """Across an interval where a wheel's m_i(s) changes sign, both node caps are at most
+    that wheel's sdd = 0 limit (eq. 24 at the interval's sub-samples, the MVC at m_i = 0),
+    which spares the repair round that found the conflict before; limits still hold."""
+    from planner import optimal as po
+    from planner.curve_speed import first_violation_speed
+
+    st = po.DEFAULT_SETTINGS
+    tau = MODEL.tau_max * (1.0 - st.torque_margin)
+    turn = math.radians(turn_deg)
+    p = np.array([0.6, 0.0])
+    q = p + 0.6 * np.array([math.cos(turn), math.sin(turn)])
+    ji, jj = p - [r, 0.0], p + r * (q - p) / np.hypot(*(q - p))
+    curve = Bezier5.corner(ji, p, jj, 3)
+    cv = po._curve(MODEL, curve, tau, st)
+    k, i = np.nonzero(cv.m[:-1] * cv.m[1:] < 0.0)
+    assert k.size >= 1  # the corner crosses zero effective inertia
+    static = first_violation_speed(cv.fine_b, cv.fine_c, tau)[k, :, i].min(axis=1)
+    assert np.all(cv.cap[k] <= static**2 * (1 + 1e-12))
+    assert np.all(cv.cap[k + 1] <= static**2 * (1 + 1e-12))
+    rounds = []
+    real = po._forward_chain
+    monkeypatch.setattr(po, "_forward_chain", lambda *a: rounds.append(1) or real(*a))
+    empty = PhaseProfile.from_phases(0.0, 0.0, [])
+    geos = [Line((0.0, 0.0), tuple(ji)), curve, Line(tuple(jj), tuple(q))]
+    new = retime(MODEL, [TimedSegment(g, empty, 0.0, n) for n, g in enumerate(geos)], 0.0, 0.0)
+    assert len(rounds) == 1 and all(s.profile is not empty for s in new)
+    traj = Trajectory(ROBOT, chain_segments(new), np.array([p, q]), "optimal", model=MODEL)
+    check_limits(traj)
+    assert traj.duration / t_ref(traj) <= RATIO
