@@ -94,6 +94,17 @@ def cpu_with_children(pids: dict[str, int]) -> dict[str, float | None]:
     return out
 
 
+def machine_ticks() -> tuple[int, int, int]:
+    """(busy, steal, total) clock ticks of all CPUs since boot (/proc/stat; busy excludes
+    idle, iowait and steal: the time a virtual machine's host gave to others)."""
+    try:
+        fields = [int(x) for x in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:]]
+    except (OSError, ValueError):
+        return 0, 0, 0
+    total = sum(fields[:8])
+    return total - fields[3] - fields[4] - fields[7], fields[7], total
+
+
 def pct(values: list[float], q: float) -> float | None:
     return float(np.percentile(values, q)) if values else None
 
@@ -217,6 +228,8 @@ class RunResult:
     state_rate: list[float] = field(default_factory=list)
     rtf: list[float] = field(default_factory=list)
     cpu: dict[str, float] = field(default_factory=dict)
+    machine_busy: float | None = None  # [% core] all CPUs, from /proc/stat
+    machine_steal: float | None = None  # [% core] taken by the host (virtual machines)
     error_samples: list[str] = field(default_factory=list)
 
 
@@ -277,6 +290,7 @@ def run_fleet(n: int, seconds: float, seed: int, sim_procs: int, log_dir: Path,
             heapq.heapify(heap)
             pubs = {r: session.declare_publisher(f"twr/{r}/waypoints") for r in ids}
             cpu0 = cpu_with_children(pids)
+            ticks0 = machine_ticks()
             wall0 = time.monotonic()
             obs.start_counting()
             end = t_start + seconds
@@ -301,6 +315,11 @@ def run_fleet(n: int, seconds: float, seed: int, sim_procs: int, log_dir: Path,
             wall = time.monotonic() - wall0
             seen = obs.stop_counting()
             cpu1 = cpu_with_children(pids)
+            ticks1 = machine_ticks()
+            if ticks1[2] > ticks0[2]:
+                cores = 100.0 * (os.cpu_count() or 1) / (ticks1[2] - ticks0[2])
+                result.machine_busy = cores * (ticks1[0] - ticks0[0])
+                result.machine_steal = cores * (ticks1[1] - ticks0[1])
             for name, b in cpu1.items():
                 # A worker process is started at the first job, after cpu0 was read.
                 a = cpu0.get(name, 0.0 if name.endswith(" workers") else None)
@@ -419,6 +438,8 @@ def report(runs: list[RunResult]) -> None:
     for name in names:
         rows.append((f"CPU {name} [% core]", [r.cpu.get(name) for r in runs], ".1f"))
     rows.append(("CPU total [% core]", [sum(r.cpu.values()) for r in runs], ".1f"))
+    rows.append(("machine busy, all CPUs [% core]", [r.machine_busy for r in runs], ".1f"))
+    rows.append(("machine steal (host) [% core]", [r.machine_steal for r in runs], ".1f"))
     width = 32
     line = f"{'':<{width}}" + "".join(f"{h:>28}" for h in head)
     if base is not None:

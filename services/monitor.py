@@ -739,7 +739,8 @@ class MonitorCore:
 class MonitorService:
     """Zenoh glue around a :class:`MonitorCore`."""
 
-    def __init__(self, core: MonitorCore, session: Any, prefix: str) -> None:
+    def __init__(self, core: MonitorCore, session: Any, prefix: str,
+                 watch_refs: bool = False) -> None:
         import zenoh
 
         self._zenoh = zenoh
@@ -751,8 +752,11 @@ class MonitorService:
         handlers = {
             "events": self.core.on_event,
             "trajectory": self.core.on_trajectory,
-            "wheels/ref": self.core.on_wheels_ref,
         }
+        if watch_refs:
+            # Every robot's reference stream (20 Hz each) only for the monitor's own receipt
+            # time of each plan's first reference: the planner reports it too (docs/WIRE.md).
+            handlers["wheels/ref"] = self.core.on_wheels_ref
         for suffix, handler in handlers.items():
             self._entities.append(
                 session.declare_subscriber(
@@ -948,6 +952,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--flush-interval", type=float, default=1.0,
                    help="seconds between writes of the running plans' metrics")
     p.add_argument("--log-level", default="INFO")
+    p.add_argument("--watch-refs", action="store_true",
+                   help="also subscribe to every wheels/ref stream, to record when the monitor "
+                   "itself saw each plan's first reference (wall_first_ref_seen)")
     p.add_argument("--nice", type=int, default=DEFAULT_NICE,
                    help="raise the process's niceness by this much at start (default "
                    f"{DEFAULT_NICE}: the simulator and the planner first; 0 keeps it)")
@@ -1040,7 +1047,7 @@ def main(argv: list[str] | None = None) -> int:
     if session is None:  # stopped while waiting for the router
         store.close()
         return 0
-    service = MonitorService(core, session, args.prefix)
+    service = MonitorService(core, session, args.prefix, watch_refs=args.watch_refs)
     LOG.info("monitor up: db=%s prefix=%s robot=%s", args.db, args.prefix, robot.name)
     last_flush = time.monotonic()
     try:

@@ -176,7 +176,8 @@ def test_monitor_end_to_end(tmp_path: Path) -> None:
     router, ep = open_router()
     try:
         with proc_group() as group:
-            proc = group.python("monitor", "services.monitor", *monitor_argv(db, ep))
+            proc = group.python("monitor", "services.monitor", *monitor_argv(db, ep),
+                                "--watch-refs")
             try:
                 wait_monitor(router)
                 timing = publish_scenario(router)
