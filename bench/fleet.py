@@ -231,6 +231,7 @@ class RunResult:
     machine_busy: float | None = None  # [% core] all CPUs, from /proc/stat
     machine_steal: float | None = None  # [% core] taken by the host (virtual machines)
     error_samples: list[str] = field(default_factory=list)
+    late_starts: list[dict[str, Any]] = field(default_factory=list)  # late_start events
 
 
 def run_fleet(n: int, seconds: float, seed: int, sim_procs: int, log_dir: Path,
@@ -338,11 +339,15 @@ def run_fleet(n: int, seconds: float, seed: int, sim_procs: int, log_dir: Path,
         group.stop_all()
 
     accepted_ids: set[str] = set()
+    accepted_ev: dict[str, dict[str, Any]] = {}
     for ev in seen["events"]:
         etype = ev.get("type")
+        if etype == "late_start":
+            result.late_starts.append(ev)
         if etype == "plan_accepted":
             result.accepted += 1
             accepted_ids.add(str(ev.get("plan_id")))
+            accepted_ev[str(ev.get("plan_id"))] = ev
             if isinstance(ev.get("planning_time_ms"), int | float):
                 result.core_ms.append(float(ev["planning_time_ms"]))
         elif etype == "plan_rejected":
@@ -357,6 +362,15 @@ def run_fleet(n: int, seconds: float, seed: int, sim_procs: int, log_dir: Path,
             result.reached += 1
         elif etype == "watchdog":
             result.watchdog += 1
+    by_plan = {str(rec.get("plan_id")): rec for rec in records}
+    if verbose:
+        for ev in result.late_starts[:10]:
+            pid = str(ev.get("plan_id"))
+            acc, rec = accepted_ev.get(pid, {}), by_plan.get(pid, {})
+            print(f"  late start: {pid} {1e3 * float(ev.get('late_s', 0.0)):.1f} ms late "
+                  f"(planning {_fmt(acc.get('planning_time_ms'), '.1f')} ms, received->"
+                  f"accepted {_fmt(rec.get('planning_time_ms'), '.1f')} ms, ->first ref "
+                  f"{_fmt(rec.get('total_latency_ms'), '.1f')} ms)", flush=True)
     for rec in records:
         if str(rec.get("plan_id")) not in accepted_ids:
             continue

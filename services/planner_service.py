@@ -89,11 +89,12 @@ DOC_RATE = 100.0  # [Hz] samples of the trajectory document
 # document: 30 ms of a core for a 17 s plan, 13 plans/s in the 20-robot fleet).
 DOC_METRICS_RATE = 500.0
 DOC_TIMEOUT = 60.0  # [s] a document the worker has not built by then is built here
-MAX_LEAD = 0.1  # [s] the adaptive lead of a new plan (PlannerService._lead) stays below this
+MAX_LEAD = 0.2  # [s] the adaptive lead of a new plan (PlannerService._lead) stays below this
 LEAD_MARGIN = 1.5  # the adaptive lead is this times the recent slowest transit (+ planning)
+LATE_HALF_LIFE = 30.0  # [s] of the allowance for late starts reported by the simulators
 LATE_RETRIES = 3  # replans from a later switch when planning outlasted the lead
 SLOW_DECAY = 0.9  # per plan, of that recent slowest planning time
-TRANSIT_HALF_LIFE = 2.0  # [s] of the recent slowest state age (PlannerService._transited)
+TRANSIT_HALF_LIFE = 2.0  # [s] of the recent slowest state age (LeadEstimator)
 
 
 # ============================================================================ settings
@@ -131,11 +132,69 @@ class MeasuredState:
     pose: tuple[float, float, float]
     status: str | None
     lag: float = 0.0  # [s of wall time] the simulator was behind its schedule at t
+    late_refs: int | None = None  # the simulator's count of plans that started late
+    late_last: float = 0.0  # [s] how late the latest of them was
 
     def sim_now(self, wall_now: float) -> float:
         # A simulator behind its schedule catches up (docs/WIRE.md ``lag``): the sim clock
         # runs ahead of the plain extrapolation by that lag.
         return self.t + (wall_now - self.wall + max(0.0, self.lag)) * self.time_scale
+
+
+class LeadEstimator:
+    """How far ahead of the estimated sim time a new plan starts, so that its first samples
+    are still ahead of the robot when they arrive (docs/WIRE.md ``late_refs``).  Times in s;
+    ``now`` is a monotonic clock.
+
+    It keeps three decaying maxima: planning wall times (SLOW_DECAY per plan), ages of the
+    states as they reach the planner (how long a message takes through the router, plus up
+    to a state period and a drain period; half-life TRANSIT_HALF_LIFE) and the late starts
+    that the simulators report (LATE_HALF_LIFE).
+    """
+
+    def __init__(self, floor: float) -> None:
+        self.floor = floor  # --lead
+        self.slow_planning = 0.0
+        self.slow_transit = 0.0
+        self.late_allowance = 0.0
+        self._transit_mark = 0.0
+        self._late_mark = 0.0
+
+    @staticmethod
+    def _decayed(value: float, since: float, half_life: float) -> float:
+        return value * 0.5 ** (max(since, 0.0) / half_life)
+
+    def planned_in(self, seconds: float) -> None:
+        """A plan took ``seconds`` of wall time (waits for the CPU and the GIL included)."""
+        self.slow_planning = max(seconds, SLOW_DECAY * self.slow_planning)
+
+    def transited(self, age: float, now: float) -> None:
+        """The oldest of the newest states taken in one drain was ``age`` old."""
+        kept = self._decayed(self.slow_transit, now - self._transit_mark, TRANSIT_HALF_LIFE)
+        self.slow_transit = max(min(max(age, 0.0), MAX_LEAD), kept)
+        self._transit_mark = now
+
+    def late_seen(self, late: float, now: float) -> float:
+        """A simulator reports that a plan started ``late`` after its t0: the references took
+        longer to reach it than the lead allowed for (the router or the simulator waited for
+        the CPU).  The lead grows by that much; returns the allowance."""
+        kept = self._decayed(self.late_allowance, now - self._late_mark, LATE_HALF_LIFE)
+        self.late_allowance = max(min(max(late, 0.0), MAX_LEAD), kept)
+        self._late_mark = now
+        return self.late_allowance
+
+    def lead(self, now: float, planning: bool = True, urgent: bool = False) -> float:
+        """``planning`` (a replan: its switch time is chosen before planning): ``floor``, or
+        LEAD_MARGIN times (the slowest state age + the slowest planning time) when that is
+        more.  Otherwise (the start is chosen once the plan is ready, or a replan is checked
+        after planning): ``floor``, or LEAD_MARGIN times that age.  States and references are
+        slow alike when the router or the simulator wait for the CPU.  Both grow by the
+        allowance for late starts, up to MAX_LEAD (or ``floor`` if that is more).
+        ``urgent`` (a stop): half ``floor`` at least."""
+        late = self._decayed(self.late_allowance, now - self._late_mark, LATE_HALF_LIFE)
+        load = LEAD_MARGIN * (self.slow_transit + (self.slow_planning if planning else 0.0))
+        floor = self.floor * (0.5 if urgent else 1.0)
+        return max(floor, min(MAX_LEAD, max(floor, load) + late))
 
 
 @dataclass
@@ -228,9 +287,7 @@ class PlannerService:
         self._followups: queue.Queue = queue.Queue()
         self._worker: threading.Thread | None = None
         self._docs: DocumentQueue | None = None
-        self._slow_planning = 0.0  # [s] decaying maximum of recent planning wall times
-        self._slow_transit = 0.0  # [s] decaying maximum of the ages of received states
-        self._transit_mark = time.monotonic()
+        self._leads = LeadEstimator(settings.lead)
 
     # ------------------------------------------------------------------ lifecycle
     def __enter__(self) -> PlannerService:
@@ -410,31 +467,18 @@ class PlannerService:
         return c[1][i:j], c[2][i:j], c[3][i:j]
 
     def _planned_in(self, seconds: float) -> None:
-        """Record how long a plan took (wall time, waits for the CPU and the GIL included)."""
-        self._slow_planning = max(seconds, SLOW_DECAY * self._slow_planning)
+        self._leads.planned_in(seconds)
 
     def _transited(self, age: float) -> None:
-        """Record the age of the oldest of the newest states taken in one drain: how long a
-        message takes through the router, plus up to a state period and a drain period."""
-        now = time.monotonic()
-        kept = self._slow_transit * 0.5 ** ((now - self._transit_mark) / TRANSIT_HALF_LIFE)
-        self._slow_transit = max(min(max(age, 0.0), MAX_LEAD), kept)
-        self._transit_mark = now
+        self._leads.transited(age, time.monotonic())
 
-    def _lead(self, planning: bool = True) -> float:
-        """How far ahead of the estimated sim time a new plan starts, so that its first
-        samples are still ahead of the robot when they arrive (docs/WIRE.md ``late_refs``).
+    def _late_seen(self, late: float) -> None:
+        allowance = self._leads.late_seen(late, time.monotonic())
+        self.log.info("a plan started %.1f ms late: lead allowance %.1f ms", late * 1e3,
+                      allowance * 1e3)
 
-        ``planning`` (a replan: its switch time is chosen before planning): ``--lead``, or
-        LEAD_MARGIN times (the recent slowest age of the states as they reach the planner +
-        the recent slowest planning time) when that is more.  Otherwise (the start is chosen
-        once the plan is ready, or a replan is checked after planning): half ``--lead``, or
-        LEAD_MARGIN times that age.  States and references are slow alike when the router
-        or the simulator wait for the CPU."""
-        if planning:
-            load = LEAD_MARGIN * (self._slow_transit + self._slow_planning)
-            return max(self.settings.lead, min(MAX_LEAD, load))
-        return max(0.5 * self.settings.lead, min(MAX_LEAD, LEAD_MARGIN * self._slow_transit))
+    def _lead(self, planning: bool = True, urgent: bool = False) -> float:
+        return self._leads.lead(time.monotonic(), planning, urgent)
 
     def _superseded(self, robot: str, plan_id: str) -> bool:
         """Whether another plan was streamed to ``robot`` after ``plan_id``."""
@@ -804,12 +848,19 @@ class PlannerService:
                 pose=(float(pose[0]), float(pose[1]), float(pose[2])),
                 status=msg.get("status"),
                 lag=float(msg.get("lag", 0.0) or 0.0),
+                late_refs=msg.get("late_refs") if isinstance(msg.get("late_refs"), int)
+                else None,
+                late_last=float(msg.get("late_last", 0.0) or 0.0),
             )
             if not all(math.isfinite(v) for v in (state.t, state.wall, state.time_scale,
-                                                   state.lag, *state.pose)):
+                                                   state.lag, state.late_last, *state.pose)):
                 return None
             with self.lock:
-                self._entry(robot).state = state
+                entry = self._entry(robot)
+                before = entry.state.late_refs if entry.state is not None else None
+                entry.state = state
+            if before is not None and state.late_refs is not None and state.late_refs > before:
+                self._late_seen(state.late_last)
             return wall_now - state.wall
         except (DecodeError, KeyError, TypeError, ValueError, IndexError, OverflowError):
             self.log.debug("ignored malformed state on %s", key, exc_info=True)
@@ -910,8 +961,8 @@ class PlannerService:
                 body = {"plan_id": None, "reason": "idle"}
                 halt = None
             else:
-                k_sw = max(0, math.ceil((now + self._lead(planning=False) - current.t0)
-                                        / s.dt - 1e-9))
+                lead = self._lead(planning=False, urgent=True)
+                k_sw = max(0, math.ceil((now + lead - current.t0) / s.dt - 1e-9))
                 t_rel = k_sw * s.dt
                 if t_rel >= current.traj.duration:
                     body = {"plan_id": current.plan_id, "reason": "already_ending"}

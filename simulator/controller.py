@@ -216,16 +216,22 @@ class WheelController:
         self.late_refs = 0  # first messages of a plan whose t0 had passed when they came in
         self.ref_gaps = 0  # steps with a plan active but no sample of it covering t
         self.late_max = 0.0  # [s] the largest lateness of a late_refs message
+        self.late_last = 0.0  # [s] the lateness of the latest late_refs message
         self._plan_in: str | None = None  # plan_id of the last inserted message
 
-    def add_reference(self, seg: Segment, now: float | None = None) -> None:
+    def add_reference(self, seg: Segment, now: float | None = None) -> float | None:
         """Insert a parsed wheels/ref message; ``now`` is the sim time of the first step
-        that can use it (counts a new plan starting before ``now`` in ``late_refs``)."""
+        that can use it (counts a new plan starting before ``now`` in ``late_refs``).
+        Returns how late [s] the first message of a new plan came, None if it was not."""
+        late = None
         if now is not None and seg.plan_id != self._plan_in and seg.t0 < now - 1e-9:
+            late = now - seg.t0
             self.late_refs += 1
-            self.late_max = max(self.late_max, now - seg.t0)
+            self.late_max = max(self.late_max, late)
+            self.late_last = late
         self._plan_in = seg.plan_id
         self.timeline.insert(seg)
+        return late
 
     def _clip(self, tr: float, tl: float) -> Pair:
         mr, ml = self.tau_max

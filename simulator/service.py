@@ -338,7 +338,10 @@ def _loop(
                 continue
             if isinstance(seq, int):
                 last_ref[i] = (epoch, seq)
-            controllers[i].add_reference(seg, sim.t)
+            late = controllers[i].add_reference(seg, sim.t)
+            if late is not None:  # rare: say which plan, for the planner's logs and benches
+                event(i, {"type": "late_start", "plan_id": seg.plan_id, "t0": seg.t0,
+                          "late_s": late})
         sim.control()
         k = sim.steps
         if k % stride == 0:
@@ -354,6 +357,7 @@ def _loop(
                 msg["lag"] = lag
                 msg["late_refs"] = controllers[i].late_refs
                 msg["late_max"] = controllers[i].late_max
+                msg["late_last"] = controllers[i].late_last
                 msg["ref_gaps"] = controllers[i].ref_gaps
                 seqs[i] += 1
                 pubs[i].put(wire.encode(msg, wire.MSGPACK))

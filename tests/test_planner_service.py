@@ -496,3 +496,27 @@ def test_bad_flags_exit_nonzero() -> None:
         capture_output=True, text=True, timeout=30, cwd=Path(__file__).resolve().parents[1],
     )
     assert out.returncode == 2 and "--ref-rate" in out.stderr
+
+
+def test_lead_grows_with_reported_late_starts_and_decays() -> None:
+    """The lead of new plans: --lead at least; 1.5 x (state age + planning time) under load;
+    plus the allowance for the late starts the simulators report, which halves every
+    LATE_HALF_LIFE; capped at MAX_LEAD; a stop gets half --lead at least."""
+    from services.planner_service import LATE_HALF_LIFE, MAX_LEAD, LeadEstimator
+
+    est = LeadEstimator(0.06)
+    assert est.lead(100.0) == 0.06 and est.lead(100.0, urgent=True) == 0.03
+    est.transited(0.02, 100.0)
+    est.planned_in(0.03)
+    assert est.lead(100.0) == pytest.approx(1.5 * (0.02 + 0.03))  # 75 ms > 60 ms
+    assert est.lead(100.0, planning=False) == 0.06  # 30 ms of transit: the floor
+    assert est.late_seen(0.04, 100.0) == pytest.approx(0.04)
+    assert est.lead(100.0) == pytest.approx(0.075 + 0.04)
+    assert est.lead(100.0, planning=False) == pytest.approx(0.06 + 0.04)
+    assert est.lead(100.0 + LATE_HALF_LIFE) == pytest.approx(0.075 + 0.02, rel=1e-3)
+    assert est.late_seen(0.01, 100.0 + LATE_HALF_LIFE) == pytest.approx(0.02, rel=1e-3)
+    est.late_seen(5.0, 200.0)  # a frozen simulator: capped
+    assert est.lead(200.0) == pytest.approx(MAX_LEAD)
+    stop = LeadEstimator(0.06)
+    assert stop.lead(0.0, planning=False, urgent=True) == pytest.approx(0.03)
+    assert LeadEstimator(0.5).lead(0.0) == 0.5  # a --lead above MAX_LEAD is kept

@@ -258,16 +258,22 @@ def test_a_plan_arriving_after_its_start_counts_as_late() -> None:
     """late_refs counts the first message of a plan whose t0 had passed, late_max keeps the
     largest lateness; later messages of the same plan and plans on time are not counted."""
     ctl = WheelController(ROBOT.wheel_torque_max, ControllerParams(watchdog_timeout=0.2))
-    ctl.add_reference(parse_reference({"t0": 1.0, "dt": 0.1, "qd": [[1, 1], [1, 1]],
-                                       "plan_id": "a"}), 1.03)
-    ctl.add_reference(parse_reference({"t0": 1.0, "dt": 0.1, "qd": [[1, 1], [1, 1], [1, 1]],
-                                       "plan_id": "a"}), 1.08)  # the same plan: not new
+    late = ctl.add_reference(parse_reference({"t0": 1.0, "dt": 0.1, "qd": [[1, 1], [1, 1]],
+                                              "plan_id": "a"}), 1.03)
+    assert late == pytest.approx(0.03)
+    late = ctl.add_reference(parse_reference({"t0": 1.0, "dt": 0.1,
+                                              "qd": [[1, 1], [1, 1], [1, 1]],
+                                              "plan_id": "a"}), 1.08)  # the same plan: not new
+    assert late is None
     assert ctl.late_refs == 1 and ctl.late_max == pytest.approx(0.03)
-    ctl.add_reference(parse_reference({"t0": 1.2, "dt": 0.1, "qd": [[1, 1], [1, 1]],
-                                       "plan_id": "b"}), 1.1)  # ahead of its t0
-    ctl.add_reference(parse_reference({"t0": 1.25, "dt": 0.1, "qd": [[1, 1], [1, 1]],
-                                       "plan_id": "c"}), 1.26)
+    late = ctl.add_reference(parse_reference({"t0": 1.2, "dt": 0.1, "qd": [[1, 1], [1, 1]],
+                                              "plan_id": "b"}), 1.1)  # ahead of its t0
+    assert late is None
+    late = ctl.add_reference(parse_reference({"t0": 1.25, "dt": 0.1, "qd": [[1, 1], [1, 1]],
+                                              "plan_id": "c"}), 1.26)
+    assert late == pytest.approx(0.01)
     assert ctl.late_refs == 2 and ctl.late_max == pytest.approx(0.03)
+    assert ctl.late_last == pytest.approx(0.01)
 
 
 def trapezoid(qd_top: tuple[float, float], accel: float, t_cruise: float, dt: float):

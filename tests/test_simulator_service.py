@@ -172,6 +172,26 @@ def test_hold_gives_no_watchdog(rig: Rig) -> None:
     assert turned > 0.5  # it did turn
 
 
+def test_plan_arriving_after_its_start_is_reported(rig: Rig) -> None:
+    """A new plan whose t0 has passed on the sim clock: a late_start event names it and how
+    late it came, and the state's late_refs / late_last say the same (the planner reads
+    them to lengthen its lead)."""
+    before = rig.snapshot()[-1][1]
+    qd, tau = profile((2.0, 2.0), 8.0, 0.1, stop=True)
+    t0 = rig.sim_now() - 0.3  # 0.3 sim s in the past
+    rig.send(t0, qd, tau, True, "p-late")
+    wait_for(lambda: any(e["type"] == "late_start" for e in rig.events), 10.0, "late_start")
+    ev = next(e for e in rig.events if e["type"] == "late_start")
+    assert ev["plan_id"] == "p-late" and ev["source"] == "simulator"
+    assert ev["t0"] == pytest.approx(t0) and 0.3 - 0.01 <= ev["late_s"] <= 1.0
+    wait_for(lambda: rig.snapshot()[-1][1]["late_refs"] > before["late_refs"], 10.0, "state")
+    after = rig.snapshot()[-1][1]
+    assert after["late_refs"] == before["late_refs"] + 1
+    assert after["late_last"] == pytest.approx(ev["late_s"])
+    assert after["late_max"] >= after["late_last"]
+    rig.wait_sim(t0 + len(qd) * DT + 0.5)
+
+
 def test_malformed_reference_gives_error_event(rig: Rig) -> None:
     rig.session.put("twr/r1/wheels/ref", wire.encode({"t0": 0.0, "dt": -1, "qd": [[0, 0]]}))
     rig.session.put("twr/r1/wheels/ref", b"\xc1not msgpack")
