@@ -60,15 +60,6 @@ def feasible(traj: Trajectory, rate: float = 4000.0) -> bool:
     return bool(np.max(np.abs(tau) / model.tau_max) <= 1 + 1e-3)
 
 
-def p50(fn, runs: int) -> float:
-    times = []
-    for _ in range(runs):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
-
-
 def boundary_speeds(traj: Trajectory) -> tuple[float, float]:
     return float(traj.sample(0.0).v[0]), float(traj.sample(traj.duration).v[0])
 
@@ -93,7 +84,8 @@ def toppra_solve(model: DiffDriveModel, path: ChainPath, n: int) -> tuple[float,
     return T, float(excess)
 
 
-def toppra_row(model: DiffDriveModel, traj: Trajectory, n: int, runs: int) -> dict:
+def toppra_solver(model: DiffDriveModel, traj: Trajectory, n: int):
+    """toppra on ``traj``'s path at ``n`` grid points: a callable -> (T, torque excess)."""
     v0, v1 = boundary_speeds(traj)
     chains = path_chains(model, traj.segments, v0, v1)
 
@@ -101,14 +93,24 @@ def toppra_row(model: DiffDriveModel, traj: Trajectory, n: int, runs: int) -> di
         out = [toppra_solve(model, p, n) for p, _ in chains]
         return sum(o[0] for o in out), max(o[1] for o in out)
 
-    T, excess = solve()
-    return {"T": T, "excess": excess, "time": p50(solve, runs)}
+    return solve
+
+
+def timed(fn) -> float:
+    t0 = time.perf_counter()
+    fn()
+    return time.perf_counter() - t0
 
 
 # ---------------------------------------------------------------------- rows
 def row_for(
-    name: str, paper: Trajectory, opt: Trajectory, time_paper, time_opt, args, model
+    name: str, paper: Trajectory, opt: Trajectory, paper_sample, opt_sample, args, model
 ) -> dict:
+    """One row.  ``paper_sample()`` / ``opt_sample()`` plan once and return the planning
+    time.  The planner's and toppra's timings are taken in turns (args.ref_runs rounds of
+    runs/ref_runs plans of each mode, one toppra solve at 100 and at 400 points, one
+    reference solve), so that a machine whose speed drifts during the run (shared, or a
+    virtual machine) skews both sides of a ratio alike."""
     v0, v1 = boundary_speeds(opt)
     T_ref = reference_time(model, opt.segments, v0, v1)
     pv0, pv1 = boundary_speeds(paper)
@@ -116,9 +118,20 @@ def row_for(
         s.geometry.to_dict() for s in opt.segments
     ]
     T_ref_paper = T_ref if same else reference_time(model, paper.segments, pv0, pv1)
-    t_ref_solver = p50(lambda: reference_time(model, opt.segments, v0, v1), args.ref_runs)
-    tp100 = toppra_row(model, opt, 100, args.ref_runs)
-    tp400 = toppra_row(model, opt, 400, args.ref_runs)
+    solvers = {n: toppra_solver(model, opt, n) for n in (100, 400)}
+    first = {n: solve() for n, solve in solvers.items()}  # T and excess; warms toppra
+    per_round = max(1, args.runs // args.ref_runs)
+    samples: dict[str, list[float]] = {k: [] for k in ("paper", "opt", "ref", "tp100", "tp400")}
+    for _ in range(args.ref_runs):
+        samples["opt"] += [opt_sample() for _ in range(per_round)]
+        samples["paper"] += [paper_sample() for _ in range(per_round)]
+        samples["tp100"].append(timed(solvers[100]))
+        samples["tp400"].append(timed(solvers[400]))
+        samples["ref"].append(timed(lambda: reference_time(model, opt.segments, v0, v1)))
+    med = {k: statistics.median(v) for k, v in samples.items()}
+    time_paper, time_opt, t_ref_solver = med["paper"], med["opt"], med["ref"]
+    tp100 = {"T": first[100][0], "excess": first[100][1], "time": med["tp100"]}
+    tp400 = {"T": first[400][0], "excess": first[400][1], "time": med["tp400"]}
     mp, mo = paper.metrics(), opt.metrics()
     return {
         "name": name,
@@ -148,16 +161,15 @@ def scenario_rows(robot, model, args) -> list[dict]:
             (resources.files("services") / "scenarios" / f"case_{case}.json").read_text("utf-8")
         )
         trajs = {}
-        times = {}
+        samplers = {}
         for mode in ("paper", "optimal"):
             opts = PlanOptions(mode=mode, m=doc["options"]["m"])
             trajs[mode] = run_scenario(robot, doc, opts)
-            samples = [run_scenario(robot, doc, opts).planning_time for _ in range(args.runs)]
-            times[mode] = statistics.median(samples)
+            samplers[mode] = lambda opts=opts, doc=doc: run_scenario(robot, doc, opts).planning_time
         rows.append(
             row_for(
-                f"Case {case}", trajs["paper"], trajs["optimal"], times["paper"],
-                times["optimal"], args, model,
+                f"Case {case}", trajs["paper"], trajs["optimal"], samplers["paper"],
+                samplers["optimal"], args, model,
             )
         )
     return rows
@@ -170,8 +182,8 @@ def chain_rows(planner: Planner, model, args) -> list[dict]:
         pts, turns = seeded_chain(seed)
         paper = planner.plan(StartState(), pts[1:])
         optimal = planner.plan(StartState(), pts[1:], opt)
-        tp = p50(lambda pts=pts: planner.plan(StartState(), pts[1:]), args.runs)
-        to = p50(lambda pts=pts: planner.plan(StartState(), pts[1:], opt), args.runs)
+        tp = lambda pts=pts: timed(lambda: planner.plan(StartState(), pts[1:]))  # noqa: E731
+        to = lambda pts=pts: timed(lambda: planner.plan(StartState(), pts[1:], opt))  # noqa: E731
         label = f"chain {seed} ({', '.join(f'{t:+.0f}' for t in turns)})"
         rows.append(row_for(label, paper, optimal, tp, to, args, model))
     return rows
@@ -276,8 +288,9 @@ def markdown(rows: list[dict], replan: dict, f18: dict, args) -> str:
         " on the optimal plan's path. For the Cases the paper plan's executed path can differ "
         "slightly (the replans happen at other places), so T_paper is divided by T_ref of its "
         "own path. ok: passes the limit check of tests/test_timing.py. Times: p50 of the "
-        f"planning calls ({args.runs} runs; Cases: all plan/replan calls of the scenario), of "
-        f"the reference solver and of toppra ({args.ref_runs} runs). toppra exc.: max "
+        f"planning calls ({args.runs} runs; Cases: all plan/replan calls of the scenario, a "
+        f"new Planner each run), of the reference solver and of toppra ({args.ref_runs} "
+        "runs), taken in turns row by row. toppra exc.: max "
         "|tau|/tau_max - 1 of toppra's profile under the real model (viscous friction).",
         "",
         "| path | T_ref [s] | T_paper/T_ref | T_opt/T_ref | Rbar_p paper | Rbar_p opt | ok "
@@ -377,7 +390,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--chains", type=int, default=20)
     parser.add_argument("--runs", type=int, default=30, help="timing runs of the planner")
-    parser.add_argument("--ref-runs", type=int, default=3, help="timing runs of ref./toppra")
+    parser.add_argument("--ref-runs", type=int, default=5, help="timing runs of ref./toppra")
     parser.add_argument("--replan-runs", type=int, default=1000)
     parser.add_argument("--out", default="out")
     parser.add_argument(
