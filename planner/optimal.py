@@ -380,16 +380,18 @@ class _Tables:
     bwd[k] = the explicit bounds at node k+1 and the backward quadratic at node k.
 
     Most pass steps start on the speed cap (95 % of the backward steps on the benchmark's
-    curves), so the step from the cap is computed once, vectorised: ``fcap[k]`` is the
-    largest q_{k+1} reachable from q_k = cap[k], ``bcap[k]`` the largest q_k from which
-    q_{k+1} = cap[k+1] is reachable (before the caps and the clipping at 0, which the passes
-    apply; the same floating-point operations as the passes' own steps).
+    curves), and the step from the cap does not depend on the rest of the plan: a pass keeps
+    each one it computes, ``fcap[k]`` the largest q_{k+1} reachable from q_k = cap[k],
+    ``bcap[k]`` the largest q_k from which q_{k+1} = cap[k+1] is reachable (before the caps
+    and the clipping at 0, which the passes apply; None until computed), so that the next
+    pass over the same (cached) tables skips it.  Two threads may fill the same entry with
+    the same value.
     """
 
     fwd: list[list[float]]
     bwd: list[list[float]]
-    fcap: list[float]
-    bcap: list[float]
+    fcap: list[float | None]
+    bcap: list[float | None]
 
 
 _GRID_U = np.linspace(0.0, 1.0, 49)  # samples of the curvature for the node density
@@ -626,7 +628,11 @@ def _table_rows(cv: _Curve, tau_int: np.ndarray, rows: np.ndarray | slice
     sgc = sg * cv.c
     # Per node, the explicit bound terms of both wheels in the table's order (T, B, C per
     # wheel): (N, 2, 3) -> (N, 6); T is scaled by the interval's torque limit below.
-    node = np.stack((Ts, sgb * inv, sgc * inv), axis=2).reshape(-1, 6)
+    node = np.empty((Ts.shape[0], 2, 3))
+    node[:, :, 0] = Ts
+    node[:, :, 1] = sgb * inv
+    node[:, :, 2] = sgc * inv
+    node = node.reshape(-1, 6)
     tq = np.repeat(tau_int, 3, axis=1)
     tq[:, 1::3] = 1.0
     tq[:, 2::3] = 1.0
@@ -642,54 +648,28 @@ def _table_rows(cv: _Curve, tau_int: np.ndarray, rows: np.ndarray | slice
     return F, B
 
 
-def _cap_steps(F: np.ndarray, B: np.ndarray, h: np.ndarray, cap: np.ndarray
-               ) -> tuple[list[float], list[float]]:
-    """``(fcap, bcap)`` of :class:`_Tables`: the steps of :func:`_forward` from q_k = cap[k]
-    and of :func:`_backward` from q_{k+1} = cap[k+1], for all k at once."""
-    h2 = 2.0 * h
-
-    def step(rows: np.ndarray, x2: np.ndarray, sign: float) -> np.ndarray:
-        x = np.sqrt(x2)
-        if sign > 0:  # forward: the largest sdd, q_{k+1} <= q_k + 2h min_i(...)
-            e0 = rows[:, 0] - rows[:, 1] * x2 - rows[:, 2] * x
-            e1 = rows[:, 3] - rows[:, 4] * x2 - rows[:, 5] * x
-            out = x2 + h2 * np.minimum(e0, e1)
-        else:  # backward: the most negative sdd, q_k <= q_{k+1} - 2h max_i(...)
-            e0 = -rows[:, 0] - rows[:, 1] * x2 - rows[:, 2] * x
-            e1 = -rows[:, 3] - rows[:, 4] * x2 - rows[:, 5] * x
-            out = x2 - h2 * np.maximum(e0, e1)
-        for w in (0, 1):
-            a, b, k, t = rows[:, 6 + w], rows[:, 8 + w], rows[:, 10 + w], rows[:, 12 + w]
-            cc = t + k * x2
-            d = b * b + 4.0 * a * cc
-            r = b + np.sqrt(np.maximum(d, 0.0))
-            ok = (d >= 0.0) & (r > 0.0)
-            z = 2.0 * cc / np.where(ok, r, 1.0)
-            out = np.minimum(out, np.where(ok, z * z, np.inf))
-        return out
-
-    # (A wheel without an sdd bound has T = +-inf and B = C = 0: no inf - inf arises.)
-    return step(F, cap[:-1], 1.0).tolist(), step(B, cap[1:], -1.0).tolist()
-
-
 def _tables(cv: _Curve, tau_int: np.ndarray) -> _Tables:
     """Pass tables of a curve for per-interval torque limits ``tau_int`` (N-1, 2)."""
     F, B = _table_rows(cv, tau_int, slice(None))
-    return _Tables(F.tolist(), B.tolist(), *_cap_steps(F, B, cv.h, cv.cap))
+    n = cv.h.size
+    return _Tables(F.tolist(), B.tolist(), [None] * n, [None] * n)
 
 
-def _patched(tb: _Tables, cv: _Curve, tau_int: np.ndarray, rows: np.ndarray,
-             cap: list[float]) -> _Tables:
-    """``tb`` with the rows of the intervals ``rows`` recomputed for their new torque limits
-    and the cap steps for the caps ``cap`` (a repair changes a few intervals and caps;
-    ``tb`` itself may be a cached table: not modified)."""
+def _patched(tb: _Tables, cv: _Curve, tau_int: np.ndarray, rows: np.ndarray) -> _Tables:
+    """``tb`` with the rows of the intervals ``rows`` recomputed for their new torque limits,
+    and no cap steps kept next to them (a repair lowers those intervals' limits and maybe
+    the caps of their nodes; ``tb`` itself may be a cached table: not modified)."""
     F, B = _table_rows(cv, tau_int[rows], rows)
     fwd, bwd = list(tb.fwd), list(tb.bwd)
+    fcap, bcap = list(tb.fcap), list(tb.bcap)
+    n = len(fwd)
     for i, j in enumerate(rows.tolist()):
         fwd[j] = F[i].tolist()
         bwd[j] = B[i].tolist()
-    steps = _cap_steps(np.array(fwd), np.array(bwd), cv.h, np.array(cap))
-    return _Tables(fwd, bwd, *steps)
+        for k in (j - 1, j, j + 1):  # the steps from the caps of nodes j and j + 1
+            if 0 <= k < n:
+                fcap[k] = bcap[k] = None
+    return _Tables(fwd, bwd, fcap, bcap)
 
 
 _SIGNS = np.array([[1.0], [-1.0]])
@@ -751,7 +731,8 @@ def _violation(cv: _Curve, q: np.ndarray, f: int, tau: np.ndarray) -> np.ndarray
 
 def _backward(tb: _Tables, h: list[float], q_end: float, cap: list[float]) -> list[float]:
     """Largest q at every node (at most ``cap``) from which q_end at the end is reachable:
-    per interval, q_k <= q_{k+1} + 2h D_{k+1}(sd_{k+1}) and the quadratic bound at node k."""
+    per interval, q_k <= q_{k+1} + 2h D_{k+1}(sd_{k+1}) and the quadratic bound at node k.
+    A step from the cap is kept in ``tb.bcap`` for the next pass over the same tables."""
     n = len(cap)
     rows = tb.bwd
     bcap = tb.bcap
@@ -760,37 +741,36 @@ def _backward(tb: _Tables, h: list[float], q_end: float, cap: list[float]) -> li
     qb[-1] = min(q_end, cap[-1])
     for k in range(n - 2, -1, -1):
         y2 = qb[k + 1]
-        if y2 == cap[k + 1]:  # on the cap: the step is precomputed
-            u2 = bcap[k]
-            if u2 > cap[k]:
-                u2 = cap[k]
-            qb[k] = u2 if u2 > 0.0 else 0.0
-            continue
-        y = sqrt(y2)
-        T0, B0, C0, T1, B1, C1, a0, a1, b0, b1, k0, k1, t0, t1 = rows[k]
-        lo = -T0 - B0 * y2 - C0 * y
-        lo1 = -T1 - B1 * y2 - C1 * y
-        if lo1 > lo:
-            lo = lo1
-        u2 = y2 - 2.0 * h[k] * lo
+        on_cap = y2 == cap[k + 1]
+        u2 = bcap[k] if on_cap else None
+        if u2 is None:
+            y = sqrt(y2)
+            T0, B0, C0, T1, B1, C1, a0, a1, b0, b1, k0, k1, t0, t1 = rows[k]
+            lo = -T0 - B0 * y2 - C0 * y
+            lo1 = -T1 - B1 * y2 - C1 * y
+            if lo1 > lo:
+                lo = lo1
+            u2 = y2 - 2.0 * h[k] * lo
+            cc = t0 + k0 * y2
+            d = b0 * b0 + 4.0 * a0 * cc
+            if d >= 0.0:
+                r = b0 + sqrt(d)
+                if r > 0.0:
+                    z = 2.0 * cc / r
+                    if z * z < u2:
+                        u2 = z * z
+            cc = t1 + k1 * y2
+            d = b1 * b1 + 4.0 * a1 * cc
+            if d >= 0.0:
+                r = b1 + sqrt(d)
+                if r > 0.0:
+                    z = 2.0 * cc / r
+                    if z * z < u2:
+                        u2 = z * z
+            if on_cap:
+                bcap[k] = u2
         if u2 > cap[k]:
             u2 = cap[k]
-        cc = t0 + k0 * y2
-        d = b0 * b0 + 4.0 * a0 * cc
-        if d >= 0.0:
-            r = b0 + sqrt(d)
-            if r > 0.0:
-                z = 2.0 * cc / r
-                if z * z < u2:
-                    u2 = z * z
-        cc = t1 + k1 * y2
-        d = b1 * b1 + 4.0 * a1 * cc
-        if d >= 0.0:
-            r = b1 + sqrt(d)
-            if r > 0.0:
-                z = 2.0 * cc / r
-                if z * z < u2:
-                    u2 = z * z
         qb[k] = u2 if u2 > 0.0 else 0.0
     return qb
 
@@ -798,7 +778,8 @@ def _backward(tb: _Tables, h: list[float], q_end: float, cap: list[float]) -> li
 def _forward(tb: _Tables, h: list[float], q0: float, qb: list[float], cap: list[float]
              ) -> list[float]:
     """Largest acceleration from q0, capped by the backward limit qb (itself below the
-    caps ``cap``): q_{k+1} <= q_k + 2h U_k(sd_k) and the quadratic bound at node k+1."""
+    caps ``cap``): q_{k+1} <= q_k + 2h U_k(sd_k) and the quadratic bound at node k+1.
+    A step from the cap is kept in ``tb.fcap`` for the next pass over the same tables."""
     n = len(qb)
     rows = tb.fwd
     fcap = tb.fcap
@@ -807,37 +788,36 @@ def _forward(tb: _Tables, h: list[float], q0: float, qb: list[float], cap: list[
     q[0] = q0
     for k in range(n - 1):
         x2 = q[k]
-        if x2 == cap[k]:  # on the cap: the step is precomputed
-            y2 = fcap[k]
-            if y2 > qb[k + 1]:
-                y2 = qb[k + 1]
-            q[k + 1] = y2 if y2 > 0.0 else 0.0
-            continue
-        u = sqrt(x2)
-        T0, B0, C0, T1, B1, C1, a0, a1, b0, b1, k0, k1, t0, t1 = rows[k]
-        hi = T0 - B0 * x2 - C0 * u
-        hi1 = T1 - B1 * x2 - C1 * u
-        if hi1 < hi:
-            hi = hi1
-        y2 = x2 + 2.0 * h[k] * hi
+        on_cap = x2 == cap[k]
+        y2 = fcap[k] if on_cap else None
+        if y2 is None:
+            u = sqrt(x2)
+            T0, B0, C0, T1, B1, C1, a0, a1, b0, b1, k0, k1, t0, t1 = rows[k]
+            hi = T0 - B0 * x2 - C0 * u
+            hi1 = T1 - B1 * x2 - C1 * u
+            if hi1 < hi:
+                hi = hi1
+            y2 = x2 + 2.0 * h[k] * hi
+            cc = t0 + k0 * x2
+            d = b0 * b0 + 4.0 * a0 * cc
+            if d >= 0.0:
+                r = b0 + sqrt(d)
+                if r > 0.0:
+                    z = 2.0 * cc / r
+                    if z * z < y2:
+                        y2 = z * z
+            cc = t1 + k1 * x2
+            d = b1 * b1 + 4.0 * a1 * cc
+            if d >= 0.0:
+                r = b1 + sqrt(d)
+                if r > 0.0:
+                    z = 2.0 * cc / r
+                    if z * z < y2:
+                        y2 = z * z
+            if on_cap:
+                fcap[k] = y2
         if y2 > qb[k + 1]:
             y2 = qb[k + 1]
-        cc = t0 + k0 * x2
-        d = b0 * b0 + 4.0 * a0 * cc
-        if d >= 0.0:
-            r = b0 + sqrt(d)
-            if r > 0.0:
-                z = 2.0 * cc / r
-                if z * z < y2:
-                    y2 = z * z
-        cc = t1 + k1 * x2
-        d = b1 * b1 + 4.0 * a1 * cc
-        if d >= 0.0:
-            r = b1 + sqrt(d)
-            if r > 0.0:
-                z = 2.0 * cc / r
-                if z * z < y2:
-                    y2 = z * z
         q[k + 1] = y2 if y2 > 0.0 else 0.0
     return q
 
@@ -934,7 +914,7 @@ def _retime(
                     shrink = 1.0 - max(0.02, 2.0 * (float(worst[j]) - 1.0))
                     for node in (j, j + 1):
                         cs.cap[node] = min(cs.cap[node], float(q[node]) * shrink)
-            cs.tables = _patched(cs.tables, cs.cv, cs.tau, bad, cs.cap)
+            cs.tables = _patched(cs.tables, cs.cv, cs.tau, bad)
             cs.version += 1
         if not repaired:
             return out

@@ -188,12 +188,16 @@ class Bezier5:
         return _cross(d1, d2) / np.hypot(d1[..., 0], d1[..., 1]) ** 3
 
     def curvature_and_derivative(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        _, d1, d2, d3 = self.derivatives(s, 3)
-        speed = np.hypot(d1[..., 0], d1[..., 1])
-        c12 = _cross(d1, d2)
-        dot12 = np.sum(d1 * d2, axis=-1)
-        kappa = c12 / speed**3
-        dkappa = _cross(d1, d3) / speed**3 - 3.0 * c12 * dot12 / speed**5
+        """kappa = (f' x f'') / |f'|^3 and dkappa/ds = (f' x f''') / |f'|^3
+        - 3 (f' x f'') (f' . f'') / |f'|^5, component-wise (optimal mode's curve grid calls
+        it for every new corner)."""
+        out = (np.asarray(s, dtype=float)[..., None] ** _POW) @ self._a
+        x1, y1, x2, y2, x3, y3 = (out[..., k] for k in range(2, 8))
+        speed2 = x1 * x1 + y1 * y1
+        inv3 = 1.0 / (speed2 * np.sqrt(speed2))
+        c12 = x1 * y2 - y1 * x2
+        kappa = c12 * inv3
+        dkappa = ((x1 * y3 - y1 * x3) - 3.0 * c12 * (x1 * x2 + y1 * y2) / speed2) * inv3
         return kappa, dkappa
 
     def zeta(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

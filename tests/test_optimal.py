@@ -306,8 +306,9 @@ def _corner(turn_deg: float, r: float) -> Bezier5:
 
 @pytest.mark.parametrize("turn_deg, r", [(30.0, 0.1), (90.0, 0.1), (150.0, 0.03), (-120.0, 0.05)])
 def test_passes_agree_with_plain_steps(turn_deg: float, r: float) -> None:
-    """The steps from the cap, precomputed per curve, and the passes that use them give what
-    a plain step-by-step pass gives (150 deg, r = 3 cm crosses zero effective inertia)."""
+    """The passes, which keep the steps from the cap in the (cached) tables and reuse them,
+    give what a plain step-by-step pass gives, the first time and again (150 deg, r = 3 cm
+    crosses zero effective inertia)."""
     from planner import optimal as po
 
     st = po.DEFAULT_SETTINGS
@@ -315,22 +316,27 @@ def test_passes_agree_with_plain_steps(turn_deg: float, r: float) -> None:
     cv, tb = RetimeCache(MODEL).curve(_corner(turn_deg, r), tau, st)
     cap, h = cv.cap.tolist(), cv.h.tolist()
     n = len(cap)
-    for k in range(n - 1):
-        assert tb.fcap[k] == pytest.approx(_step(tb.fwd[k], cap[k], h[k], True), rel=1e-14)
-        assert tb.bcap[k] == pytest.approx(_step(tb.bwd[k], cap[k + 1], h[k], False), rel=1e-14)
     for q_end, q0 in ((0.0, 0.0), (0.3 * cap[-1], 0.5 * cap[0]), (cap[-1], cap[0])):
         plain_b = [0.0] * n
         plain_b[-1] = min(q_end, cap[-1])
         for k in range(n - 2, -1, -1):
             plain_b[k] = max(0.0, min(cap[k], _step(tb.bwd[k], plain_b[k + 1], h[k], False)))
-        qb = po._backward(tb, h, q_end, cap)
-        np.testing.assert_allclose(qb, plain_b, rtol=1e-13, atol=0.0)
-        plain_f = [min(q0, qb[0])] + [0.0] * (n - 1)
+        plain_f = [min(q0, plain_b[0])] + [0.0] * (n - 1)
         for k in range(n - 1):
-            plain_f[k + 1] = max(0.0, min(qb[k + 1], _step(tb.fwd[k], plain_f[k], h[k], True)))
-        np.testing.assert_allclose(po._forward(tb, h, plain_f[0], qb, cap), plain_f,
-                                   rtol=1e-13, atol=0.0)
-        assert any(a == b for a, b in zip(qb, cap, strict=True))  # the fast path was taken
+            plain_f[k + 1] = max(0.0, min(plain_b[k + 1],
+                                          _step(tb.fwd[k], plain_f[k], h[k], True)))
+        for _ in range(2):  # the second time from the kept steps
+            qb = po._backward(tb, h, q_end, cap)
+            np.testing.assert_allclose(qb, plain_b, rtol=1e-13, atol=0.0)
+            np.testing.assert_allclose(po._forward(tb, h, plain_f[0], qb, cap), plain_f,
+                                       rtol=1e-13, atol=0.0)
+    kept = [k for k in range(n - 1) if tb.bcap[k] is not None]
+    assert len(kept) > n // 2  # most backward steps start on the cap
+    for k in kept:
+        assert tb.bcap[k] == pytest.approx(_step(tb.bwd[k], cap[k + 1], h[k], False), rel=1e-14)
+    for k in range(n - 1):
+        if tb.fcap[k] is not None:
+            assert tb.fcap[k] == pytest.approx(_step(tb.fwd[k], cap[k], h[k], True), rel=1e-14)
 
 
 def test_curve_grid_halves_the_end_intervals() -> None:
