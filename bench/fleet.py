@@ -232,6 +232,7 @@ class RunResult:
     machine_steal: float | None = None  # [% core] taken by the host (virtual machines)
     error_samples: list[str] = field(default_factory=list)
     late_starts: list[dict[str, Any]] = field(default_factory=list)  # late_start events
+    gap_starts: list[dict[str, Any]] = field(default_factory=list)  # ref_gap events
 
 
 def run_fleet(n: int, seconds: float, seed: int, sim_procs: int, log_dir: Path,
@@ -344,6 +345,8 @@ def run_fleet(n: int, seconds: float, seed: int, sim_procs: int, log_dir: Path,
         etype = ev.get("type")
         if etype == "late_start":
             result.late_starts.append(ev)
+        if etype == "ref_gap":
+            result.gap_starts.append(ev)
         if etype == "plan_accepted":
             result.accepted += 1
             accepted_ids.add(str(ev.get("plan_id")))
@@ -364,6 +367,11 @@ def run_fleet(n: int, seconds: float, seed: int, sim_procs: int, log_dir: Path,
             result.watchdog += 1
     by_plan = {str(rec.get("plan_id")): rec for rec in records}
     if verbose:
+        for ev in result.gap_starts[:10]:
+            until = ev.get("covered_until")
+            print(f"  ref gap: {ev.get('plan_id')} from sim t {float(ev.get('t', 0.0)):.3f} s "
+                  f"(last sample valid until {_fmt(until, '.3f')} s, of "
+                  f"{ev.get('last_plan_id')})", flush=True)
         for ev in result.late_starts[:10]:
             pid = str(ev.get("plan_id"))
             acc, rec = accepted_ev.get(pid, {}), by_plan.get(pid, {})

@@ -21,8 +21,9 @@ Keys (``{prefix}`` defaults to ``twr``, ``<robots>`` to ``*``)::
 
 Streaming: the first window of an accepted plan is published from the request's callback
 as soon as the plan is ready; then one window every ``1/--publish-rate`` seconds from one
-streaming thread.  A window starts at the estimated sim time (on the plan's ``dt`` grid,
-never before the plan's start) and holds ``--preview`` seconds of samples; the message that
+streaming thread.  A window starts WINDOW_BACK (50 ms) before the estimated sim time (on
+the plan's ``dt`` grid, never before the plan's start) and holds ``--preview`` seconds of
+samples; the message that
 holds the plan's last sample has ``hold: true`` and ends the stream of that plan.  A stop
 request turns into a new plan (a new ``plan_id``) whose samples decelerate along the path;
 it is announced by a ``stopped`` event.
@@ -92,6 +93,10 @@ DOC_TIMEOUT = 60.0  # [s] a document the worker has not built by then is built h
 MAX_LEAD = 0.2  # [s] the adaptive lead of a new plan (PlannerService._lead) stays below this
 LEAD_MARGIN = 1.5  # the adaptive lead is this times the recent slowest transit (+ planning)
 LATE_HALF_LIFE = 30.0  # [s] of the allowance for late starts reported by the simulators
+# [s] a streamed window starts this far before the estimated sim time: when a simulator
+# falls behind real time the estimate runs ahead of it for a while, and windows that
+# started at the estimate skipped samples it still needed (state ``ref_gaps``).
+WINDOW_BACK = 0.05
 LATE_RETRIES = 3  # replans from a later switch when planning outlasted the lead
 SLOW_DECAY = 0.9  # per plan, of that recent slowest planning time
 TRANSIT_HALF_LIFE = 2.0  # [s] of the recent slowest state age (LeadEstimator)
@@ -422,11 +427,28 @@ class PlannerService:
             return None
         return entry.state.sim_now(time.time() if wall is None else wall)
 
-    def _publish_window(self, entry: RobotEntry, ap: ActivePlan, k0: int) -> None:
-        """Publish samples ``k0 ..`` (at most one preview window) of the active plan."""
+    def _bridge(self, entry: RobotEntry, prev: ActivePlan | None, t_switch: float) -> None:
+        """Before a plan that replaces ``prev`` from sim time ``t_switch`` is installed:
+        stream ``prev``'s samples up to the switch, when its last window ends before it (a
+        switch chosen far ahead on a loaded machine, where the lead grows, would otherwise
+        leave the robot without references in between: state ``ref_gaps``)."""
+        if prev is None or prev.hold_sent:
+            return  # nothing streamed, or it ended with a hold that covers the wait
+        s = self.settings
+        k_end = math.ceil((t_switch - prev.t0) / s.dt - 1e-9) - 1  # the last sample before
+        # The last window streamed covers next_k .. next_k + window - 1; one more window
+        # ending at the switch closes what is left (a switch is at most MAX_LEAD plus a
+        # planning time ahead: less than a window beyond the last one).
+        if k_end >= prev.next_k + s.window:
+            self._publish_window(entry, prev, max(prev.next_k + 1, k_end - s.window + 1), k_end)
+
+    def _publish_window(self, entry: RobotEntry, ap: ActivePlan, k0: int,
+                        k_end: int | None = None) -> None:
+        """Publish samples ``k0 ..`` (at most one preview window, and at most up to
+        ``k_end``) of the active plan."""
         s = self.settings
         k0 = min(max(k0, 0), ap.n_last)
-        k1 = min(k0 + s.window - 1, ap.n_last)
+        k1 = min(k0 + s.window - 1, ap.n_last, ap.n_last if k_end is None else k_end)
         qd, qdd, tau = self._ref_samples(ap, k0, k1)
         entry.seq += 1
         hold = k1 >= ap.n_last
@@ -664,6 +686,7 @@ class PlannerService:
                 return Outcome(summary={}, traj=traj, timing=timing,
                                plan=ActivePlan(plan_id, traj, t0, 0, "goal", {}))
             ap = ActivePlan(plan_id, traj, t0, self._n_last(traj.duration), "goal", {})
+            self._bridge(entry, entry.plan, t0)
             entry.plan = ap
             entry.installed = plan_id
             self._publish_window(entry, ap, 0)
@@ -975,6 +998,7 @@ class PlannerService:
                     plan_id = self._new_plan_id(entry)
                     ap = ActivePlan(plan_id, halt, current.t0 + t_rel,
                                     self._n_last(halt.duration), "stop", {}, announced=True)
+                    self._bridge(entry, current, ap.t0)
                     entry.plan = ap
                     entry.installed = plan_id
                     self._publish_window(entry, ap, 0)
@@ -1049,7 +1073,7 @@ class PlannerService:
             now = entry.state.sim_now(time.time())
             t_rel = now - ap.t0
             if not ap.hold_sent:
-                k_now = math.floor(t_rel / s.dt + 1e-9)
+                k_now = math.floor((t_rel - WINDOW_BACK) / s.dt + 1e-9)
                 self._publish_window(entry, ap, max(ap.next_k, k_now))
             if t_rel >= 0.0 and ap.announced:
                 seg = self._segment_at(ap, min(t_rel, ap.traj.duration))

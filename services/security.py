@@ -233,11 +233,17 @@ def router_config(sd: SecureDir, prefix: str = DEFAULT_PREFIX, *,
             "dictionary_file": _path(sd, sd.credentials, config_root)}}},
         "access_control": access_control(prefix),
     })
+    # The router forwards every robot's references at REAL_TIME to several subscribers: the
+    # deeper queue of services/zenoh_flags.py TX_QUEUE (the router image reads only this).
+    conf["transport"]["link"] = {"tx": {"queue": {
+        "size": {"real_time": 16},
+        "congestion_control": {"drop": {"wait_before_drop": 10000}},
+    }}}
     if sd.tls:
-        conf["transport"]["link"] = {"tls": {
+        conf["transport"]["link"]["tls"] = {
             "listen_certificate": _path(sd, sd.tls_dir / "router-cert.pem", config_root),
             "listen_private_key": _path(sd, sd.tls_dir / "router-key.pem", config_root),
-        }}
+        }
     return conf
 
 

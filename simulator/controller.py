@@ -217,6 +217,7 @@ class WheelController:
         self.ref_gaps = 0  # steps with a plan active but no sample of it covering t
         self.late_max = 0.0  # [s] the largest lateness of a late_refs message
         self.late_last = 0.0  # [s] the lateness of the latest late_refs message
+        self.gap_started: dict[str, Any] | None = None  # set where a ref gap begins
         self._plan_in: str | None = None  # plan_id of the last inserted message
 
     def add_reference(self, seg: Segment, now: float | None = None) -> float | None:
@@ -282,6 +283,11 @@ class WheelController:
                 self.ref_gaps += 1
             if self._uncovered_since is None:
                 self._uncovered_since = t
+                if self.status != "idle":  # the first step of a gap: say where it starts
+                    last = self.timeline.segments[-1] if self.timeline.segments else None
+                    self.gap_started = {"plan_id": self.plan_id, "t": t,
+                                        "covered_until": None if last is None else last.end,
+                                        "last_plan_id": None if last is None else last.plan_id}
             if t - self._uncovered_since < p.watchdog_timeout:
                 if self._last_ref is None:
                     return Command(self._brake(qd), (0.0, 0.0), self.status, self.plan_id)

@@ -347,8 +347,10 @@ def _loop(
         if k % stride == 0:
             t = k * dt
             # How far (wall s) the loop is behind its schedule for t: it catches up, so the
-            # sim clock will run that much ahead of a plain extrapolation (docs/WIRE.md).
-            lag = max(0.0, time.monotonic() - (wall0 + t / scale)) if scale > 0.0 else 0.0
+            # sim clock will run that much ahead of a plain extrapolation (docs/WIRE.md) --
+            # at most MAX_LAG: a larger backlog is dropped, not caught up.
+            lag = (min(max(0.0, time.monotonic() - (wall0 + t / scale)), MAX_LAG)
+                   if scale > 0.0 else 0.0)
             for i in range(n):
                 cmd = commands[i]
                 assert cmd is not None
@@ -362,6 +364,9 @@ def _loop(
                 seqs[i] += 1
                 pubs[i].put(wire.encode(msg, wire.MSGPACK))
         for i, ctl in enumerate(controllers):
+            if ctl.gap_started is not None:  # rare: where the references ran out
+                event(i, {"type": "ref_gap", **ctl.gap_started})
+                ctl.gap_started = None
             if ctl.watchdog_fired:
                 ctl.watchdog_fired = False
                 cmd = commands[i]

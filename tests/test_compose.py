@@ -22,6 +22,8 @@ from typing import Any
 import pytest
 import zenoh
 
+from services.zenoh_flags import TX_QUEUE, make_config
+
 REPO = Path(__file__).resolve().parents[1]
 COMPOSE_FILE = REPO / "docker" / "compose.yaml"
 ROUTER_IMAGE = "eclipse/zenoh:1.10.1"
@@ -132,6 +134,8 @@ def test_router_config_file(config: dict[str, Any]) -> None:
     endpoints = json.loads(conf.get_json("listen/endpoints"))
     assert any(ep.endswith(":7447") for ep in endpoints), endpoints
     assert json.loads(conf.get_json("scouting/multicast/enabled")) is False
+    for key, value in TX_QUEUE.items():  # the references' queue, as the services' own
+        assert json.loads(conf.get_json(key)) == json.loads(value), key
     published = [p for p in router.get("ports", []) if int(p["target"]) == 7447]
     assert published, "router port 7447 is not published"
     assert all(p.get("host_ip") == "127.0.0.1" for p in published), published
@@ -205,3 +209,20 @@ def test_dockerfile_copies_existing_paths() -> None:
         for src in sources:
             if "*" not in src:
                 assert (REPO / src).exists(), f"{line}: {src} is not in the repository"
+
+
+def test_services_queue_references_deeper_than_zenohs_defaults(tmp_path: Path) -> None:
+    """Every service's config (services/zenoh_flags.py) keeps more REAL_TIME batches and waits
+    longer before dropping one than Zenoh's defaults (the references of a fleet were dropped
+    with those), and a config file that sets its own values keeps them."""
+    default = zenoh.Config()
+    conf = make_config(mode="client", connect=["tcp/127.0.0.1:7447"])
+    for key, value in TX_QUEUE.items():
+        assert json.loads(conf.get_json(key)) == json.loads(value)
+        assert json.loads(value) > json.loads(default.get_json(key)), key
+    own = tmp_path / "own.json5"
+    own.write_text('{transport: {link: {tx: {queue: {size: {real_time: 3}}}}}}')
+    conf = make_config(mode="client", config_file=str(own))
+    assert json.loads(conf.get_json("transport/link/tx/queue/size/real_time")) == 3
+    assert json.loads(conf.get_json(
+        "transport/link/tx/queue/congestion_control/drop/wait_before_drop")) == 10000
