@@ -108,7 +108,7 @@ class Settings:
     prefix: str = DEFAULT_PREFIX
     robots: str = "*"
     ref_rate: float = 200.0
-    preview: float = 0.25
+    preview: float = 0.4
     publish_rate: float = 20.0  # each sample is in preview/period = 5 messages
     lead: float = 0.06
     max_duration: float = MAX_PLAN_DURATION
@@ -1364,8 +1364,10 @@ def build_parser() -> argparse.ArgumentParser:
                         help="robot ids this instance serves, one key chunk (default '*')")
     parser.add_argument("--ref-rate", type=_positive, default=200.0, metavar="HZ",
                         help="reference sample rate (default 200 Hz, dt 0.005 s)")
-    parser.add_argument("--preview", type=_positive, default=0.25, metavar="SECONDS",
-                        help="preview window per wheels/ref message (default 0.25 s)")
+    parser.add_argument("--preview", type=_positive, default=0.4, metavar="SECONDS",
+                        help="preview window per wheels/ref message (default 0.4 s: the "
+                        "robot keeps references through a stall of the planner or the "
+                        "network of about 0.3 s)")
     parser.add_argument("--publish-rate", type=_positive, default=20.0, metavar="HZ",
                         help="wheels/ref messages per second per robot (default 20)")
     parser.add_argument("--lead", type=_non_negative, default=0.06, metavar="SECONDS",

@@ -22,6 +22,7 @@ import pytest
 import zenoh
 
 import planner
+from services.planner_service import Settings
 from services.wire import decode
 from tests.procs import (
     ProcGroup,
@@ -37,7 +38,7 @@ pytestmark = pytest.mark.system
 
 ZENOH_CLI = Path("/work/venv/bin/zenoh")
 DT = 0.005
-PREVIEW_SAMPLES = 50
+PREVIEW_SAMPLES = round(Settings.preview / DT)  # --preview's default (0.4 s: 80)
 
 
 @dataclass
