@@ -349,6 +349,8 @@ class PlannerService:
         with self.lock:
             entries = list(self.robots.values())
             self.robots.clear()
+        with self._state_lock:  # a liveliness callback may still drain: not a closed ring
+            self._state_sub = None
         for obj in self._declared + [e.token for e in entries]:
             try:
                 obj.undeclare()
@@ -834,10 +836,10 @@ class PlannerService:
         robot: the sim clock is extrapolated and plans start from the plan's own state, so
         the newest state is all the planner needs (and, in a fleet, decoding every one
         would cost a large share of this process's CPU).  Also called before planning."""
-        sub = self._state_sub
-        if sub is None:
-            return
         with self._state_lock:
+            sub = self._state_sub
+            if sub is None:
+                return
             newest: dict[str, bytes] = {}
             sample = sub.try_recv()
             while sample is not None:
