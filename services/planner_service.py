@@ -109,7 +109,7 @@ class Settings:
     robots: str = "*"
     ref_rate: float = 200.0
     preview: float = 0.4
-    publish_rate: float = 20.0  # each sample is in preview/period = 5 messages
+    publish_rate: float = 20.0  # each sample is in preview/period = 8 messages
     lead: float = 0.06
     max_duration: float = MAX_PLAN_DURATION
     doc_workers: int = 1  # processes building trajectory documents; 0: the follow-up thread
