@@ -25,7 +25,7 @@ from tests.procs import NO_MULTICAST, endpoint, free_port, proc_group, router_co
 
 pytestmark = [pytest.mark.system, pytest.mark.timeout(60)]
 
-ZENOH_CLI = "/work/venv/bin/zenoh"
+ZENOH_CLI = str(Path(sys.executable).parent / "zenoh")  # zenoh-cli of the tests' venv
 QD_MAX = 6.67
 TAU_MAX = 0.022
 T0 = 5.0

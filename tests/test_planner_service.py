@@ -36,7 +36,7 @@ from tests.procs import (
 
 pytestmark = pytest.mark.system
 
-ZENOH_CLI = Path("/work/venv/bin/zenoh")
+ZENOH_CLI = Path(sys.executable).parent / "zenoh"  # zenoh-cli, in the venv running the tests
 DT = 0.005
 PREVIEW_SAMPLES = round(Settings.preview / DT)  # --preview's default (0.4 s: 80)
 
