@@ -42,6 +42,7 @@ from pathlib import Path
 from typing import Any
 
 from services.wire import DEFAULT_PREFIX
+from services.zenoh_flags import tx_queue_tree
 
 USERS: tuple[str, ...] = ("planner", "simulator", "monitor", "cli", "launcher")
 CREDENTIALS = "credentials.txt"
@@ -234,11 +235,8 @@ def router_config(sd: SecureDir, prefix: str = DEFAULT_PREFIX, *,
         "access_control": access_control(prefix),
     })
     # The router forwards every robot's references at REAL_TIME to several subscribers: the
-    # deeper queue of services/zenoh_flags.py TX_QUEUE (the router image reads only this).
-    conf["transport"]["link"] = {"tx": {"queue": {
-        "size": {"real_time": 16},
-        "congestion_control": {"drop": {"wait_before_drop": 10000}},
-    }}}
+    # deeper queue of the services' own configs (the router image reads only this file).
+    conf["transport"]["link"] = tx_queue_tree()["transport"]["link"]
     if sd.tls:
         conf["transport"]["link"]["tls"] = {
             "listen_certificate": _path(sd, sd.tls_dir / "router-cert.pem", config_root),

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from typing import Any
 
 import zenoh
 
@@ -65,6 +66,19 @@ TX_QUEUE = {
     "transport/link/tx/queue/size/real_time": "16",
     "transport/link/tx/queue/congestion_control/drop/wait_before_drop": "10000",  # [us]
 }
+
+
+def tx_queue_tree() -> dict[str, Any]:
+    """TX_QUEUE as the nested object of a JSON config file (a router config written for
+    the router image, services/security.py)."""
+    tree: dict[str, Any] = {}
+    for key, value in TX_QUEUE.items():
+        *path, leaf = key.split("/")
+        node = tree
+        for part in path:
+            node = node.setdefault(part, {})
+        node[leaf] = json.loads(value)
+    return tree
 
 
 def make_config(

@@ -25,6 +25,7 @@ import zenoh
 from services import security
 from services.launcher import Stack, StackOptions
 from services.wire import decode, encode
+from services.zenoh_flags import TX_QUEUE
 from tests.procs import free_port, wait_for
 from tests.test_compose import as_argv, compose_binary
 
@@ -138,6 +139,10 @@ def test_security_directory(tmp_path: Path) -> None:
     assert security.read_credentials(again.credentials) == creds
     for path in [again.router, *(again.client(u) for u in security.USERS)]:
         zenoh.Config.from_file(str(path))
+    # The router image reads only this file: it carries the services' deeper reference queue.
+    conf = zenoh.Config.from_file(str(again.router))
+    for key, value in TX_QUEUE.items():
+        assert json.loads(conf.get_json(key)) == json.loads(value), key
     cli = json.loads(again.client("cli").read_text())["transport"]["auth"]["usrpwd"]
     assert cli == {"user": "cli", "password": creds["cli"]}
     # Nothing secret is tracked by git.
