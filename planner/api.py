@@ -58,8 +58,27 @@ class Planner:
         t0 = time.perf_counter()
         options = options or PlanOptions()
         options.validate()
+        segs, info, pts = self._segments(start, validate_points(points), options, radii)
+        return Trajectory(
+            self.robot,
+            chain_segments(segs),
+            pts,
+            options.mode,
+            time.perf_counter() - t0,
+            info,
+            self.model,
+        )
+
+    def _segments(
+        self,
+        start: StartState,
+        pts: np.ndarray,
+        options: PlanOptions,
+        radii: Sequence[float | None] | None = None,
+    ) -> tuple[list[TimedSegment], dict, np.ndarray]:
+        """The timed segments (not yet chained) of a plan from ``start`` through the
+        validated ``pts`` with validated ``options``; also its info and the points."""
         start.validate()
-        pts = validate_points(points)
         top = self.line_limits.v_max
         if options.v_final > top * (1.0 + 1e-9):
             raise PathParameterError(
@@ -89,15 +108,7 @@ class Planner:
         elif options.mode == "optimal":
             segs = retime(self.model, segs, start.speed, options.v_final, cache=self.retime_cache)
         info["route"] = route.tolist()
-        return Trajectory(
-            self.robot,
-            chain_segments(segs),
-            pts,
-            options.mode,
-            time.perf_counter() - t0,
-            info,
-            self.model,
-        )
+        return segs, info, pts
 
     def _route(
         self, p0: np.ndarray, start: StartState, pts: np.ndarray, options: PlanOptions
@@ -183,17 +194,20 @@ class Planner:
             route = np.asarray(current.info.get("route", current.waypoints), dtype=float)
             target = current.segments[int(current.locate(np.array([t_branch]))[0])].target
             remaining = route[target + 1 :] if target >= 0 else route[1:]
-            pts = np.vstack((remaining, pts)) if len(remaining) else pts
+            # Both parts are validated (the route is the current plan's own): only the
+            # repeat at their junction is left to merge.
+            pts = merge_repeated(np.vstack((remaining, pts))) if len(remaining) else pts
         start = StartState((float(pos[0]), float(pos[1])), heading, max(speed, 0.0))
-        new = self.plan(start, pts, options)
-        segs = prefix + list(new.segments)
+        segs, info, pts = self._segments(start, pts, options)
+        info["replanned_at"] = t
+        info["branch_at"] = t_branch
         return Trajectory(
             self.robot,
-            chain_segments(segs),
-            new.waypoints,
+            chain_segments(prefix + segs),
+            pts,
             options.mode,
             time.perf_counter() - t0,
-            {**new.info, "replanned_at": t, "branch_at": t_branch},
+            info,
             self.model,
         )
 

@@ -70,7 +70,11 @@ class DiffDriveModel:
         qd = np.asarray(qd, dtype=float)
         q1, q2 = qd[..., 0], qd[..., 1]
         diff = q1 - q2
-        return self.k * np.stack((q2 * diff, -q1 * diff), axis=-1)
+        out = np.empty(qd.shape)  # (np.stack's wrapper costs more than the arithmetic)
+        out[..., 0] = q2 * diff
+        out[..., 1] = -q1 * diff
+        out *= self.k
+        return out
 
     def inverse_dynamics(self, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
         """tau = M qdd + [qd^T C1 qd, qd^T C2 qd] + fv qd (eq. 3-4)."""

@@ -82,6 +82,7 @@ exclude), :func:`retime` returns the paper's segments unchanged.
 
 from __future__ import annotations
 
+import bisect
 import math
 import threading
 from collections.abc import Callable, Sequence
@@ -140,6 +141,7 @@ DEFAULT_SETTINGS = RetimeSettings()
 _FINE_V = 1024  # speed samples of a ramp's rate function
 _TOP_RATE = 1e-3  # a ramp ends where the acceleration has dropped to this share of U(0)
 _TOL = 1e-7  # relative tolerance on boundary speeds
+_MIN = np.minimum.reduce
 _REPAIRS = 12  # rounds of lowering the limits where a curve interval exceeds the torque
 
 
@@ -167,6 +169,7 @@ class _Stairs:
     rate: np.ndarray
     q: np.ndarray
     dist: np.ndarray
+    v_list: list[float]  # v as floats (bisect: np.searchsorted's wrapper costs more)
 
 
 @dataclass(frozen=True, eq=False)
@@ -217,7 +220,7 @@ def _stairs(m: np.ndarray, b: np.ndarray, c: np.ndarray, tau: np.ndarray, top: f
     rate = np.minimum.reduceat(np.minimum(g[:-1], g[1:]), idx[:-1])
     q = v[idx] ** 2
     dist = np.concatenate(([0.0], np.cumsum((q[1:] - q[:-1]) / (2.0 * rate))))
-    return _Stairs(v[idx], g[idx], rate, q, dist)
+    return _Stairs(v[idx], g[idx], rate, q, dist, v[idx].tolist())
 
 
 def _const_segment(
@@ -265,8 +268,8 @@ def _ramp(seg: _ConstSeg, v_lo: float, accel: bool) -> _Ramp:
     to v_lo read backwards), cut from the one from rest; the cut phase gets the least rate
     over [v_lo, v_j] (the rates are monotone in v on lines)."""
     stairs = seg.up if accel else seg.down
-    j = int(np.searchsorted(stairs.v, v_lo, side="right"))
-    if j >= stairs.v.size or v_lo >= seg.top * (1.0 - 1e-12):
+    j = bisect.bisect_right(stairs.v_list, v_lo)
+    if j >= len(stairs.v_list) or v_lo >= seg.top * (1.0 - 1e-12):
         return _Ramp(np.zeros(1), np.array([seg.top * seg.top]))
     if v_lo <= 0.0:
         return _Ramp(stairs.dist, stairs.q)
@@ -330,8 +333,10 @@ def _const_profile(seg: _ConstSeg, q0: float, brake: _Ramp) -> PhaseProfile:
 
 def _profile_from_grid(s: np.ndarray, q: np.ndarray) -> PhaseProfile:
     """PhaseProfile with q = sd^2 linear in s between the nodes (one phase per interval)."""
+    # Ufunc methods, not np.min / np.cumsum: their Python wrappers cost more than the
+    # arithmetic on these short arrays.
     h = s[1:] - s[:-1]
-    if h.size and float(h.min()) <= 1e-14:  # rare: drop the empty intervals
+    if h.size and float(_MIN(h)) <= 1e-14:  # rare: drop the empty intervals
         keep = np.concatenate((h > 1e-14, [True]))
         s, q = s[keep], q[keep]
         h = s[1:] - s[:-1]
@@ -340,12 +345,13 @@ def _profile_from_grid(s: np.ndarray, q: np.ndarray) -> PhaseProfile:
         return PhaseProfile.from_phases(float(s[0]), math.sqrt(float(q[0])), [])
     sd = np.sqrt(q)
     vsum = sd[:-1] + sd[1:]
-    if float(vsum.min()) <= 0.0:
+    if float(_MIN(vsum)) <= 0.0:
         raise RetimeInfeasibleError("the profile stalls")
+    h2 = h + h
     t = np.empty(s.size)
     t[0] = 0.0
-    np.cumsum(2.0 * h / vsum, out=t[1:])
-    return PhaseProfile.adopt(t, s[:-1], sd[:-1], (q[1:] - q[:-1]) / (2.0 * h))
+    np.add.accumulate(h2 / vsum, out=t[1:])
+    return PhaseProfile.adopt(t, s[:-1], sd[:-1], (q[1:] - q[:-1]) / h2)
 
 
 # ---------------------------------------------------------------------- curves
@@ -363,7 +369,9 @@ class _Curve:
     cap: np.ndarray  # (N,) q caps at the nodes (speed and torque MVC)
     scale0: float  # |f'(0)|
     scale1: float  # |f'(1)|
-    fine_m: np.ndarray  # (N-1, f+1, 2) coefficients at the sub-samples of every interval
+    # (f+1, N-1, 2) coefficients at the sub-samples of every interval, sub-sample first (the
+    # check's maximum over the sub-samples is then a reduction over contiguous rows)
+    fine_m: np.ndarray
     fine_b: np.ndarray
     fine_c: np.ndarray
     speed: CurveSpeed  # the largest constant sd on the sub-samples (the fold's step 5-7)
@@ -395,6 +403,18 @@ class _Tables:
 
 
 _GRID_U = np.linspace(0.0, 1.0, 49)  # samples of the curvature for the node density
+_GRID_POWERS = _GRID_U[:, None] ** np.arange(6, dtype=float)
+_SPLIT_INDEX: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
+
+
+def _split_index(n: int, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Where the n nodes and the 2k inserted mid-points go in the refined grid."""
+    hit = _SPLIT_INDEX.get((n, k))
+    if hit is None:
+        mids = np.concatenate((np.arange(1, 2 * k, 2), np.arange(n, n + 2 * k - 1, 2)))
+        nodes = np.setdiff1d(np.arange(n + 2 * k), mids)
+        hit = _SPLIT_INDEX.setdefault((n, k), (nodes, mids))
+    return hit
 
 
 def _curve_grid(curve: Bezier5, st: RetimeSettings) -> np.ndarray:
@@ -402,26 +422,28 @@ def _curve_grid(curve: Bezier5, st: RetimeSettings) -> np.ndarray:
     mean |kappa'| (w = curvature_weight): kappa' is largest where the curve leaves its lines,
     where the coefficients change fastest; then the first and last ``end_splits`` intervals
     halved."""
-    kap, dkap = curve.curvature_and_derivative(_GRID_U)
+    kap, dkap = curve.curvature_and_derivative(_GRID_U, powers=_GRID_POWERS)
     kap, dkap = np.abs(kap), np.abs(dkap)
     w = st.curvature_weight
-    dens = (1.0 - w) + (0.5 * w / max(float(kap.mean()), 1e-12)) * kap + (
-        0.5 * w / max(float(dkap.mean()), 1e-12)
+    size = kap.size
+    dens = (1.0 - w) + (0.5 * w / max(float(np.add.reduce(kap)) / size, 1e-12)) * kap + (
+        0.5 * w / max(float(np.add.reduce(dkap)) / size, 1e-12)
     ) * dkap
     cum = np.empty(dens.size)
     cum[0] = 0.0
-    np.cumsum(dens[1:] + dens[:-1], out=cum[1:])
+    np.add.accumulate(dens[1:] + dens[:-1], out=cum[1:])
     n = st.curve_nodes
     s = np.interp(np.arange(n) * (float(cum[-1]) / (n - 1)), cum, _GRID_U)
     s[0], s[-1] = 0.0, 1.0
     k = min(st.end_splits, (n - 1) // 2)
     if k <= 0:
         return s
-    mid = 0.5 * (s[:-1] + s[1:])
-    return np.concatenate((s[:1], np.column_stack((mid[:k], s[1 : k + 1])).ravel(),
-                           s[k + 1 : n - k - 1],
-                           np.column_stack((s[n - k - 1 : n - 1], mid[n - k - 1 :])).ravel(),
-                           s[-1:]))
+    nodes, mids = _split_index(n, k)
+    out = np.empty(n + 2 * k)
+    out[nodes] = s
+    out[mids[:k]] = 0.5 * (s[:k] + s[1 : k + 1])
+    out[mids[k:]] = 0.5 * (s[n - k - 1 : n - 1] + s[n - k :])
+    return out
 
 
 def _curve(model: DiffDriveModel, curve: Bezier5, tau: np.ndarray, st: RetimeSettings) -> _Curve:
@@ -492,9 +514,9 @@ def _curve(model: DiffDriveModel, curve: Bezier5, tau: np.ndarray, st: RetimeSet
         cap=cap,
         scale0=float(z1[0, 0]),
         scale1=float(z1[-1, 0]),
-        fine_m=m_f[win_idx],
-        fine_b=fine_b,
-        fine_c=fine_c,
+        fine_m=_sub_sample_major(m_f[win_idx]),
+        fine_b=_sub_sample_major(fine_b),
+        fine_c=_sub_sample_major(fine_c),
         speed=_constant_speed(math.sqrt(lo_cap), math.sqrt(float(cap_speed.min())), fv),
     )
 
@@ -603,7 +625,7 @@ class RetimeCache:
         if hit is not None:
             return hit
         cv = _curve(self.model, curve, tau, st)
-        out = (cv, _tables(cv, np.tile(tau, (cv.h.size, 1))))
+        out = (cv, _tables(cv, _interval_limits(tau, cv.h.size)))
         with self._lock:
             while len(self._curves) >= self.max_curves:
                 del self._curves[next(iter(self._curves))]
@@ -719,14 +741,31 @@ def _row_min(a: np.ndarray) -> np.ndarray:
     return out
 
 
+def _sub_sample_major(a: np.ndarray) -> np.ndarray:
+    """(N-1, f+1, 2) -> contiguous (f+1, N-1, 2)."""
+    return np.ascontiguousarray(a.transpose(1, 0, 2))
+
+
+_FRACTIONS: dict[int, np.ndarray] = {}
+
+
 def _violation(cv: _Curve, q: np.ndarray, f: int, tau: np.ndarray) -> np.ndarray:
     """Per interval and wheel, max |tau_i| / tau_i over its sub-samples (both ends included;
     q linear in s, sdd constant), shape (N-1, 2)."""
+    frac = _FRACTIONS.get(f)
+    if frac is None:
+        frac = _FRACTIONS.setdefault(f, (np.arange(f + 1) / f)[:, None])
     dq = q[1:] - q[:-1]
-    a = dq / (2.0 * cv.h)
-    qq = np.maximum(q[:-1, None] + dq[:, None] * (np.arange(f + 1) / f), 0.0)[..., None]
-    torque = cv.fine_m * a[:, None, None] + cv.fine_b * qq + cv.fine_c * np.sqrt(qq)
-    return _row_max(np.abs(torque)) / tau
+    a = dq / (cv.h + cv.h)
+    qq = frac * dq  # (f+1, N-1): q at the sub-samples
+    qq += q[:-1]
+    np.maximum(qq, 0.0, out=qq)
+    qq3 = qq[..., None]
+    torque = cv.fine_m * a[:, None]
+    torque += cv.fine_b * qq3
+    torque += cv.fine_c * np.sqrt(qq3)
+    np.abs(torque, out=torque)
+    return np.maximum.reduce(torque, axis=0) / tau
 
 
 def _backward(tb: _Tables, h: list[float], q_end: float, cap: list[float]) -> list[float]:
@@ -847,6 +886,13 @@ def retime(
         return list(segments)
 
 
+def _interval_limits(tau: np.ndarray, n: int) -> np.ndarray:
+    """(n, 2) writable per-interval torque limits, all tau (np.tile costs ten times more)."""
+    out = np.empty((n, 2))
+    out[:] = tau
+    return out
+
+
 @dataclass
 class _CurveState:
     """Mutable per-curve pass data: caps and per-interval torque limits (repairs lower them)."""
@@ -873,7 +919,7 @@ def _retime(
         g = seg.geometry
         if isinstance(g, Bezier5):
             cv, tables = cache.curve(g, tau, st)
-            tau_int = np.tile(tau, (cv.h.size, 1))
+            tau_int = _interval_limits(tau, cv.h.size)
             items.append(_CurveState(cv, tau_int, cv.cap.tolist(), cv.h.tolist(), tables))
         elif isinstance(g, Line) and g.length <= 1e-12:
             items.append(None)

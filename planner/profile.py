@@ -15,6 +15,14 @@ from typing import Any
 import numpy as np
 
 
+def _read_only(arr: np.ndarray) -> np.ndarray:
+    arr.setflags(write=False)
+    return arr
+
+
+_ZEROS = _read_only(np.zeros(4096))
+
+
 @dataclass(frozen=True, eq=False)
 class PhaseProfile:
     """Phases of constant jerk; times are relative to the segment start."""
@@ -34,15 +42,20 @@ class PhaseProfile:
             object.__setattr__(self, name, arr)
 
     @classmethod
-    def adopt(cls, t: np.ndarray, s: np.ndarray, sd: np.ndarray, sdd: np.ndarray
-              ) -> PhaseProfile:
-        """A profile of constant-sdd phases that takes ownership of the given float arrays
-        (made read-only, not copied): for callers that have just built them."""
+    def adopt(cls, t: np.ndarray, s: np.ndarray, sd: np.ndarray, sdd: np.ndarray,
+              sddd: np.ndarray | None = None) -> PhaseProfile:
+        """A profile that takes ownership of the given float arrays (made read-only, not
+        copied): for callers that have just built them.  ``sddd`` None: all zero."""
         out = object.__new__(cls)
-        for name, arr in (("t", t), ("s", s), ("sd", sd), ("sdd", sdd),
-                          ("sddd", np.zeros(s.shape[0]))):
+        setattr_ = object.__setattr__
+        if sddd is None:
+            # A view of one read-only zero array (most profiles have a few hundred phases
+            # at most): no allocation per profile.
+            n = s.shape[0]
+            sddd = _ZEROS[:n] if n <= _ZEROS.size else np.zeros(n)
+        for name, arr in (("t", t), ("s", s), ("sd", sd), ("sdd", sdd), ("sddd", sddd)):
             arr.setflags(write=False)
-            object.__setattr__(out, name, arr)
+            setattr_(out, name, arr)
         return out
 
     @classmethod
@@ -67,7 +80,14 @@ class PhaseProfile:
         if not s:  # a zero-duration profile: keep one empty phase
             s, sd, sdd, jerk = [s0], [sd0], [0.0], [0.0]
             t.append(0.0)
-        return cls(np.array(t), np.array(s), np.array(sd), np.array(sdd), np.array(jerk))
+        arr = np.array  # one fresh float array each, owned by the profile (no second copy)
+        return cls.adopt(
+            arr(t, dtype=float),
+            arr(s, dtype=float),
+            arr(sd, dtype=float),
+            arr(sdd, dtype=float),
+            arr(jerk, dtype=float),
+        )
 
     @property
     def has_jerk(self) -> bool:

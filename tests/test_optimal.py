@@ -427,7 +427,8 @@ def test_caps_where_effective_inertia_changes_sign(turn_deg: float, r: float,
     cv = po._curve(MODEL, curve, tau, st)
     k, i = np.nonzero(cv.m[:-1] * cv.m[1:] < 0.0)
     assert k.size >= 1  # the corner crosses zero effective inertia
-    static = first_violation_speed(cv.fine_b, cv.fine_c, tau)[k, :, i].min(axis=1)
+    # fine_*: (sub-sample, interval, wheel)
+    static = first_violation_speed(cv.fine_b, cv.fine_c, tau)[:, k, i].min(axis=0)
     assert np.all(cv.cap[k] <= static**2 * (1 + 1e-12))
     assert np.all(cv.cap[k + 1] <= static**2 * (1 + 1e-12))
     rounds = []
