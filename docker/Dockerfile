@@ -27,11 +27,16 @@ FROM python:3.11-slim
 ENV PYTHONUNBUFFERED=1 PIP_NO_CACHE_DIR=1 PIP_DISABLE_PIP_VERSION_CHECK=1
 RUN --mount=type=bind,from=build,source=/wheels,target=/wheels \
     pip install --no-index --find-links /wheels twr
+# The planner's compiled kernels (numba, planner/optimal_kernels.py) are compiled here once,
+# into a cache the services read, instead of at every container start.
+ENV NUMBA_CACHE_DIR=/opt/twr-numba-cache
+RUN python -c "from planner import Planner, load_robot; Planner(load_robot())"
 # An unprivileged user; /data is where the monitor's metrics database lives (a named
 # volume in compose.yaml is initialised with this directory's owner).
 RUN useradd --create-home --uid 10001 twr \
     && mkdir -p /data \
-    && chown twr:twr /data
+    && chown twr:twr /data \
+    && chown -R twr:twr /opt/twr-numba-cache
 USER twr
 WORKDIR /home/twr
 VOLUME ["/data"]

@@ -90,7 +90,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .curve_speed import CurveSpeed, first_violation_speed
+from . import optimal_kernels as kernels
+from .curve_speed import CurveSpeed
 from .model import DiffDriveModel
 from .path import Bezier5, Line, Rotation
 from .profile import PhaseProfile
@@ -379,8 +380,9 @@ class _Curve:
 
 @dataclass(frozen=True, eq=False)
 class _Tables:
-    """Per interval k, as lists of Python floats for the sequential passes, with the
-    interval's own torque limits (t0, t1) (lowered where a repair found an interior excess):
+    """Per interval k, one row of 14 floats for the sequential passes
+    (:mod:`planner.optimal_kernels`), with the interval's own torque limits (t0, t1)
+    (lowered where a repair found an interior excess):
 
     fwd[k] = (T0, B0, C0, T1, B1, C1,  A0, A1, Bq0, Bq1, K0, K1,  t0, t1):
              explicit bounds at node k (sgn(m) sdd <= T - B q - C sd) and the forward
@@ -391,15 +393,15 @@ class _Tables:
     curves), and the step from the cap does not depend on the rest of the plan: a pass keeps
     each one it computes, ``fcap[k]`` the largest q_{k+1} reachable from q_k = cap[k],
     ``bcap[k]`` the largest q_k from which q_{k+1} = cap[k+1] is reachable (before the caps
-    and the clipping at 0, which the passes apply; None until computed), so that the next
+    and the clipping at 0, which the passes apply; NaN until computed), so that the next
     pass over the same (cached) tables skips it.  Two threads may fill the same entry with
     the same value.
     """
 
-    fwd: list[list[float]]
-    bwd: list[list[float]]
-    fcap: list[float | None]
-    bcap: list[float | None]
+    fwd: np.ndarray  # (N-1, 14)
+    bwd: np.ndarray  # (N-1, 14)
+    fcap: np.ndarray  # (N-1,)
+    bcap: np.ndarray  # (N-1,)
 
 
 _GRID_U = np.linspace(0.0, 1.0, 49)  # samples of the curvature for the node density
@@ -447,94 +449,33 @@ def _curve_grid(curve: Bezier5, st: RetimeSettings) -> np.ndarray:
 
 
 def _curve(model: DiffDriveModel, curve: Bezier5, tau: np.ndarray, st: RetimeSettings) -> _Curve:
+    """A curve on its grid (:func:`_curve_grid`): coefficients at the nodes and sub-samples,
+    caps (module docstring: the speed limit's chords, the torque MVC, the sdd = 0 limit where
+    a wheel's m_i(s) changes sign inside an interval) and the constant curve speed."""
     s = _curve_grid(curve, st)
-    f = st.fine
-    n1 = s.size - 1
-    h = s[1:] - s[:-1]
-    sf = np.empty(n1 * f + 1)
-    sf[:-1] = (s[:-1, None] + h[:, None] * (np.arange(f) / f)).ravel()
-    sf[-1] = 1.0
-    z1, z2 = curve.zeta(sf)
-    w_f, m_f, b_f, c_f = model.path_terms(z1, z2)
-    # Sub-samples of every interval, both ends included: index (n-1, f+1) into the P points.
-    win_idx = np.arange(0, n1 * f, f)[:, None] + np.arange(f + 1)
-    m, b, c = m_f[::f], b_f[::f], c_f[::f]
-    # Speed cap: q is linear between nodes, the limit X(s) = (qd_max/|w(s)|)^2 is not.  The
-    # chord through (X_k, X_{k+1}) exceeds X by at most `viol` at the sub-samples (plus the
-    # second-difference allowance between them).
-    qm = model.qd_max**2 / np.maximum(w_f * w_f, 1e-300)
-    qs = np.minimum(qm[:, 0], qm[:, 1])
-    d2 = np.zeros(qs.size)
-    d2[1:-1] = np.abs(qs[:-2] - 2.0 * qs[1:-1] + qs[2:])
-    win = qs[win_idx]
-    allow = 0.25 * d2[win_idx]
-    lo, hi = win[:, 0], win[:, -1]
-    chord = lo[:, None] + (hi - lo)[:, None] * (np.arange(f + 1) / f)
-    viol = _row_max(chord - win + allow) + 1e-9 * lo
-    # Two admissible node pairs per interval: the chord through (X_k, X_{k+1}) lowered by
-    # `viol`, or a flat chord at the interval's minimum (where X changes a lot in one
-    # interval, e.g. where a sharp corner leaves its line): the one with the larger sum,
-    # unless the chord pair would push a node below half the flat one.
-    flat = _row_min(win - allow) * (1.0 - 1e-9)
-    c0 = lo - viol
-    c1 = hi - viol
-    use_flat = (2.0 * flat > c0 + c1) | (np.minimum(c0, c1) < 0.5 * flat)
-    c0 = np.where(use_flat, flat, c0)
-    c1 = np.where(use_flat, flat, c1)
-    cap_speed = np.empty(n1 + 1)
-    cap_speed[:-1] = c0
-    cap_speed[-1] = c1[-1]
-    np.minimum(cap_speed[1:-1], c1[:-1], out=cap_speed[1:-1])
-    am = np.abs(m)
-    sing = am <= SINGULAR_RTOL * float(am.max())
-    cap_tq = ((1.0 - st.mvc_margin) * _torque_mvc(m, b, c, tau, sing)) ** 2
-    cap = np.minimum(cap_speed, cap_tq)
-    fine_b, fine_c = b_f[win_idx], c_f[win_idx]
-    fv = first_violation_speed(fine_b, fine_c, tau)  # (N-1, f+1, 2): sd limit at sdd = 0
-    # Where a wheel's m_i(s) changes sign inside an interval, a constant sdd cannot meet the
-    # torque bounds of both nodes above that wheel's sdd = 0 limit (at m_i = 0 it binds
-    # whatever sdd is: there the MVC is that limit); the node MVC misses it and a repair
-    # round used to find it.  Both nodes are capped there up front.
-    flip = m[:-1] * m[1:] < 0.0
-    if flip.any():
-        k, i = np.nonzero(flip)
-        lim = ((1.0 - st.mvc_margin) * fv[k, :, i].min(axis=1)) ** 2
-        np.minimum.at(cap, k, lim)
-        np.minimum.at(cap, k + 1, lim)
+    (h, m, b, c, sing, cap, fine_m, fine_b, fine_c, scale0, scale1, sd_kin, sd_boundary,
+     sd_dyn, any_singular) = kernels.curve_terms(
+        curve.power_basis, s, st.fine, _model_constants(model), tau, st.mvc_margin,
+        SINGULAR_RTOL)
+    if any_singular:  # a wheel with m_i ~ 0 at a node: the exact MVC criterion there
+        np.minimum(cap, ((1.0 - st.mvc_margin) * torque_mvc(m, b, c, tau)) ** 2, out=cap)
     lo_cap, hi_cap = float(cap.min()), float(cap.max())
     if not (lo_cap > 0.0 and hi_cap < math.inf):
         raise RetimeInfeasibleError("maximum velocity curve not positive on a curve")
-    return _Curve(
-        s=s,
-        h=h,
-        m=m,
-        b=b,
-        c=c,
-        sing=sing,
-        cap=cap,
-        scale0=float(z1[0, 0]),
-        scale1=float(z1[-1, 0]),
-        fine_m=_sub_sample_major(m_f[win_idx]),
-        fine_b=_sub_sample_major(fine_b),
-        fine_c=_sub_sample_major(fine_c),
-        speed=_constant_speed(math.sqrt(lo_cap), math.sqrt(float(cap_speed.min())), fv),
-    )
-
-
-def _constant_speed(sd_cap: float, sd_kin: float, fv: np.ndarray) -> CurveSpeed:
-    """Eq. 24 on the true coefficients at every sub-sample (no splines): the largest sd with
-    ``|b_i sd^2 + c_i sd| <= tau_i`` (sdd = 0) there and ``sd`` below the node caps
-    (``sd_cap``: the speed limit's chords and the torque MVC; ``sd_kin``: the speed limit's
-    alone).  Optimal mode's fold takes its corner decisions (step 9's back-off of r, curve
-    or stop) with it; the retiming then replaces the constant speed by a variable one.
-    ``fv``: the sdd = 0 limit of every sub-sample and wheel (first_violation_speed)."""
-    dyn = np.minimum(fv[..., 0], fv[..., 1])  # (N-1, f+1)
-    sd_boundary = min(float(dyn[0, 0]), float(dyn[-1, -1]))
-    sd_dyn = float(dyn.min())
     sd_table = min(sd_kin, sd_boundary, sd_dyn)
-    sd = min(sd_table, sd_cap)
-    return CurveSpeed(sd, sd_kin, sd_boundary, sd_dyn, sd_table, sd / sd_table,
-                      np.zeros(0), ())
+    sd = min(sd_table, math.sqrt(lo_cap))
+    # Eq. 24 on the true coefficients at every sub-sample (no splines): optimal mode's fold
+    # takes its corner decisions (step 9's back-off of r, curve or stop) with this constant
+    # speed; the retiming then replaces it by a variable one.
+    speed = CurveSpeed(sd, sd_kin, sd_boundary, sd_dyn, sd_table, sd / sd_table, np.zeros(0), ())
+    return _Curve(s=s, h=h, m=m, b=b, c=c, sing=sing, cap=cap, scale0=scale0, scale1=scale1,
+                  fine_m=fine_m, fine_b=fine_b, fine_c=fine_c, speed=speed)
+
+
+def _model_constants(model: DiffDriveModel) -> np.ndarray:
+    """J^-1, M (row-major), k, fv, qd_max^2 as one array (kernels.curve_terms)."""
+    return np.concatenate((model.J_inv.ravel(), model.M.ravel(), [model.k], model.fv,
+                           model.qd_max**2))
 
 
 class RetimeCache:
@@ -577,6 +518,15 @@ class RetimeCache:
         self.line(Line((0.0, 0.0), (1.0, 0.0)), tau, st)
         for sign in (1.0, -1.0):
             self.rotation(Rotation((0.0, 0.0), 0.0, sign), tau, st)
+        # Load the compiled kernels now (compile them, the first time on a machine): one
+        # curve through every step of a retiming, not kept.
+        curve = Bezier5.corner((-0.1, 0.0), (0.0, 0.0), (0.0, 0.1), 3)
+        cv = _curve(self.model, curve, tau, st)
+        tau_int = _interval_limits(tau, cv.h.size)
+        tb = _tables(cv, tau_int)
+        q = _forward(tb, cv.h, 0.0, _backward(tb, cv.h, 0.0, cv.cap.copy()), cv.cap.copy())
+        _violation(cv, q, tau)
+        _patched(tb, cv, tau_int, np.array([0]))
 
     def line(self, geo: Line, tau: np.ndarray, st: RetimeSettings) -> _ConstSeg:
         key = (tuple(tau), st.ramp_step, st.max_phases)
@@ -633,232 +583,49 @@ class RetimeCache:
         return out
 
 
-def _table_rows(cv: _Curve, tau_int: np.ndarray, rows: np.ndarray | slice
-                ) -> tuple[np.ndarray, np.ndarray]:
-    """Forward and backward table rows of the intervals ``rows`` (see :class:`_Tables`) for
-    their torque limits ``tau_int`` (one row of two limits per interval).
-
-    Wheel with ``m_i ~ 0``: no sdd bound (T = inf, B = C = 0) and no quadratic (A = B = K = 0,
-    which the root formula reads as 'never binding')."""
-    sing = cv.sing
-    am = np.abs(cv.m)
-    K = np.where(sing, 0.0, am)
-    inv = 1.0 / np.where(sing, 1.0, am)
-    sg = np.where(sing, 0.0, np.sign(cv.m))
-    Ts = np.where(sing, np.inf, inv)
-    sgb = sg * cv.b
-    sgc = sg * cv.c
-    # Per node, the explicit bound terms of both wheels in the table's order (T, B, C per
-    # wheel): (N, 2, 3) -> (N, 6); T is scaled by the interval's torque limit below.
-    node = np.empty((Ts.shape[0], 2, 3))
-    node[:, :, 0] = Ts
-    node[:, :, 1] = sgb * inv
-    node[:, :, 2] = sgc * inv
-    node = node.reshape(-1, 6)
-    tq = np.repeat(tau_int, 3, axis=1)
-    tq[:, 1::3] = 1.0
-    tq[:, 2::3] = 1.0
-    h2 = 2.0 * cv.h[rows, None]
-    k0, k1 = K[:-1][rows], K[1:][rows]
-    Kf, Kb = k1 / h2, k0 / h2
-    F = np.concatenate(
-        (node[:-1][rows] * tq, Kf + sgb[1:][rows], sgc[1:][rows], Kf, tau_int), axis=1
-    )
-    B = np.concatenate(
-        (node[1:][rows] * tq, Kb - sgb[:-1][rows], -sgc[:-1][rows], Kb, tau_int), axis=1
-    )
-    return F, B
-
-
 def _tables(cv: _Curve, tau_int: np.ndarray) -> _Tables:
     """Pass tables of a curve for per-interval torque limits ``tau_int`` (N-1, 2)."""
-    F, B = _table_rows(cv, tau_int, slice(None))
     n = cv.h.size
-    return _Tables(F.tolist(), B.tolist(), [None] * n, [None] * n)
+    F, B = kernels.table_rows(cv.m, cv.b, cv.c, cv.sing, cv.h, tau_int, np.arange(n))
+    return _Tables(F, B, np.full(n, np.nan), np.full(n, np.nan))
 
 
 def _patched(tb: _Tables, cv: _Curve, tau_int: np.ndarray, rows: np.ndarray) -> _Tables:
     """``tb`` with the rows of the intervals ``rows`` recomputed for their new torque limits,
     and no cap steps kept next to them (a repair lowers those intervals' limits and maybe
     the caps of their nodes; ``tb`` itself may be a cached table: not modified)."""
-    F, B = _table_rows(cv, tau_int[rows], rows)
-    fwd, bwd = list(tb.fwd), list(tb.bwd)
-    fcap, bcap = list(tb.fcap), list(tb.bcap)
-    n = len(fwd)
-    for i, j in enumerate(rows.tolist()):
-        fwd[j] = F[i].tolist()
-        bwd[j] = B[i].tolist()
-        for k in (j - 1, j, j + 1):  # the steps from the caps of nodes j and j + 1
-            if 0 <= k < n:
-                fcap[k] = bcap[k] = None
+    F, B = kernels.table_rows(cv.m, cv.b, cv.c, cv.sing, cv.h, tau_int[rows], rows)
+    fwd, bwd = tb.fwd.copy(), tb.bwd.copy()
+    fwd[rows] = F
+    bwd[rows] = B
+    fcap, bcap = tb.fcap.copy(), tb.bcap.copy()
+    n = fwd.shape[0]
+    for j in rows.tolist():
+        lo, hi = max(j - 1, 0), min(j + 2, n)  # the steps from the caps of nodes j and j + 1
+        fcap[lo:hi] = np.nan
+        bcap[lo:hi] = np.nan
     return _Tables(fwd, bwd, fcap, bcap)
 
 
-_SIGNS = np.array([[1.0], [-1.0]])
-
-
-def _first_root(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> np.ndarray:
-    """Bound z <= 2C / (B + sqrt(B^2 + 4AC)) of ``A z^2 + B z - C <= 0`` (C > 0), inf where
-    that root is not positive or does not exist (then the constraint never binds first)."""
-    disc = B * B + 4.0 * A * C
-    den = B + np.sqrt(np.maximum(disc, 0.0))
-    ok = (disc >= 0.0) & (den > 0.0)
-    return np.where(ok, 2.0 * C / np.where(ok, den, 1.0), np.inf)
-
-
-def _torque_mvc(m: np.ndarray, b: np.ndarray, c: np.ndarray, tau: np.ndarray,
-                sing: np.ndarray) -> np.ndarray:
-    """Torque MVC (same criterion as :func:`planner.reference.torque_mvc`, leaner): the first
-    sd > 0 with ``|A sd^2 + B sd| = K``, ``A = b1 m2 - b2 m1``, ``B = c1 m2 - c2 m1``,
-    ``K = tau1 |m2| + tau2 |m1|`` (the two wheels' sdd intervals stop intersecting); a wheel
-    with ``m_i ~ 0`` (``sing``) adds ``|b_i sd^2 + c_i sd| <= tau_i``.  Both signs of
-    ``(A, B)`` are solved as one (2, N) problem."""
-    m1, m2 = m[:, 0], m[:, 1]
-    A = b[:, 0] * m2 - b[:, 1] * m1
-    B = c[:, 0] * m2 - c[:, 1] * m1
-    K = tau[0] * np.abs(m2) + tau[1] * np.abs(m1)
-    r = _first_root(A * _SIGNS, B * _SIGNS, K)
-    out = np.minimum(r[0], r[1])
-    if sing.any():
-        return np.minimum(out, torque_mvc(m, b, c, tau))
-    return out
-
-
-def _row_max(a: np.ndarray) -> np.ndarray:
-    """max over axis 1 (a few columns: numpy's reduction over a short axis costs more than
-    an elementwise maximum per column)."""
-    out = a[:, 0].copy()
-    for k in range(1, a.shape[1]):
-        np.maximum(out, a[:, k], out=out)
-    return out
-
-
-def _row_min(a: np.ndarray) -> np.ndarray:
-    """min over axis 1 (see :func:`_row_max`)."""
-    out = a[:, 0].copy()
-    for k in range(1, a.shape[1]):
-        np.minimum(out, a[:, k], out=out)
-    return out
-
-
-def _sub_sample_major(a: np.ndarray) -> np.ndarray:
-    """(N-1, f+1, 2) -> contiguous (f+1, N-1, 2)."""
-    return np.ascontiguousarray(a.transpose(1, 0, 2))
-
-
-_FRACTIONS: dict[int, np.ndarray] = {}
-
-
-def _violation(cv: _Curve, q: np.ndarray, f: int, tau: np.ndarray) -> np.ndarray:
+def _violation(cv: _Curve, q: np.ndarray, tau: np.ndarray) -> np.ndarray:
     """Per interval and wheel, max |tau_i| / tau_i over its sub-samples (both ends included;
     q linear in s, sdd constant), shape (N-1, 2)."""
-    frac = _FRACTIONS.get(f)
-    if frac is None:
-        frac = _FRACTIONS.setdefault(f, (np.arange(f + 1) / f)[:, None])
-    dq = q[1:] - q[:-1]
-    a = dq / (cv.h + cv.h)
-    qq = frac * dq  # (f+1, N-1): q at the sub-samples
-    qq += q[:-1]
-    np.maximum(qq, 0.0, out=qq)
-    qq3 = qq[..., None]
-    torque = cv.fine_m * a[:, None]
-    torque += cv.fine_b * qq3
-    torque += cv.fine_c * np.sqrt(qq3)
-    np.abs(torque, out=torque)
-    return np.maximum.reduce(torque, axis=0) / tau
+    return kernels.torque_ratio(q, cv.h, cv.fine_m, cv.fine_b, cv.fine_c, tau)
 
 
-def _backward(tb: _Tables, h: list[float], q_end: float, cap: list[float]) -> list[float]:
+def _backward(tb: _Tables, h: np.ndarray, q_end: float, cap: np.ndarray) -> np.ndarray:
     """Largest q at every node (at most ``cap``) from which q_end at the end is reachable:
     per interval, q_k <= q_{k+1} + 2h D_{k+1}(sd_{k+1}) and the quadratic bound at node k.
     A step from the cap is kept in ``tb.bcap`` for the next pass over the same tables."""
-    n = len(cap)
-    rows = tb.bwd
-    bcap = tb.bcap
-    sqrt = math.sqrt
-    qb = [0.0] * n
-    qb[-1] = min(q_end, cap[-1])
-    for k in range(n - 2, -1, -1):
-        y2 = qb[k + 1]
-        on_cap = y2 == cap[k + 1]
-        u2 = bcap[k] if on_cap else None
-        if u2 is None:
-            y = sqrt(y2)
-            T0, B0, C0, T1, B1, C1, a0, a1, b0, b1, k0, k1, t0, t1 = rows[k]
-            lo = -T0 - B0 * y2 - C0 * y
-            lo1 = -T1 - B1 * y2 - C1 * y
-            if lo1 > lo:
-                lo = lo1
-            u2 = y2 - 2.0 * h[k] * lo
-            cc = t0 + k0 * y2
-            d = b0 * b0 + 4.0 * a0 * cc
-            if d >= 0.0:
-                r = b0 + sqrt(d)
-                if r > 0.0:
-                    z = 2.0 * cc / r
-                    if z * z < u2:
-                        u2 = z * z
-            cc = t1 + k1 * y2
-            d = b1 * b1 + 4.0 * a1 * cc
-            if d >= 0.0:
-                r = b1 + sqrt(d)
-                if r > 0.0:
-                    z = 2.0 * cc / r
-                    if z * z < u2:
-                        u2 = z * z
-            if on_cap:
-                bcap[k] = u2
-        if u2 > cap[k]:
-            u2 = cap[k]
-        qb[k] = u2 if u2 > 0.0 else 0.0
-    return qb
+    return kernels.backward_pass(tb.bwd, h, q_end, cap, tb.bcap)
 
 
-def _forward(tb: _Tables, h: list[float], q0: float, qb: list[float], cap: list[float]
-             ) -> list[float]:
+def _forward(tb: _Tables, h: np.ndarray, q0: float, qb: np.ndarray, cap: np.ndarray
+             ) -> np.ndarray:
     """Largest acceleration from q0, capped by the backward limit qb (itself below the
     caps ``cap``): q_{k+1} <= q_k + 2h U_k(sd_k) and the quadratic bound at node k+1.
     A step from the cap is kept in ``tb.fcap`` for the next pass over the same tables."""
-    n = len(qb)
-    rows = tb.fwd
-    fcap = tb.fcap
-    sqrt = math.sqrt
-    q = [0.0] * n
-    q[0] = q0
-    for k in range(n - 1):
-        x2 = q[k]
-        on_cap = x2 == cap[k]
-        y2 = fcap[k] if on_cap else None
-        if y2 is None:
-            u = sqrt(x2)
-            T0, B0, C0, T1, B1, C1, a0, a1, b0, b1, k0, k1, t0, t1 = rows[k]
-            hi = T0 - B0 * x2 - C0 * u
-            hi1 = T1 - B1 * x2 - C1 * u
-            if hi1 < hi:
-                hi = hi1
-            y2 = x2 + 2.0 * h[k] * hi
-            cc = t0 + k0 * x2
-            d = b0 * b0 + 4.0 * a0 * cc
-            if d >= 0.0:
-                r = b0 + sqrt(d)
-                if r > 0.0:
-                    z = 2.0 * cc / r
-                    if z * z < y2:
-                        y2 = z * z
-            cc = t1 + k1 * x2
-            d = b1 * b1 + 4.0 * a1 * cc
-            if d >= 0.0:
-                r = b1 + sqrt(d)
-                if r > 0.0:
-                    z = 2.0 * cc / r
-                    if z * z < y2:
-                        y2 = z * z
-            if on_cap:
-                fcap[k] = y2
-        if y2 > qb[k + 1]:
-            y2 = qb[k + 1]
-        q[k + 1] = y2 if y2 > 0.0 else 0.0
-    return q
+    return kernels.forward_pass(tb.fwd, h, q0, qb, cap, tb.fcap)
 
 
 # ---------------------------------------------------------------------- the chain
@@ -899,8 +666,8 @@ class _CurveState:
 
     cv: _Curve
     tau: np.ndarray  # (N-1, 2)
-    cap: list[float]
-    h: list[float]
+    cap: np.ndarray  # (N,) (a copy: repairs lower it)
+    h: np.ndarray  # (N-1,)
     tables: _Tables
     version: int = 0
 
@@ -920,7 +687,7 @@ def _retime(
         if isinstance(g, Bezier5):
             cv, tables = cache.curve(g, tau, st)
             tau_int = _interval_limits(tau, cv.h.size)
-            items.append(_CurveState(cv, tau_int, cv.cap.tolist(), cv.h.tolist(), tables))
+            items.append(_CurveState(cv, tau_int, cv.cap.copy(), cv.h, tables))
         elif isinstance(g, Line) and g.length <= 1e-12:
             items.append(None)
         elif isinstance(g, Line):
@@ -943,7 +710,7 @@ def _retime(
                 continue
             cs = items[k]
             assert isinstance(cs, _CurveState)
-            ratio = _violation(cs.cv, q, st.fine, tau)  # (N-1, 2), against tau (1 - margin)
+            ratio = _violation(cs.cv, q, tau)  # (N-1, 2), against tau (1 - margin)
             worst = np.maximum(ratio[:, 0], ratio[:, 1])
             bad = np.nonzero(worst > 1.0 + tol)[0]
             if not bad.size:
@@ -1045,11 +812,11 @@ def _forward_chain(
         q = None
         if isinstance(it, _CurveState):
             qb = brakes[k]
-            assert isinstance(qb, list)
+            assert isinstance(qb, np.ndarray)
             q0 = (v / it.cv.scale0) ** 2
             if q0 > qb[0] * (1.0 + 2.0 * _TOL) + 1e-300:
                 raise RetimeInfeasibleError("junction speed above a curve's braking limit")
-            q = np.asarray(_forward(it.tables, it.h, min(q0, qb[0]), qb, it.cap))
+            q = _forward(it.tables, it.h, min(q0, float(qb[0])), qb, it.cap)
             grids[k] = q
             prof = _profile_from_grid(it.cv.s, q)
             v = math.sqrt(q[-1]) * it.cv.scale1

@@ -169,6 +169,12 @@ class Bezier5:
         pts += [(ex + (5 - k) / m * (cx - ex), ey + (5 - k) / m * (cy - ey)) for k in range(3, 6)]
         return cls(np.array(pts))
 
+    @property
+    def power_basis(self) -> np.ndarray:
+        """(6, 8), read-only: row k multiplies s**k; column pairs (x, y) of f and its first
+        three derivatives."""
+        return self._a
+
     # -------------------------------------------------------------- evaluation
     def derivatives(self, s: np.ndarray, order: int = 3) -> list[np.ndarray]:
         """[f, f', f'', f'''][: order + 1] at s, each (..., 2)."""

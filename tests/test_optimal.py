@@ -326,16 +326,16 @@ def test_passes_agree_with_plain_steps(turn_deg: float, r: float) -> None:
             plain_f[k + 1] = max(0.0, min(plain_b[k + 1],
                                           _step(tb.fwd[k], plain_f[k], h[k], True)))
         for _ in range(2):  # the second time from the kept steps
-            qb = po._backward(tb, h, q_end, cap)
+            qb = po._backward(tb, cv.h, q_end, cv.cap.copy())
             np.testing.assert_allclose(qb, plain_b, rtol=1e-13, atol=0.0)
-            np.testing.assert_allclose(po._forward(tb, h, plain_f[0], qb, cap), plain_f,
-                                       rtol=1e-13, atol=0.0)
-    kept = [k for k in range(n - 1) if tb.bcap[k] is not None]
+            np.testing.assert_allclose(po._forward(tb, cv.h, plain_f[0], qb, cv.cap.copy()),
+                                       plain_f, rtol=1e-13, atol=0.0)
+    kept = [k for k in range(n - 1) if not math.isnan(tb.bcap[k])]
     assert len(kept) > n // 2  # most backward steps start on the cap
     for k in kept:
         assert tb.bcap[k] == pytest.approx(_step(tb.bwd[k], cap[k + 1], h[k], False), rel=1e-14)
     for k in range(n - 1):
-        if tb.fcap[k] is not None:
+        if not math.isnan(tb.fcap[k]):
             assert tb.fcap[k] == pytest.approx(_step(tb.fwd[k], cap[k], h[k], True), rel=1e-14)
 
 
@@ -441,3 +441,56 @@ def test_caps_where_effective_inertia_changes_sign(turn_deg: float, r: float,
     traj = Trajectory(ROBOT, chain_segments(new), np.array([p, q]), "optimal", model=MODEL)
     check_limits(traj)
     assert traj.duration / t_ref(traj) <= RATIO
+
+
+# ---------------------------------------------------------------------- compiled kernels
+@pytest.mark.parametrize("turn_deg, r", [(35.0, 0.1), (120.0, 0.02), (-150.0, 0.05)])
+def test_compiled_curve_terms_match_the_vectorised_model(turn_deg: float, r: float) -> None:
+    """planner/optimal_kernels.py's loops against the model's vectorised functions
+    (Bezier5.zeta, DiffDriveModel.path_terms, first_violation_speed, torque_mvc)."""
+    from planner import optimal as po
+    from planner.curve_speed import first_violation_speed
+    from planner.reference import speed_mvc, torque_mvc
+
+    st = po.DEFAULT_SETTINGS
+    tau = MODEL.tau_max * (1.0 - st.torque_margin)
+    curve = _corner(turn_deg, r)
+    cv = po._curve(MODEL, curve, tau, st)
+    f = st.fine
+    sf = np.append((cv.s[:-1, None] + cv.h[:, None] * (np.arange(f) / f)).ravel(), 1.0)
+    z1, z2 = curve.zeta(sf)
+    w, m, b, c = MODEL.path_terms(z1, z2)
+    for got, want in ((cv.m, m[::f]), (cv.b, b[::f]), (cv.c, c[::f])):
+        np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12 * np.abs(want).max())
+    idx = np.arange(0, sf.size - 1, f)[None, :] + np.arange(f + 1)[:, None]  # (f+1, N-1)
+    np.testing.assert_allclose(cv.fine_b, b[idx], rtol=1e-12, atol=1e-12 * np.abs(b).max())
+    assert cv.scale0 == pytest.approx(z1[0, 0], rel=1e-12)
+    assert cv.scale1 == pytest.approx(z1[-1, 0], rel=1e-12)
+    # caps: below the torque MVC (lowered by mvc_margin) and the speed limit at the nodes
+    mvc = ((1.0 - st.mvc_margin) * torque_mvc(cv.m, cv.b, cv.c, tau)) ** 2
+    assert np.all(cv.cap <= mvc * (1 + 1e-12))
+    assert np.all(cv.cap <= speed_mvc(w[::f], MODEL.qd_max) ** 2 * (1 + 1e-12))
+    assert cv.cap.min() > 0.0
+    fv = first_violation_speed(b, c, tau).min(axis=1)
+    assert cv.speed.sd_dyn == pytest.approx(fv.min(), rel=1e-12)
+    assert cv.speed.sd_boundary == pytest.approx(min(fv[0], fv[-1]), rel=1e-12)
+    assert cv.speed.sd <= math.sqrt(cv.cap.min()) * (1 + 1e-12)
+
+
+def test_kernels_are_compiled_once() -> None:
+    """Every call site passes the kernels the same argument types: a second signature would
+    be compiled in the middle of a plan (seconds, the first time)."""
+    from planner import optimal_kernels as kernels
+
+    planner = Planner(ROBOT)
+    for pts in ([[0.5, 0.0], [0.5, 0.5]], [[0.6, 0.0], [0.1, 0.05], [0.3, 0.6]],
+                [[0.4, 0.0], [0.4, -0.4], [-0.2, -0.4]]):
+        traj = planner.plan(StartState(), pts, OPT)
+        planner.replan(traj, 0.4 * traj.duration, [[1.0, 1.0]], OPT, append=True)
+    names = ("backward_pass", "forward_pass", "table_rows", "curve_terms", "torque_ratio")
+    kernel = [getattr(kernels, name) for name in names]
+    if not hasattr(kernel[0], "signatures"):
+        pytest.skip("numba is not installed: the kernels run as plain Python")
+    assert {n: len(k.signatures) for n, k in zip(names, kernel, strict=True)} == dict.fromkeys(
+        names, 1
+    )

@@ -1,0 +1,384 @@
+"""Compiled inner loops of the optimal retiming (:mod:`planner.optimal`).
+
+The passes step node by node, and a new curve's tables are a few hundred small array
+expressions: in plain Python or numpy both are bound by the interpreter's per-operation cost
+(microseconds each), not by the arithmetic.  These functions are the same formulas as loops
+over scalars, compiled by numba (``cache=True``: the machine code is kept next to this file
+after the first compilation).  Without numba they run as plain Python, correctly but slowly.
+
+Every formula is the one documented in :mod:`planner.optimal` (module docstring, ``_Curve``,
+``_Tables``); the notation here follows it.  Arrays are float64; a NaN in a kept-step array
+(``fcap``, ``bcap``) means "not computed yet".
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+try:
+    from numba import njit
+except ImportError:  # pragma: no cover - numba is a dependency; this keeps the math usable
+
+    def njit(*args, **kwargs):  # type: ignore[no-redef]
+        if args and callable(args[0]):
+            return args[0]
+        return lambda f: f
+
+
+# error_model="numpy": a division by zero gives inf / nan as numpy does (the formulas rely
+# on it), not an exception.
+_JIT = {"cache": True, "error_model": "numpy", "nogil": True}
+
+
+# ---------------------------------------------------------------------- passes
+@njit(**_JIT)
+def backward_pass(rows: np.ndarray, h: np.ndarray, q_end: float, cap: np.ndarray,
+                  bcap: np.ndarray) -> np.ndarray:
+    """Largest q at every node (at most ``cap``) from which q_end at the end is reachable:
+    per interval, q_k <= q_{k+1} + 2h D_{k+1}(sd_{k+1}) and the quadratic bound at node k.
+    A step from the cap is kept in ``bcap`` (NaN: not yet)."""
+    n = cap.shape[0]
+    qb = np.empty(n)
+    qb[n - 1] = min(q_end, cap[n - 1])
+    for k in range(n - 2, -1, -1):
+        y2 = qb[k + 1]
+        on_cap = y2 == cap[k + 1]
+        u2 = bcap[k] if on_cap else math.nan
+        if math.isnan(u2):
+            y = math.sqrt(y2)
+            lo = -rows[k, 0] - rows[k, 1] * y2 - rows[k, 2] * y
+            lo1 = -rows[k, 3] - rows[k, 4] * y2 - rows[k, 5] * y
+            if lo1 > lo:
+                lo = lo1
+            u2 = y2 - 2.0 * h[k] * lo
+            for w in range(2):
+                a, b = rows[k, 6 + w], rows[k, 8 + w]
+                cc = rows[k, 12 + w] + rows[k, 10 + w] * y2
+                d = b * b + 4.0 * a * cc
+                if d >= 0.0:
+                    r = b + math.sqrt(d)
+                    if r > 0.0:
+                        z = 2.0 * cc / r
+                        if z * z < u2:
+                            u2 = z * z
+            if on_cap:
+                bcap[k] = u2
+        if u2 > cap[k]:
+            u2 = cap[k]
+        qb[k] = u2 if u2 > 0.0 else 0.0
+    return qb
+
+
+@njit(**_JIT)
+def forward_pass(rows: np.ndarray, h: np.ndarray, q0: float, qb: np.ndarray, cap: np.ndarray,
+                 fcap: np.ndarray) -> np.ndarray:
+    """Largest acceleration from q0, capped by the backward limit qb (itself below the caps):
+    q_{k+1} <= q_k + 2h U_k(sd_k) and the quadratic bound at node k+1.  A step from the cap
+    is kept in ``fcap`` (NaN: not yet)."""
+    n = qb.shape[0]
+    q = np.empty(n)
+    q[0] = q0
+    for k in range(n - 1):
+        x2 = q[k]
+        on_cap = x2 == cap[k]
+        y2 = fcap[k] if on_cap else math.nan
+        if math.isnan(y2):
+            u = math.sqrt(x2)
+            hi = rows[k, 0] - rows[k, 1] * x2 - rows[k, 2] * u
+            hi1 = rows[k, 3] - rows[k, 4] * x2 - rows[k, 5] * u
+            if hi1 < hi:
+                hi = hi1
+            y2 = x2 + 2.0 * h[k] * hi
+            for w in range(2):
+                a, b = rows[k, 6 + w], rows[k, 8 + w]
+                cc = rows[k, 12 + w] + rows[k, 10 + w] * x2
+                d = b * b + 4.0 * a * cc
+                if d >= 0.0:
+                    r = b + math.sqrt(d)
+                    if r > 0.0:
+                        z = 2.0 * cc / r
+                        if z * z < y2:
+                            y2 = z * z
+            if on_cap:
+                fcap[k] = y2
+        if y2 > qb[k + 1]:
+            y2 = qb[k + 1]
+        q[k + 1] = y2 if y2 > 0.0 else 0.0
+    return q
+
+
+# ---------------------------------------------------------------------- curve tables
+@njit(**_JIT)
+def table_rows(m: np.ndarray, b: np.ndarray, c: np.ndarray, sing: np.ndarray, h: np.ndarray,
+               tau_int: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Forward and backward rows (the ``_Tables`` layout) of the intervals ``rows``, with
+    ``tau_int[i]`` the two torque limits of interval ``rows[i]``.  A wheel with m_i ~ 0
+    (``sing``) has no sdd bound (T = inf, B = C = 0) and no quadratic (A = B = K = 0)."""
+    nr = rows.shape[0]
+    F = np.empty((nr, 14))
+    B = np.empty((nr, 14))
+    for i in range(nr):
+        k = rows[i]
+        h2 = 2.0 * h[k]
+        for side in range(2):  # 0: forward (explicit at node k), 1: backward (at k + 1)
+            out = F if side == 0 else B
+            known = k if side == 0 else k + 1
+            other = k + 1 if side == 0 else k
+            for w in range(2):
+                t = tau_int[i, w]
+                mk = m[known, w]
+                if sing[known, w]:
+                    out[i, 3 * w] = math.inf
+                    out[i, 3 * w + 1] = 0.0
+                    out[i, 3 * w + 2] = 0.0
+                else:
+                    am = abs(mk)
+                    inv = 1.0 / am
+                    sg = 1.0 if mk > 0.0 else (-1.0 if mk < 0.0 else 0.0)
+                    out[i, 3 * w] = inv * t
+                    out[i, 3 * w + 1] = sg * b[known, w] * inv
+                    out[i, 3 * w + 2] = sg * c[known, w] * inv
+                mo = m[other, w]
+                if sing[other, w]:
+                    kq, sgb, sgc = 0.0, 0.0, 0.0
+                else:
+                    sg = 1.0 if mo > 0.0 else (-1.0 if mo < 0.0 else 0.0)
+                    kq, sgb, sgc = abs(mo), sg * b[other, w], sg * c[other, w]
+                kh = kq / h2
+                if side == 0:
+                    out[i, 6 + w] = kh + sgb
+                    out[i, 8 + w] = sgc
+                else:
+                    out[i, 6 + w] = kh - sgb
+                    out[i, 8 + w] = -sgc
+                out[i, 10 + w] = kh
+                out[i, 12 + w] = t
+    return F, B
+
+
+@njit(**_JIT)
+def _first_violation(b: float, c: float, tau: float) -> float:
+    """Smallest sd > 0 with |b sd^2 + c sd| = tau (planner.curve_speed.first_violation_speed
+    at one point)."""
+    cp = abs(c)
+    bp = -b if c < 0.0 else b
+    tb = 4.0 * tau * bp
+    cc = cp * cp
+    disc = cc + tb
+    if disc >= 0.0:
+        return 2.0 * tau / (cp + math.sqrt(disc))
+    return (cp + math.sqrt(cc - tb)) / (2.0 * abs(bp))
+
+
+@njit(**_JIT)
+def _first_root(A: float, B: float, C: float) -> float:
+    """z <= 2C / (B + sqrt(B^2 + 4AC)) of A z^2 + B z - C <= 0 (C > 0), inf if none."""
+    disc = B * B + 4.0 * A * C
+    den = B + math.sqrt(max(disc, 0.0))
+    if disc >= 0.0 and den > 0.0:
+        return 2.0 * C / den
+    return math.inf
+
+
+@njit(**_JIT)
+def curve_terms(power: np.ndarray, s: np.ndarray, f: int, consts: np.ndarray,
+                tau: np.ndarray, mvc_margin: float, singular_rtol: float):
+    """Everything :class:`planner.optimal._Curve` holds for the nodes ``s`` of a Bezier curve
+    with power-basis matrix ``power`` (6, 8) (f, f', f'', f''' side by side), ``f``
+    sub-samples per interval; ``consts`` = J^-1 (4, row-major), M (4), k, fv (2),
+    qd_max^2 (2).
+
+    Returns (h, m, b, c, sing, cap, fine_m, fine_b, fine_c, scale0, scale1, sd_kin,
+    sd_boundary, sd_dyn, any_singular): node coefficients (N, 2), caps (N,) (speed chords,
+    the non-singular torque MVC, the sdd = 0 limit where m_i changes sign; the caller adds
+    the singular MVC when ``any_singular``), sub-sample coefficients (f+1, N-1, 2), and the
+    pieces of the constant curve speed.
+    """
+    n = s.shape[0]
+    n1 = n - 1
+    P = n1 * f + 1
+    j00, j01, j10, j11 = consts[0], consts[1], consts[2], consts[3]
+    m00, m01, m10, m11 = consts[4], consts[5], consts[6], consts[7]
+    kc = consts[8]
+    fv0, fv1 = consts[9], consts[10]
+    qd20, qd21 = consts[11], consts[12]
+    h = np.empty(n1)
+    for k in range(n1):
+        h[k] = s[k + 1] - s[k]
+    mf = np.empty((P, 2))
+    bf = np.empty((P, 2))
+    cf = np.empty((P, 2))
+    qs = np.empty(P)
+    scale0 = 0.0
+    scale1 = 0.0
+    for p in range(P):
+        if p == P - 1:
+            u = 1.0
+        else:
+            k = p // f
+            u = s[k] + h[k] * ((p - k * f) / f)
+        # power basis: row q of `power` multiplies u**q
+        x1 = y1 = x2 = y2 = x3 = y3 = 0.0
+        uq = 1.0
+        for q in range(6):
+            x1 += uq * power[q, 2]
+            y1 += uq * power[q, 3]
+            x2 += uq * power[q, 4]
+            y2 += uq * power[q, 5]
+            x3 += uq * power[q, 6]
+            y3 += uq * power[q, 7]
+            uq *= u
+        speed2 = x1 * x1 + y1 * y1
+        speed = math.sqrt(speed2)
+        c12 = x1 * y2 - y1 * x2
+        dot12 = x1 * x2 + y1 * y2
+        inv3 = 1.0 / (speed2 * speed)
+        kappa = c12 * inv3
+        dkappa = ((x1 * y3 - y1 * x3) - 3.0 * c12 * dot12 / speed2) * inv3
+        dspeed = dot12 / speed
+        z10, z11 = speed, speed * kappa  # zeta'
+        z20, z21 = dspeed, dspeed * kappa + speed * dkappa  # zeta''
+        if p == 0:
+            scale0 = z10
+        if p == P - 1:
+            scale1 = z10
+        w0 = j00 * z10 + j01 * z11  # w = J^-1 zeta'
+        w1 = j10 * z10 + j11 * z11
+        v0 = j00 * z20 + j01 * z21  # J^-1 zeta''
+        v1 = j10 * z20 + j11 * z21
+        diff = w0 - w1
+        mf[p, 0] = m00 * w0 + m01 * w1
+        mf[p, 1] = m10 * w0 + m11 * w1
+        bf[p, 0] = m00 * v0 + m01 * v1 + kc * (w1 * diff)
+        bf[p, 1] = m10 * v0 + m11 * v1 + kc * (-w0 * diff)
+        cf[p, 0] = fv0 * w0
+        cf[p, 1] = fv1 * w1
+        qa = qd20 / max(w0 * w0, 1e-300)
+        qb_ = qd21 / max(w1 * w1, 1e-300)
+        qs[p] = min(qa, qb_)
+    # Speed cap: q is linear between the nodes, the limit X(s) is not (see _curve).
+    d2 = np.zeros(P)
+    for p in range(1, P - 1):
+        d2[p] = abs(qs[p - 1] - 2.0 * qs[p] + qs[p + 1])
+    c0 = np.empty(n1)
+    c1 = np.empty(n1)
+    for k in range(n1):
+        lo = qs[k * f]
+        hi = qs[k * f + f]
+        viol = -math.inf
+        flat = math.inf
+        for j in range(f + 1):
+            win = qs[k * f + j]
+            allow = 0.25 * d2[k * f + j]
+            chord = lo + (hi - lo) * (j / f)
+            viol = max(viol, chord - win + allow)
+            flat = min(flat, win - allow)
+        viol += 1e-9 * lo
+        flat *= 1.0 - 1e-9
+        a0 = lo - viol
+        a1 = hi - viol
+        if (2.0 * flat > a0 + a1) or (min(a0, a1) < 0.5 * flat):
+            a0 = flat
+            a1 = flat
+        c0[k] = a0
+        c1[k] = a1
+    cap_speed = np.empty(n)
+    for k in range(n1):
+        cap_speed[k] = c0[k]
+    cap_speed[n - 1] = c1[n1 - 1]
+    for k in range(1, n - 1):
+        cap_speed[k] = min(cap_speed[k], c1[k - 1])
+    # Node coefficients, the singular mask and the torque MVC (non-singular criterion).
+    m = np.empty((n, 2))
+    b = np.empty((n, 2))
+    c = np.empty((n, 2))
+    am_max = 0.0
+    for k in range(n):
+        for w in range(2):
+            m[k, w] = mf[k * f, w]
+            b[k, w] = bf[k * f, w]
+            c[k, w] = cf[k * f, w]
+            am_max = max(am_max, abs(m[k, w]))
+    sing = np.empty((n, 2), dtype=np.bool_)
+    any_singular = False
+    for k in range(n):
+        for w in range(2):
+            sing[k, w] = abs(m[k, w]) <= singular_rtol * am_max
+            any_singular = any_singular or sing[k, w]
+    cap = np.empty(n)
+    for k in range(n):
+        A = b[k, 0] * m[k, 1] - b[k, 1] * m[k, 0]
+        Bq = c[k, 0] * m[k, 1] - c[k, 1] * m[k, 0]
+        K = tau[0] * abs(m[k, 1]) + tau[1] * abs(m[k, 0])
+        r = min(_first_root(A, Bq, K), _first_root(-A, -Bq, K))
+        cap_tq = ((1.0 - mvc_margin) * r) ** 2
+        cap[k] = min(cap_speed[k], cap_tq)
+    # Sub-samples (sub-sample major) and the sdd = 0 limit there.
+    fine_m = np.empty((f + 1, n1, 2))
+    fine_b = np.empty((f + 1, n1, 2))
+    fine_c = np.empty((f + 1, n1, 2))
+    sd_dyn = math.inf
+    for k in range(n1):
+        for j in range(f + 1):
+            p = k * f + j
+            for w in range(2):
+                fine_m[j, k, w] = mf[p, w]
+                fine_b[j, k, w] = bf[p, w]
+                fine_c[j, k, w] = cf[p, w]
+    fv_first = math.inf
+    fv_last = math.inf
+    for p in range(P):
+        lim = min(_first_violation(bf[p, 0], cf[p, 0], tau[0]),
+                  _first_violation(bf[p, 1], cf[p, 1], tau[1]))
+        sd_dyn = min(sd_dyn, lim)
+        if p == 0:
+            fv_first = lim
+        if p == P - 1:
+            fv_last = lim
+    # Where a wheel's m_i(s) changes sign inside an interval, cap both nodes at that wheel's
+    # sdd = 0 limit over the interval (see _curve).
+    for k in range(n1):
+        for w in range(2):
+            if m[k, w] * m[k + 1, w] < 0.0:
+                lim = math.inf
+                for j in range(f + 1):
+                    lim = min(lim, _first_violation(bf[k * f + j, w], cf[k * f + j, w], tau[w]))
+                lim = ((1.0 - mvc_margin) * lim) ** 2
+                cap[k] = min(cap[k], lim)
+                cap[k + 1] = min(cap[k + 1], lim)
+    sd_kin = math.inf
+    for k in range(n):
+        sd_kin = min(sd_kin, cap_speed[k])
+    sd_kin = math.sqrt(sd_kin)
+    sd_boundary = min(fv_first, fv_last)
+    return (h, m, b, c, sing, cap, fine_m, fine_b, fine_c, scale0, scale1, sd_kin,
+            sd_boundary, sd_dyn, any_singular)
+
+
+# ---------------------------------------------------------------------- the check
+@njit(**_JIT)
+def torque_ratio(q: np.ndarray, h: np.ndarray, fine_m: np.ndarray, fine_b: np.ndarray,
+                 fine_c: np.ndarray, tau: np.ndarray) -> np.ndarray:
+    """Per interval and wheel, max |tau_i| / tau_i over its sub-samples (both ends included;
+    q linear in s, sdd constant), shape (N-1, 2)."""
+    f1, n1 = fine_m.shape[0], fine_m.shape[1]
+    f = f1 - 1
+    out = np.zeros((n1, 2))
+    for k in range(n1):
+        dq = q[k + 1] - q[k]
+        a = dq / (h[k] + h[k])
+        for j in range(f1):
+            qq = (j / f) * dq + q[k]
+            if qq < 0.0:
+                qq = 0.0
+            sq = math.sqrt(qq)
+            for w in range(2):
+                t = abs(fine_m[j, k, w] * a + fine_b[j, k, w] * qq + fine_c[j, k, w] * sq)
+                if t > out[k, w]:
+                    out[k, w] = t
+    for k in range(n1):
+        out[k, 0] /= tau[0]
+        out[k, 1] /= tau[1]
+    return out
