@@ -175,7 +175,7 @@ class Planner:
         options.validate()
         t = min(max(float(t), 0.0), current.duration)
         pts = validate_points(points)
-        k = int(current.locate(np.array([t]))[0])
+        k = current.segment_index(t)
         seg = current.segments[k]
         prefix: list[TimedSegment] = []
         tau = t - seg.t_start
@@ -192,7 +192,7 @@ class Planner:
         if append:
             # Fold targets are route[1:]: a segment heading to target k heads to route[k + 1].
             route = np.asarray(current.info.get("route", current.waypoints), dtype=float)
-            target = current.segments[int(current.locate(np.array([t_branch]))[0])].target
+            target = current.segments[current.segment_index(t_branch)].target
             remaining = route[target + 1 :] if target >= 0 else route[1:]
             # Both parts are validated (the route is the current plan's own): only the
             # repeat at their junction is left to merge.

@@ -142,7 +142,6 @@ DEFAULT_SETTINGS = RetimeSettings()
 _FINE_V = 1024  # speed samples of a ramp's rate function
 _TOP_RATE = 1e-3  # a ramp ends where the acceleration has dropped to this share of U(0)
 _TOL = 1e-7  # relative tolerance on boundary speeds
-_MIN = np.minimum.reduce
 _REPAIRS = 12  # rounds of lowering the limits where a curve interval exceeds the torque
 
 
@@ -287,72 +286,30 @@ def _const_profile(seg: _ConstSeg, q0: float, brake: _Ramp) -> PhaseProfile:
     """min(acceleration ramp from q0, top speed, braking ramp) over [0, length], returned in
     the segment's own s in [0, 1] (s = x / length, sd^2 = q / length^2).  Both ramps are
     monotone and piecewise linear in q(s): their one crossing is found by binary search and
-    inserted exactly."""
-    L = seg.length
+    inserted exactly (:func:`planner.optimal_kernels.line_profile`)."""
     qtop = seg.top * seg.top
     q0 = min(q0, qtop)
     acc = _ramp(seg, math.sqrt(q0), True)
-    sa, qa = acc.dist, acc.q
-    sb = L - brake.dist[::-1]
-    qb = brake.q[::-1]
-    if sa[-1] <= sb[0]:  # both ramps reach the top speed: cruise in between
-        if sa[-1] == sb[0]:
-            s, q = np.concatenate((sa, sb[1:])), np.concatenate((qa, qb[1:]))
-        else:
-            s, q = np.concatenate((sa, sb)), np.concatenate((qa, qb))
-        return _profile_from_grid(s / L, q / (L * L))
-    fb = np.interp(sa, sb, qb, left=qtop)
-    ia = int(np.searchsorted(qa - fb, 0.0, side="right"))  # acc nodes on the profile
-    if ia == 0:
-        if q0 > fb[0] * (1.0 + _TOL) + 1e-300:
-            raise RetimeInfeasibleError("start speed above the braking limit")
-        ia = 1
-    fa = np.interp(sb, sa, qa, right=qtop)
-    jb = int(np.searchsorted(fa - qb, 0.0, side="left"))  # first brake node on the profile
-    if jb >= sb.size:  # the acceleration ends below the braking ramp: end on it at L
-        keep = sa < L
-        s = np.append(sa[keep], L)
-        q = np.append(qa[keep], np.interp(L, sa, qa, right=qtop))
-        return _profile_from_grid(s / L, q / (L * L))
-    # crossing of the acceleration piece after node ia-1 and the braking piece before jb
-    s1, q1 = sa[ia - 1], qa[ia - 1]
-    ka = (qa[ia] - q1) / (sa[ia] - s1) if ia < sa.size else 0.0
-    if jb == 0:
-        kb, s2, q2 = 0.0, sb[0], qtop
-    else:
-        s2, q2 = sb[jb - 1], qb[jb - 1]
-        kb = (qb[jb] - q2) / (sb[jb] - s2)
-    # q1 + ka (s - s1) = q2 + kb (s - s2)
-    den = ka - kb
-    s_star = (q2 - q1 + ka * s1 - kb * s2) / den if den > 0.0 else s1
-    s_star = min(max(s_star, s1), sb[jb])
-    q_star = q1 + ka * (s_star - s1)
-    s = np.concatenate((sa[:ia], [s_star], sb[jb:]))
-    q = np.concatenate((qa[:ia], [q_star], qb[jb:]))
-    return _profile_from_grid(s / L, q / (L * L))
+    return _phases(*kernels.line_profile(acc.dist, acc.q, brake.dist, brake.q, seg.length,
+                                         qtop, q0, _TOL))
 
 
 def _profile_from_grid(s: np.ndarray, q: np.ndarray) -> PhaseProfile:
-    """PhaseProfile with q = sd^2 linear in s between the nodes (one phase per interval)."""
-    # Ufunc methods, not np.min / np.cumsum: their Python wrappers cost more than the
-    # arithmetic on these short arrays.
-    h = s[1:] - s[:-1]
-    if h.size and float(_MIN(h)) <= 1e-14:  # rare: drop the empty intervals
-        keep = np.concatenate((h > 1e-14, [True]))
-        s, q = s[keep], q[keep]
-        h = s[1:] - s[:-1]
-    q = np.maximum(q, 0.0)
-    if s.size < 2:
-        return PhaseProfile.from_phases(float(s[0]), math.sqrt(float(q[0])), [])
-    sd = np.sqrt(q)
-    vsum = sd[:-1] + sd[1:]
-    if float(_MIN(vsum)) <= 0.0:
+    """PhaseProfile with q = sd^2 linear in s between the nodes (one phase per interval):
+    sdd_k = (q_{k+1} - q_k) / (2 h_k), dt_k = 2 h_k / (sd_k + sd_{k+1})."""
+    return _phases(*kernels.grid_profile(s, q))
+
+
+def _phases(status: int, t: np.ndarray, s: np.ndarray, sd: np.ndarray, sdd: np.ndarray
+            ) -> PhaseProfile:
+    """The profile of a kernels.grid_profile result (its arrays are new: adopted)."""
+    if status == 0:
+        return PhaseProfile.adopt(t, s, sd, sdd)
+    if status == 1:  # a single node
+        return PhaseProfile.from_phases(float(s[0]), float(sd[0]), [])
+    if status == 2:
         raise RetimeInfeasibleError("the profile stalls")
-    h2 = h + h
-    t = np.empty(s.size)
-    t[0] = 0.0
-    np.add.accumulate(h2 / vsum, out=t[1:])
-    return PhaseProfile.adopt(t, s[:-1], sd[:-1], (q[1:] - q[:-1]) / h2)
+    raise RetimeInfeasibleError("start speed above the braking limit")
 
 
 # ---------------------------------------------------------------------- curves
@@ -527,6 +484,9 @@ class RetimeCache:
         q = _forward(tb, cv.h, 0.0, _backward(tb, cv.h, 0.0, cv.cap.copy()), cv.cap.copy())
         _violation(cv, q, tau)
         _patched(tb, cv, tau_int, np.array([0]))
+        _profile_from_grid(cv.s, q)
+        line = self.line(Line((0.0, 0.0), (1.0, 0.0)), tau, st)
+        _const_profile(line, 0.0, _ramp(line, 0.0, False))
 
     def line(self, geo: Line, tau: np.ndarray, st: RetimeSettings) -> _ConstSeg:
         key = (tuple(tau), st.ramp_step, st.max_phases)

@@ -382,3 +382,166 @@ def torque_ratio(q: np.ndarray, h: np.ndarray, fine_m: np.ndarray, fine_b: np.nd
         out[k, 0] /= tau[0]
         out[k, 1] /= tau[1]
     return out
+
+
+# ---------------------------------------------------------------------- profiles
+@njit(**_JIT)
+def _interp(x: float, xp: np.ndarray, fp: np.ndarray, left: float, right: float) -> float:
+    """np.interp at one point (xp increasing)."""
+    n = xp.shape[0]
+    if x > xp[n - 1]:
+        return right
+    if x < xp[0]:
+        return left
+    if x == xp[n - 1]:
+        return fp[n - 1]
+    lo, hi = 0, n - 1  # xp[lo] <= x < xp[hi]
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if xp[mid] <= x:
+            lo = mid
+        else:
+            hi = mid
+    slope = (fp[hi] - fp[lo]) / (xp[hi] - xp[lo])
+    out = slope * (x - xp[lo]) + fp[lo]
+    if math.isnan(out):
+        out = slope * (x - xp[hi]) + fp[hi]
+        if math.isnan(out) and fp[lo] == fp[hi]:
+            out = fp[lo]
+    return out
+
+
+@njit(**_JIT)
+def grid_profile(s: np.ndarray, q: np.ndarray):
+    """Phases of a profile with q = sd^2 linear in s between the nodes: (status, t, s, sd,
+    sdd) with t (P+1,) and the phase starts s, sd, sdd (P,).  Nodes closer than 1e-14 to
+    the next are dropped; status 1: one node left (s[0], sd[0] hold it), 2: the profile
+    stalls (sd = 0 at both ends of an interval)."""
+    n = s.shape[0]
+    keep = np.empty(n, dtype=np.int64)
+    m = 0
+    for i in range(n):
+        if i == n - 1 or s[i + 1] - s[i] > 1e-14:
+            keep[m] = i
+            m += 1
+    ss = np.empty(m)
+    sd = np.empty(m)
+    qq = np.empty(m)
+    for i in range(m):
+        ss[i] = s[keep[i]]
+        qq[i] = max(q[keep[i]], 0.0)
+        sd[i] = math.sqrt(qq[i])
+    t = np.empty(m)
+    sdd = np.empty(max(m - 1, 1))
+    if m < 2:
+        t[0] = 0.0
+        sdd[0] = 0.0
+        return 1, t, ss, sd, sdd
+    t[0] = 0.0
+    for k in range(m - 1):
+        vsum = sd[k] + sd[k + 1]
+        if vsum <= 0.0:
+            return 2, t, ss, sd, sdd
+        h2 = (ss[k + 1] - ss[k]) + (ss[k + 1] - ss[k])
+        t[k + 1] = t[k] + h2 / vsum
+        sdd[k] = (qq[k + 1] - qq[k]) / h2
+    return 0, t, ss[: m - 1], sd[: m - 1], sdd
+
+
+@njit(**_JIT)
+def _search(a: np.ndarray, v: float, right: bool) -> int:
+    """np.searchsorted(a, v, side) by bisection (the same answer on a sorted ``a``)."""
+    lo, hi = 0, a.shape[0]
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if a[mid] <= v if right else a[mid] < v:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo
+
+
+@njit(**_JIT)
+def line_profile(sa: np.ndarray, qa: np.ndarray, brake_dist: np.ndarray, brake_q: np.ndarray,
+                 length: float, qtop: float, q0: float, tol: float):
+    """min(acceleration ramp (sa, qa) from q0, top speed, braking ramp) over [0, length] in
+    the segment's own s = x / length (planner.optimal._const_profile): grid_profile's
+    result, or status 3 when q0 is above the braking limit."""
+    L = length
+    nb = brake_dist.shape[0]
+    sb = np.empty(nb)
+    qb = np.empty(nb)
+    for i in range(nb):
+        sb[i] = L - brake_dist[nb - 1 - i]
+        qb[i] = brake_q[nb - 1 - i]
+    na = sa.shape[0]
+    if sa[na - 1] <= sb[0]:  # both ramps reach the top speed: cruise in between
+        skip = 1 if sa[na - 1] == sb[0] else 0
+        n = na + nb - skip
+        s = np.empty(n)
+        q = np.empty(n)
+        s[:na] = sa
+        q[:na] = qa
+        s[na:] = sb[skip:]
+        q[na:] = qb[skip:]
+    else:
+        diff = np.empty(na)
+        fb0 = 0.0
+        for i in range(na):
+            fb = _interp(sa[i], sb, qb, qtop, qb[nb - 1])
+            if i == 0:
+                fb0 = fb
+            diff[i] = qa[i] - fb
+        ia = _search(diff, 0.0, True)  # acceleration nodes on the profile
+        if ia == 0:
+            if q0 > fb0 * (1.0 + tol) + 1e-300:
+                t = np.zeros(1)
+                return 3, t, t, t, t
+            ia = 1
+        diffb = np.empty(nb)
+        for i in range(nb):
+            diffb[i] = _interp(sb[i], sa, qa, qa[0], qtop) - qb[i]
+        jb = _search(diffb, 0.0, False)  # first braking node on the profile
+        if jb >= nb:  # the acceleration ends below the braking ramp: end on it at L
+            m = 0
+            for i in range(na):
+                if sa[i] < L:
+                    m += 1
+            s = np.empty(m + 1)
+            q = np.empty(m + 1)
+            j = 0
+            for i in range(na):
+                if sa[i] < L:
+                    s[j] = sa[i]
+                    q[j] = qa[i]
+                    j += 1
+            s[m] = L
+            q[m] = _interp(L, sa, qa, qa[0], qtop)
+        else:
+            # crossing of the acceleration piece after node ia-1 and the braking piece
+            # before jb
+            s1, q1 = sa[ia - 1], qa[ia - 1]
+            ka = (qa[ia] - q1) / (sa[ia] - s1) if ia < na else 0.0
+            if jb == 0:
+                kb, s2, q2 = 0.0, sb[0], qtop
+            else:
+                s2, q2 = sb[jb - 1], qb[jb - 1]
+                kb = (qb[jb] - q2) / (sb[jb] - s2)
+            den = ka - kb
+            s_star = (q2 - q1 + ka * s1 - kb * s2) / den if den > 0.0 else s1
+            s_star = min(max(s_star, s1), sb[jb])
+            q_star = q1 + ka * (s_star - s1)
+            n = ia + 1 + nb - jb
+            s = np.empty(n)
+            q = np.empty(n)
+            s[:ia] = sa[:ia]
+            q[:ia] = qa[:ia]
+            s[ia] = s_star
+            q[ia] = q_star
+            s[ia + 1:] = sb[jb:]
+            q[ia + 1:] = qb[jb:]
+    L2 = L * L
+    for i in range(s.shape[0]):
+        s[i] /= L
+        q[i] /= L2
+    return grid_profile(s, q)

@@ -101,6 +101,10 @@ class Line:
         z1[..., 0] = self.length
         return z1, np.zeros(shape)
 
+    def pose(self, s: float) -> tuple[float, float, float, float]:
+        """(x, y, heading, |f'(s)|) at one s (the replanning hot path: no numpy)."""
+        return self.p0[0] + s * self._dx, self.p0[1] + s * self._dy, self.yaw, self.length
+
     def to_dict(self) -> dict[str, Any]:
         return {"type": "line", "p0": list(self.p0), "p1": list(self.p1)}
 
@@ -132,6 +136,12 @@ class Rotation:
         z1 = np.zeros(shape)
         z1[..., 1] = self.angle
         return z1, np.zeros(shape)
+
+    def pose(self, s: float) -> tuple[float, float, float, float]:
+        """(x, y, heading, |f'(s)| = 0) at one s."""
+        # wrap_angle with Python's float modulo (the sign of the divisor, as np.mod)
+        yaw = math.pi - (math.pi - (self.yaw0 + self.angle * s)) % (2.0 * math.pi)
+        return self.position_xy[0], self.position_xy[1], yaw, 0.0
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -230,6 +240,11 @@ class Bezier5:
         z2[..., 0] = dspeed
         z2[..., 1] = dspeed * kappa + speed * dkappa
         return z1, z2
+
+    def pose(self, s: float) -> tuple[float, float, float, float]:
+        """(x, y, heading, |f'(s)|) at one s."""
+        x, y, x1, y1 = (np.array([[s]]) ** _POW @ self._a[:, :4])[0].tolist()
+        return x, y, math.atan2(y1, x1), math.sqrt(x1 * x1 + y1 * y1)
 
     @property
     def length(self) -> float:

@@ -195,17 +195,19 @@ class Trajectory:
             t = np.append(t, self.duration)
         return self.sample(t)
 
+    def segment_index(self, t: float) -> int:
+        """:meth:`locate` at one time, without numpy."""
+        k = bisect.bisect_right(self._starts_list, float(t), 1, len(self._starts_list) - 1)
+        return min(k, len(self.segments)) - 1 if self.segments else 0
+
     def state_at(self, t: float) -> tuple[np.ndarray, float, float]:
         """(position, heading, speed v) at time t (a scalar fast path of :meth:`sample`)."""
         t = min(max(float(t), 0.0), self.duration)
         k = min(bisect.bisect_right(self._starts_list, t) - 1, len(self.segments) - 1)
         seg = self.segments[max(k, 0)]
         s, sd, _ = seg.profile.scalar(t - seg.t_start)
-        ss = np.array([s])
-        pos = seg.geometry.position(ss)[0]
-        yaw = float(seg.geometry.heading(ss)[0])
-        v = float(seg.geometry.zeta(ss)[0][0, 0] * sd)
-        return np.array(pos, dtype=float), yaw, v
+        x, y, yaw, scale = seg.geometry.pose(s)
+        return np.array((x, y)), yaw, scale * sd
 
     @property
     def end_pose(self) -> tuple[float, float, float]:

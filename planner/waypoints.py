@@ -22,6 +22,9 @@ MAX_COORDINATE = 1e6  # [m] beyond this a way-point is treated as garbage
 
 def validate_points(points: object, *, name: str = "points") -> np.ndarray:
     """An (N, 2) array of finite coordinates with consecutive repeats merged (N >= 1)."""
+    fast = _plain_points(points)
+    if fast is not None:
+        return merge_repeated(fast)
     if isinstance(points, np.ndarray):
         arr = points
     else:
@@ -57,6 +60,21 @@ def validate_points(points: object, *, name: str = "points") -> np.ndarray:
             field=name,
         )
     return merge_repeated(arr)
+
+
+def _plain_points(points: object) -> np.ndarray | None:
+    """The usual input, a short list of [x, y] lists of Python floats or ints within the
+    workspace, as an array without numpy's per-call overhead; None for anything else (the
+    general checks then name what is wrong)."""
+    if type(points) not in (list, tuple) or not 0 < len(points) <= 32:
+        return None
+    for p in points:
+        if type(p) not in (list, tuple) or len(p) != 2:
+            return None
+        for v in p:
+            if (type(v) is not float and type(v) is not int) or not abs(v) <= MAX_COORDINATE:
+                return None  # (a NaN fails the comparison too)
+    return np.array(points, dtype=float)
 
 
 def merge_repeated(arr: np.ndarray) -> np.ndarray:

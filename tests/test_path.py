@@ -138,3 +138,20 @@ def test_polyline_from_turns() -> None:
     np.testing.assert_allclose(pts, [[1, 2], [2, 2], [2, 3], [3, 4]], atol=1e-12)
     with pytest.raises(ValueError, match="one turn fewer"):
         polyline_from_turns([10.0], [1.0])
+
+
+def test_pose_agrees_with_the_vectorised_evaluation() -> None:
+    """The scalar pose (replanning's start state) against position, heading and zeta'."""
+    from planner.path import Bezier5, Line, Rotation
+
+    rng = np.random.default_rng(3)
+    for _ in range(300):
+        s = float(rng.uniform(0.0, 1.0))
+        for g in (
+            Line(tuple(rng.normal(size=2)), tuple(rng.normal(size=2))),
+            Rotation((1.0, 2.0), float(rng.uniform(-4, 4)), float(rng.uniform(-7, 7))),
+            Bezier5(rng.normal(size=(6, 2))),
+        ):
+            ss = np.array([s])
+            want = (*g.position(ss)[0], float(g.heading(ss)[0]), float(g.zeta(ss)[0][0, 0]))
+            np.testing.assert_allclose(g.pose(s), want, rtol=1e-13, atol=1e-13)
