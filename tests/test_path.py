@@ -142,8 +142,6 @@ def test_polyline_from_turns() -> None:
 
 def test_pose_agrees_with_the_vectorised_evaluation() -> None:
     """The scalar pose (replanning's start state) against position, heading and zeta'."""
-    from planner.path import Bezier5, Line, Rotation
-
     rng = np.random.default_rng(3)
     for _ in range(300):
         s = float(rng.uniform(0.0, 1.0))
