@@ -182,11 +182,19 @@ def chain_rows(planner: Planner, model, args) -> list[dict]:
         pts, turns = seeded_chain(seed)
         paper = planner.plan(StartState(), pts[1:])
         optimal = planner.plan(StartState(), pts[1:], opt)
-        tp = lambda pts=pts: timed(lambda: planner.plan(StartState(), pts[1:]))  # noqa: E731
-        to = lambda pts=pts: timed(lambda: planner.plan(StartState(), pts[1:], opt))  # noqa: E731
+        tp = lambda pts=pts: cold_plan(planner, pts[1:], PlanOptions())  # noqa: E731
+        to = lambda pts=pts: cold_plan(planner, pts[1:], opt)  # noqa: E731
         label = f"chain {seed} ({', '.join(f'{t:+.0f}' for t in turns)})"
         rows.append(row_for(label, paper, optimal, tp, to, args, model))
     return rows
+
+
+def cold_plan(planner: Planner, points: np.ndarray, options: PlanOptions) -> float:
+    """Time of one plan with every corner new to the Planner (its curve caches cleared
+    first), as toppra, which keeps nothing from one solve to the next."""
+    planner.curve_cache.clear()
+    planner.retime_cache.clear_curves()
+    return timed(lambda: planner.plan(StartState(), points, options))
 
 
 def case_one_replan(planner: Planner, runs: int) -> dict[str, float]:
@@ -288,15 +296,16 @@ def markdown(rows: list[dict], replan: dict, f18: dict, args) -> str:
         " on the optimal plan's path. For the Cases the paper plan's executed path can differ "
         "slightly (the replans happen at other places), so T_paper is divided by T_ref of its "
         "own path. ok: passes the limit check of tests/test_timing.py. Times: p50 of the "
-        f"planning calls ({args.runs} runs; Cases: all plan/replan calls of the scenario, a "
-        f"new Planner each run), of the reference solver and of toppra ({args.ref_runs} "
-        "runs), taken in turns row by row. toppra exc.: max "
+        f"planning calls ({args.runs} runs, every corner new to the planner as to toppra: "
+        "Cases: all plan/replan calls of the scenario, a new Planner each run; chains: one "
+        "plan, the curve caches cleared before it), of the reference solver and of toppra "
+        f"({args.ref_runs} runs), taken in turns row by row. toppra exc.: max "
         "|tau|/tau_max - 1 of toppra's profile under the real model (viscous friction).",
         "",
         "| path | T_ref [s] | T_paper/T_ref | T_opt/T_ref | Rbar_p paper | Rbar_p opt | ok "
         "paper/opt | paper [ms] | optimal [ms] | reference [ms] | toppra 100 [ms] | toppra "
-        "400 [ms] | T_toppra400/T_ref | toppra exc. 100 / 400 |",
-        "|---|---:|---:|---:|---:|---:|:---:|---:|---:|---:|---:|---:|---:|---:|",
+        "400 [ms] | toppra 400 / optimal | T_toppra400/T_ref | toppra exc. 100 / 400 |",
+        "|---|---:|---:|---:|---:|---:|:---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for r in rows:
         ok = ("y" if r["ok_paper"] else "N") + "/" + ("y" if r["ok_opt"] else "N")
@@ -304,11 +313,13 @@ def markdown(rows: list[dict], replan: dict, f18: dict, args) -> str:
             f"| {r['name']} | {r['T_ref']:.4f} | {r['r_paper']:.4f} | {r['r_opt']:.4f} | "
             f"{100 * r['rbar_paper']:.1f} % | {100 * r['rbar_opt']:.1f} % | {ok} | "
             f"{r['ms_paper']:.2f} | {r['ms_opt']:.2f} | {r['ms_ref']:.0f} | "
-            f"{r['ms_tp100']:.0f} | {r['ms_tp400']:.0f} | {r['r_tp400']:.4f} | "
+            f"{r['ms_tp100']:.0f} | {r['ms_tp400']:.0f} | {r['ms_tp400'] / r['ms_opt']:.1f}x | "
+            f"{r['r_tp400']:.4f} | "
             f"{100 * r['tp_excess100']:+.0f} % / {100 * r['tp_excess400']:+.0f} % |"
         )
     ro = [r["r_opt"] for r in rows]
     rp = [r["r_paper"] for r in rows]
+    speedup = [r["ms_tp400"] / r["ms_opt"] for r in rows]
     lines += [
         "",
         f"Summary over {len(rows)} paths: T_opt/T_ref max {max(ro):.4f}, median "
@@ -322,7 +333,9 @@ def markdown(rows: list[dict], replan: dict, f18: dict, args) -> str:
         f"{statistics.median(r['ms_tp100'] for r in rows):.0f} / "
         f"{statistics.median(r['ms_tp400'] for r in rows):.0f} ms; toppra torque excess "
         f"{100 * min(r['tp_excess400'] for r in rows):.0f} % to "
-        f"{100 * max(r['tp_excess400'] for r in rows):.0f} % (400 points).",
+        f"{100 * max(r['tp_excess400'] for r in rows):.0f} % (400 points); toppra 400 / "
+        f"optimal {min(speedup):.1f}x to {max(speedup):.1f}x ({sum(x >= 10.0 for x in speedup)}"
+        f" of {len(rows)} paths >= 10x).",
         "",
         "## Fig. 18: TVP against the optimum on a 0.7 m straight line",
         "",
