@@ -40,7 +40,14 @@ from .path import Bezier5, Line, Rotation, wrap_angle
 from .profile import PhaseProfile
 from .segment_limits import LineLimits, segment_limits
 from .trajectory import TimedSegment
-from .tvp import AccelLimits, TVPInfeasibleError, constant_speed, plan_scurve, plan_tvp
+from .tvp import (
+    AccelLimits,
+    TVPInfeasibleError,
+    constant_speed,
+    plan_scurve,
+    plan_tvp,
+    tvp_duration,
+)
 from .waypoints import turn_angle
 
 V_EPS = 1e-9  # [m/s] below this the robot is at rest
@@ -240,7 +247,12 @@ def _time_to(
     """Duration of the line from the fold state to q (ending at v_end), inf if none fits."""
     try:
         line = Line(tuple(state.a), tuple(q))
-        return _line_profile(lim, line, state.v_a, v_end, _line_jerk(model, options)).duration
+        jerk = _line_jerk(model, options)
+        length = line.length
+        if jerk is not None or length <= MIN_LINE:
+            return _line_profile(lim, line, state.v_a, v_end, jerk).duration
+        acc = AccelLimits(lim.accel / length, lim.decel(v_end) / length, lim.v_max / length)
+        return tvp_duration(1.0, state.v_a / length, v_end / length, acc)  # = _line_profile's
     except TVPInfeasibleError:
         return math.inf
 

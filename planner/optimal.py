@@ -362,47 +362,15 @@ class _Tables:
 
 
 _GRID_U = np.linspace(0.0, 1.0, 49)  # samples of the curvature for the node density
-_GRID_POWERS = _GRID_U[:, None] ** np.arange(6, dtype=float)
-_SPLIT_INDEX: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
-
-
-def _split_index(n: int, k: int) -> tuple[np.ndarray, np.ndarray]:
-    """Where the n nodes and the 2k inserted mid-points go in the refined grid."""
-    hit = _SPLIT_INDEX.get((n, k))
-    if hit is None:
-        mids = np.concatenate((np.arange(1, 2 * k, 2), np.arange(n, n + 2 * k - 1, 2)))
-        nodes = np.setdiff1d(np.arange(n + 2 * k), mids)
-        hit = _SPLIT_INDEX.setdefault((n, k), (nodes, mids))
-    return hit
 
 
 def _curve_grid(curve: Bezier5, st: RetimeSettings) -> np.ndarray:
     """Nodes in s with density 1 - w + (w/2) |kappa| / mean |kappa| + (w/2) |kappa'| /
     mean |kappa'| (w = curvature_weight): kappa' is largest where the curve leaves its lines,
     where the coefficients change fastest; then the first and last ``end_splits`` intervals
-    halved."""
-    kap, dkap = curve.curvature_and_derivative(_GRID_U, powers=_GRID_POWERS)
-    kap, dkap = np.abs(kap), np.abs(dkap)
-    w = st.curvature_weight
-    size = kap.size
-    dens = (1.0 - w) + (0.5 * w / max(float(np.add.reduce(kap)) / size, 1e-12)) * kap + (
-        0.5 * w / max(float(np.add.reduce(dkap)) / size, 1e-12)
-    ) * dkap
-    cum = np.empty(dens.size)
-    cum[0] = 0.0
-    np.add.accumulate(dens[1:] + dens[:-1], out=cum[1:])
-    n = st.curve_nodes
-    s = np.interp(np.arange(n) * (float(cum[-1]) / (n - 1)), cum, _GRID_U)
-    s[0], s[-1] = 0.0, 1.0
-    k = min(st.end_splits, (n - 1) // 2)
-    if k <= 0:
-        return s
-    nodes, mids = _split_index(n, k)
-    out = np.empty(n + 2 * k)
-    out[nodes] = s
-    out[mids[:k]] = 0.5 * (s[:k] + s[1 : k + 1])
-    out[mids[k:]] = 0.5 * (s[n - k - 1 : n - 1] + s[n - k :])
-    return out
+    halved (:func:`planner.optimal_kernels.curve_grid`)."""
+    return kernels.curve_grid(curve.power_basis, _GRID_U, st.curve_nodes, st.curvature_weight,
+                              st.end_splits)
 
 
 def _curve(model: DiffDriveModel, curve: Bezier5, tau: np.ndarray, st: RetimeSettings) -> _Curve:

@@ -545,3 +545,56 @@ def line_profile(sa: np.ndarray, qa: np.ndarray, brake_dist: np.ndarray, brake_q
         s[i] /= L
         q[i] /= L2
     return grid_profile(s, q)
+
+
+# ---------------------------------------------------------------------- curve grid
+@njit(**_JIT)
+def curve_grid(power: np.ndarray, u: np.ndarray, n: int, weight: float,
+               end_splits: int) -> np.ndarray:
+    """Nodes in s of a curve (planner.optimal._curve_grid): density 1 - w + (w/2) |kappa| /
+    mean |kappa| + (w/2) |kappa'| / mean |kappa'| sampled at ``u``, ``n`` nodes at equal
+    shares of its integral, then the first and last ``end_splits`` intervals halved."""
+    nu = u.shape[0]
+    kap = np.empty(nu)
+    dkap = np.empty(nu)
+    for i in range(nu):
+        x1 = y1 = x2 = y2 = x3 = y3 = 0.0
+        uq = 1.0
+        for q in range(6):
+            x1 += uq * power[q, 2]
+            y1 += uq * power[q, 3]
+            x2 += uq * power[q, 4]
+            y2 += uq * power[q, 5]
+            x3 += uq * power[q, 6]
+            y3 += uq * power[q, 7]
+            uq *= u[i]
+        speed2 = x1 * x1 + y1 * y1
+        inv3 = 1.0 / (speed2 * math.sqrt(speed2))
+        c12 = x1 * y2 - y1 * x2
+        kap[i] = abs(c12 * inv3)
+        dkap[i] = abs(((x1 * y3 - y1 * x3) - 3.0 * c12 * (x1 * x2 + y1 * y2) / speed2) * inv3)
+    ak = 0.5 * weight / max(kap.sum() / nu, 1e-12)
+    ad = 0.5 * weight / max(dkap.sum() / nu, 1e-12)
+    dens = (1.0 - weight) + ak * kap + ad * dkap
+    cum = np.empty(nu)
+    cum[0] = 0.0
+    for i in range(nu - 1):
+        cum[i + 1] = cum[i] + (dens[i + 1] + dens[i])
+    s = np.empty(n)
+    step = cum[nu - 1] / (n - 1)
+    for j in range(n):
+        s[j] = _interp(j * step, cum, u, u[0], u[nu - 1])
+    s[0] = 0.0
+    s[n - 1] = 1.0
+    k = min(end_splits, (n - 1) // 2)
+    if k <= 0:
+        return s
+    out = np.empty(n + 2 * k)
+    pos = 0
+    for j in range(n):
+        out[pos] = s[j]
+        pos += 1
+        if j < k or n - k - 1 <= j < n - 1:  # halve the interval after node j
+            out[pos] = 0.5 * (s[j] + s[j + 1])
+            pos += 1
+    return out

@@ -28,19 +28,25 @@ class AccelLimits:
     sd_max: float
 
 
-def _sdd_bounds(m: np.ndarray, q: np.ndarray, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Per-wheel (lo, hi) of sdd from |m sdd + q| <= tau, m != 0."""
-    a = (-tau - q) / m
-    b = (tau - q) / m
-    return np.minimum(a, b), np.maximum(a, b)
+def _extreme_speeds(b: float, c: float, lo: float, hi: float) -> tuple[float, float, float]:
+    """Candidate speeds where q = b sd^2 + c sd is extremal on [lo, hi] (one wheel)."""
+    vertex = -c / (2.0 * b) if b != 0.0 else lo
+    return lo, hi, min(max(vertex, lo), hi)
 
 
-def _quad_extremes(b: np.ndarray, c: np.ndarray, lo: float, hi: float) -> np.ndarray:
-    """Candidate speeds where q = b sd^2 + c sd is extremal on [lo, hi], per wheel: (3, 2)."""
-    with np.errstate(divide="ignore", invalid="ignore"):
-        vertex = np.where(b != 0.0, -c / (2.0 * b), lo)
-    vertex = np.clip(vertex, lo, hi)
-    return np.stack((np.full_like(b, lo), np.full_like(b, hi), vertex))
+def _sdd_bound(m: list[float], b: list[float], c: list[float], tau: list[float], lo: float,
+               hi: float, upper: bool) -> float:
+    """min over wheels and candidate speeds in [lo, hi] of the upper sdd bound of
+    |m sdd + q| <= tau (``upper``), or max of the lower bound (m != 0, plain floats: a
+    segment has two wheels, where numpy's per-call cost would dominate)."""
+    out = math.inf if upper else -math.inf
+    for mi, bi, ci, ti in zip(m, b, c, tau, strict=True):
+        for sd in _extreme_speeds(bi, ci, lo, hi):
+            q = bi * sd * sd + ci * sd
+            a1 = (-ti - q) / mi
+            a2 = (ti - q) / mi
+            out = min(out, max(a1, a2)) if upper else max(out, min(a1, a2))
+    return out
 
 
 def accel_limits(
@@ -53,22 +59,16 @@ def accel_limits(
 ) -> AccelLimits:
     """eq. 23 generalised: worst-case constant bounds for the ramp-up on [0, sd_max] and the
     ramp-down on [sd_final, sd_max]; sd_max is lowered where friction leaves no acceleration."""
-    sd_cap = sd_max
+    ms, bs, cs, ts = (np.asarray(x, dtype=float).tolist() for x in (m, b, c, tau_max))
+    sd_cap = float(sd_max)
     for _ in range(60):
-        cand = _quad_extremes(b, c, 0.0, sd_cap)
-        q = b * cand * cand + c * cand
-        _, hi = _sdd_bounds(m, q, tau_max)
-        accel = float(np.min(hi))
+        accel = _sdd_bound(ms, bs, cs, ts, 0.0, sd_cap, True)
         if accel > 1e-9 * max(1.0, sd_cap):
             break
         sd_cap *= 0.9  # friction eats the torque near the top speed
     else:
         raise ValueError("no positive acceleration is possible on this segment")
-    lo_sd = min(sd_final, sd_cap)
-    cand = _quad_extremes(b, c, lo_sd, sd_cap)
-    q = b * cand * cand + c * cand
-    lo, _ = _sdd_bounds(m, q, tau_max)
-    decel = -float(np.max(lo))
+    decel = -_sdd_bound(ms, bs, cs, ts, min(sd_final, sd_cap), sd_cap, False)
     if decel <= 0.0:
         raise ValueError("no deceleration is possible on this segment")
     return AccelLimits(accel, decel, sd_cap)
@@ -91,6 +91,23 @@ def plan_tvp(
     above sd_max the profile cruises.  Raises :class:`TVPInfeasibleError` when the end speed can
     be neither reached nor braked to.
     """
+    sd0, phases = _tvp_phases(length, sd0, sdf, limits)
+    return PhaseProfile.from_phases(s0, sd0, phases)
+
+
+def tvp_duration(length: float, sd0: float, sdf: float, limits: AccelLimits) -> float:
+    """The duration of :func:`plan_tvp`'s profile (the same sum), without building it."""
+    total = 0.0
+    for duration, _ in _tvp_phases(length, sd0, sdf, limits)[1]:
+        if duration > 0.0:
+            total += duration
+    return total
+
+
+def _tvp_phases(
+    length: float, sd0: float, sdf: float, limits: AccelLimits
+) -> tuple[float, list[tuple[float, float]]]:
+    """(start speed, [(duration, sdd)]) of the TVP (see :func:`plan_tvp`)."""
     a, d, top = limits.accel, limits.decel, limits.sd_max
     tol = 1e-9 * max(1.0, sd0 * sd0, sdf * sdf)
     if sd0 * sd0 - sdf * sdf > 2.0 * d * length + tol:
@@ -112,10 +129,8 @@ def plan_tvp(
         dist_up = (top * top - sd0 * sd0) / (2.0 * a)
         dist_down = (top * top - sdf * sdf) / (2.0 * d)
         cruise = max(length - dist_up - dist_down, 0.0) / top
-        phases = [(t_up, a), (cruise, 0.0), (t_down, -d)]
-    else:
-        phases = [(max(peak - sd0, 0.0) / a, a), (max(peak - sdf, 0.0) / d, -d)]
-    return PhaseProfile.from_phases(s0, sd0, phases)
+        return sd0, [(t_up, a), (cruise, 0.0), (t_down, -d)]
+    return sd0, [(max(peak - sd0, 0.0) / a, a), (max(peak - sdf, 0.0) / d, -d)]
 
 
 def constant_speed(length: float, sd: float, s0: float = 0.0) -> PhaseProfile:

@@ -488,7 +488,7 @@ def test_kernels_are_compiled_once() -> None:
         traj = planner.plan(StartState(), pts, OPT)
         planner.replan(traj, 0.4 * traj.duration, [[1.0, 1.0]], OPT, append=True)
     names = ("backward_pass", "forward_pass", "table_rows", "curve_terms", "torque_ratio",
-             "grid_profile", "line_profile")
+             "grid_profile", "line_profile", "curve_grid")
     kernel = [getattr(kernels, name) for name in names]
     if not hasattr(kernel[0], "signatures"):
         pytest.skip("numba is not installed: the kernels run as plain Python")
