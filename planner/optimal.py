@@ -33,7 +33,7 @@ time.  Acceleration staircase from the start speed, deceleration staircase to th
 with the one crossing inserted exactly.
 
 Curves (Bezier5).  A grid of ``curve_nodes`` points, denser where ``|kappa|`` is large.  The
-coefficients are evaluated in one vectorised call.  Per interval ``[s_k, s_{k+1}]`` (width
+coefficients are evaluated in one compiled loop.  Per interval ``[s_k, s_{k+1}]`` (width
 ``h``) the constant ``sdd = (q_{k+1} - q_k)/(2h)`` must satisfy the torque bounds at BOTH ends.
 With the known end fixed, each bound at the other end is a quadratic in the unknown ``sd``
 (no division by ``m_i``):
@@ -58,7 +58,7 @@ intervals, lowered by the largest second difference there (``q`` is linear betwe
 limit is not: the chord must stay below it).  Torques use ``tau_max (1 - torque_margin)``
 (between the nodes the coefficients vary; the margin absorbs it).
 
-Check and repair.  After the forward pass the torque is evaluated (vectorised) at the
+Check and repair.  After the forward pass the torque is evaluated at the
 sub-samples of every curve interval with its constant ``sdd``.  Where it exceeds the limit
 (the coefficients vary between the nodes; or the node bounds conflict where ``m_i(s)`` changes
 sign fast), that interval's own torque limit is lowered by the excess and, for a conflict at
@@ -78,6 +78,9 @@ instead of the paper's splines, so that the curve is evaluated once for both.
 
 If the retiming finds the plan infeasible (which the paper's plan, being feasible, should
 exclude), :func:`retime` returns the paper's segments unchanged.
+
+The inner loops (passes, curve terms and tables, torque check, line profiles, curve grid) are
+in :mod:`planner.optimal_kernels`, compiled by numba; this module keeps the algorithm.
 """
 
 from __future__ import annotations
