@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import array
+import gc
 import logging
 import math
 import os
@@ -1048,6 +1049,7 @@ def main(argv: list[str] | None = None) -> int:
         store.close()
         return 0
     service = MonitorService(core, session, args.prefix, watch_refs=args.watch_refs)
+    gc.freeze()  # the long-lived heap, out of the full collections' scans (planner_service)
     LOG.info("monitor up: db=%s prefix=%s robot=%s", args.db, args.prefix, robot.name)
     last_flush = time.monotonic()
     try:

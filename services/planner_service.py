@@ -1425,6 +1425,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         with (zenoh.open(conf) as session,
               PlannerService(session, robot, settings, log, pool) as service):
+            gc.freeze()  # and the service's own: its Planner, the compiled kernels it loaded
             service.run(stop)
     finally:
         if pool is not None:

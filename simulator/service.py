@@ -11,6 +11,7 @@ events on ``{prefix}/{robot}/events``, and holds the liveliness token
 from __future__ import annotations
 
 import argparse
+import gc
 import math
 import signal
 import sys
@@ -261,6 +262,11 @@ def run(args: argparse.Namespace, stop: threading.Event) -> int:
                 f"{opts.physics_rate:g} Hz physics, layout {opts.layout}, "
                 f"time scale {opts.time_scale or 'max'}; ready", flush=True,
             )
+            # The world, PyBullet, numpy and zenoh live as long as the process: out of the
+            # collector's reach, its full collections (every ~10 s with 20 robots) scan only
+            # what the loop allocates instead of pausing the loop and the reference
+            # callbacks for 30-60 ms (measured with gc.callbacks in bench/fleet.py's run).
+            gc.freeze()
             _loop(sim, opts, inbox, pubs, event, stop)
             del inbox, tokens  # undeclared when the session closes
     finally:
