@@ -93,7 +93,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import optimal_kernels as kernels
 from .curve_speed import CurveSpeed
 from .model import DiffDriveModel
 from .path import Bezier5, Line, Rotation
@@ -101,6 +100,23 @@ from .profile import PhaseProfile
 from .reference import SINGULAR_RTOL, solve_time_optimal_path, torque_mvc
 from .segment_limits import constant_coefficients
 from .trajectory import TimedSegment
+
+
+class _Kernels:
+    """:mod:`planner.optimal_kernels`, imported at the first use: numba and the compiled
+    kernels cost about 125 MB and 0.7 s (loaded from its cache), which a process that only
+    reads the robot file (the simulator, the monitor) does not pay; a Planner loads them
+    when it is made (RetimeCache.warm), so that no plan waits for them."""
+
+    def __getattr__(self, name: str):
+        global kernels
+        from . import optimal_kernels
+
+        kernels = optimal_kernels  # type: ignore[assignment]  # later lookups: the module
+        return getattr(optimal_kernels, name)
+
+
+kernels = _Kernels()
 
 __all__ = [
     "ChainPath",
