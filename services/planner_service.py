@@ -438,11 +438,13 @@ class PlannerService:
             return  # nothing streamed, or it ended with a hold that covers the wait
         s = self.settings
         k_end = math.ceil((t_switch - prev.t0) / s.dt - 1e-9) - 1  # the last sample before
-        # The last window streamed covers next_k .. next_k + window - 1; one more window
-        # ending at the switch closes what is left (a switch is at most MAX_LEAD plus a
-        # planning time ahead: less than a window beyond the last one).
-        if k_end >= prev.next_k + s.window:
-            self._publish_window(entry, prev, max(prev.next_k + 1, k_end - s.window + 1), k_end)
+        # The last window streamed covers next_k .. next_k + window - 1: the windows after
+        # it, up to the switch (one with the default preview, which is longer than MAX_LEAD;
+        # more with a short --preview).
+        k = prev.next_k + s.window
+        while k <= k_end and not prev.hold_sent:
+            self._publish_window(entry, prev, k, k_end)
+            k += s.window
 
     def _publish_window(self, entry: RobotEntry, ap: ActivePlan, k0: int,
                         k_end: int | None = None) -> None:

@@ -521,3 +521,55 @@ def test_lead_grows_with_reported_late_starts_and_decays() -> None:
     stop = LeadEstimator(0.06)
     assert stop.lead(0.0, planning=False, urgent=True) == pytest.approx(0.03)
     assert LeadEstimator(0.5).lead(0.0) == 0.5  # a --lead above MAX_LEAD is kept
+
+
+def test_replaced_plan_is_streamed_up_to_the_switch() -> None:
+    """A plan replaced from a switch beyond the end of its last streamed window (a lead
+    longer than the preview: on a loaded machine the lead grows) is streamed up to that
+    switch (the planner's bridge window), so that no control step between the two plans is
+    left without a reference."""
+    preview, lead = 0.1, 0.15  # the switch ~0.1 s beyond the last regular window
+    port = free_port()
+    ep = endpoint(port)
+    with zenoh.open(router_config(ep)) as session, proc_group() as group:
+        refs, events = Inbox(unpack_ref), Inbox()
+        subs = [session.declare_subscriber("twr/*/wheels/ref", refs),
+                session.declare_subscriber("twr/*/events", events)]
+        proc = group.python("planner", "services.planner_service", "--connect", ep,
+                            "--no-multicast-scouting", "--preview", str(preview),
+                            "--lead", str(lead))
+        states = StateStream(session)
+        states.start()
+        rig = Rig(session, group, proc, port, states, refs, events, Inbox())
+        try:
+            wait_for(lambda: not proc.alive() or rig.alive_keys("twr/r1/alive/planner"), 20,
+                     "planner liveliness token of r1")
+            wall = rig.put("twr/r1/waypoints", {"points": [[2.0, 0.0]]})
+            acc1 = event_of(rig, "plan_accepted", after=wall)
+            time.sleep(0.8)
+            wall2 = rig.put("twr/r1/waypoints", {"points": [[2.0, 0.5]]})
+            acc2 = event_of(rig, "plan_accepted", after=wall2)
+            ref_of(rig, acc2["plan_id"])
+            time.sleep(0.2)
+        finally:
+            states.stop()
+            for sub in subs:
+                sub.undeclare()
+            assert proc.stop() == 0, proc.log()
+    assert acc2["replaces"] == acc1["plan_id"]
+    old = [m for m in refs.snapshot() if m.get("plan_id") == acc1["plan_id"]]
+    dt = old[0]["dt"]
+    n_switch = round((acc2["t0"] - acc1["t0"]) / dt)  # the switch, on the old plan's grid
+    covered = np.zeros(n_switch, dtype=bool)
+    for m in old:
+        k0 = round((m["t0"] - acc1["t0"]) / dt)
+        covered[max(k0, 0):min(k0 + len(m["qd"]), n_switch)] = True
+    # (the first window starts WINDOW_BACK before the estimated sim time: from step 0 on)
+    missing = np.nonzero(~covered)[0]
+    spans = [(round((m["t0"] - acc1["t0"]) / dt), len(m["qd"])) for m in old]
+    assert not missing.size, (
+        f"old plan's steps {missing[:5]}.. of {n_switch} not streamed; windows {spans}"
+    )
+    windows = round(preview / dt)
+    last_regular = max(round((m["t0"] - acc1["t0"]) / dt) for m in old[:-1]) + windows
+    assert last_regular < n_switch, "the test needs a switch beyond the last regular window"
