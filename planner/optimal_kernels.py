@@ -34,6 +34,24 @@ _JIT = {"cache": True, "error_model": "numpy", "nogil": True}
 
 # ---------------------------------------------------------------------- passes
 @njit(**_JIT)
+def _quadratic_bounds(rows: np.ndarray, k: int, q_known: float, bound: float) -> float:
+    """``bound`` lowered by both wheels' quadratics of row k (A z^2 + Bq z - (t + K q) <= 0
+    gives z <= 2C / (Bq + sqrt(Bq^2 + 4 A C)) where that root is positive) at the known
+    node's q (the same step in both passes)."""
+    for w in range(2):
+        a, b = rows[k, 6 + w], rows[k, 8 + w]
+        cc = rows[k, 12 + w] + rows[k, 10 + w] * q_known
+        d = b * b + 4.0 * a * cc
+        if d >= 0.0:
+            r = b + math.sqrt(d)
+            if r > 0.0:
+                z = 2.0 * cc / r
+                if z * z < bound:
+                    bound = z * z
+    return bound
+
+
+@njit(**_JIT)
 def backward_pass(rows: np.ndarray, h: np.ndarray, q_end: float, cap: np.ndarray,
                   bcap: np.ndarray) -> np.ndarray:
     """Largest q at every node (at most ``cap``) from which q_end at the end is reachable:
@@ -53,16 +71,7 @@ def backward_pass(rows: np.ndarray, h: np.ndarray, q_end: float, cap: np.ndarray
             if lo1 > lo:
                 lo = lo1
             u2 = y2 - 2.0 * h[k] * lo
-            for w in range(2):
-                a, b = rows[k, 6 + w], rows[k, 8 + w]
-                cc = rows[k, 12 + w] + rows[k, 10 + w] * y2
-                d = b * b + 4.0 * a * cc
-                if d >= 0.0:
-                    r = b + math.sqrt(d)
-                    if r > 0.0:
-                        z = 2.0 * cc / r
-                        if z * z < u2:
-                            u2 = z * z
+            u2 = _quadratic_bounds(rows, k, y2, u2)
             if on_cap:
                 bcap[k] = u2
         if u2 > cap[k]:
@@ -91,16 +100,7 @@ def forward_pass(rows: np.ndarray, h: np.ndarray, q0: float, qb: np.ndarray, cap
             if hi1 < hi:
                 hi = hi1
             y2 = x2 + 2.0 * h[k] * hi
-            for w in range(2):
-                a, b = rows[k, 6 + w], rows[k, 8 + w]
-                cc = rows[k, 12 + w] + rows[k, 10 + w] * x2
-                d = b * b + 4.0 * a * cc
-                if d >= 0.0:
-                    r = b + math.sqrt(d)
-                    if r > 0.0:
-                        z = 2.0 * cc / r
-                        if z * z < y2:
-                            y2 = z * z
+            y2 = _quadratic_bounds(rows, k, x2, y2)
             if on_cap:
                 fcap[k] = y2
         if y2 > qb[k + 1]:
@@ -183,6 +183,23 @@ def _first_root(A: float, B: float, C: float) -> float:
 
 
 @njit(**_JIT)
+def _derivatives(power: np.ndarray, u: float) -> tuple[float, float, float, float, float, float]:
+    """The first three derivatives (x, y each) at u from the power basis (row q multiplies
+    u**q)."""
+    x1 = y1 = x2 = y2 = x3 = y3 = 0.0
+    uq = 1.0
+    for q in range(6):
+        x1 += uq * power[q, 2]
+        y1 += uq * power[q, 3]
+        x2 += uq * power[q, 4]
+        y2 += uq * power[q, 5]
+        x3 += uq * power[q, 6]
+        y3 += uq * power[q, 7]
+        uq *= u
+    return x1, y1, x2, y2, x3, y3
+
+
+@njit(**_JIT)
 def curve_terms(power: np.ndarray, s: np.ndarray, f: int, consts: np.ndarray,
                 tau: np.ndarray, mvc_margin: float, singular_rtol: float):
     """Everything :class:`planner.optimal._Curve` holds for the nodes ``s`` of a Bezier curve
@@ -219,17 +236,7 @@ def curve_terms(power: np.ndarray, s: np.ndarray, f: int, consts: np.ndarray,
         else:
             k = p // f
             u = s[k] + h[k] * ((p - k * f) / f)
-        # power basis: row q of `power` multiplies u**q
-        x1 = y1 = x2 = y2 = x3 = y3 = 0.0
-        uq = 1.0
-        for q in range(6):
-            x1 += uq * power[q, 2]
-            y1 += uq * power[q, 3]
-            x2 += uq * power[q, 4]
-            y2 += uq * power[q, 5]
-            x3 += uq * power[q, 6]
-            y3 += uq * power[q, 7]
-            uq *= u
+        x1, y1, x2, y2, x3, y3 = _derivatives(power, u)
         speed2 = x1 * x1 + y1 * y1
         speed = math.sqrt(speed2)
         c12 = x1 * y2 - y1 * x2
@@ -558,16 +565,7 @@ def curve_grid(power: np.ndarray, u: np.ndarray, n: int, weight: float,
     kap = np.empty(nu)
     dkap = np.empty(nu)
     for i in range(nu):
-        x1 = y1 = x2 = y2 = x3 = y3 = 0.0
-        uq = 1.0
-        for q in range(6):
-            x1 += uq * power[q, 2]
-            y1 += uq * power[q, 3]
-            x2 += uq * power[q, 4]
-            y2 += uq * power[q, 5]
-            x3 += uq * power[q, 6]
-            y3 += uq * power[q, 7]
-            uq *= u[i]
+        x1, y1, x2, y2, x3, y3 = _derivatives(power, u[i])
         speed2 = x1 * x1 + y1 * y1
         inv3 = 1.0 / (speed2 * math.sqrt(speed2))
         c12 = x1 * y2 - y1 * x2
