@@ -265,7 +265,13 @@ def curve_terms(power: np.ndarray, s: np.ndarray, f: int, consts: np.ndarray,
         qa = qd20 / max(w0 * w0, 1e-300)
         qb_ = qd21 / max(w1 * w1, 1e-300)
         qs[p] = min(qa, qb_)
-    # Speed cap: q is linear between the nodes, the limit X(s) is not (see _curve).
+    # Speed cap: q is linear between the nodes, the limit X(s) = (qd_max / |w(s)|)^2 is not.
+    # The chord through (X_k, X_{k+1}) exceeds X by at most `viol` at the sub-samples (plus
+    # the second-difference allowance between them).  Two admissible node pairs per
+    # interval: that chord lowered by `viol`, or a flat chord at the interval's minimum
+    # (where X changes a lot in one interval, e.g. where a sharp corner leaves its line):
+    # the one with the larger sum, unless the chord pair would push a node below half the
+    # flat one.
     d2 = np.zeros(P)
     for p in range(1, P - 1):
         d2[p] = abs(qs[p - 1] - 2.0 * qs[p] + qs[p + 1])
@@ -344,8 +350,10 @@ def curve_terms(power: np.ndarray, s: np.ndarray, f: int, consts: np.ndarray,
             fv_first = lim
         if p == P - 1:
             fv_last = lim
-    # Where a wheel's m_i(s) changes sign inside an interval, cap both nodes at that wheel's
-    # sdd = 0 limit over the interval (see _curve).
+    # Where a wheel's m_i(s) changes sign inside an interval, a constant sdd cannot meet the
+    # torque bounds of both nodes above that wheel's sdd = 0 limit (at m_i = 0 it binds
+    # whatever sdd is: there the MVC is that limit); the node MVC misses it.  Both nodes are
+    # capped there up front (a repair round used to find it).
     for k in range(n1):
         for w in range(2):
             if m[k, w] * m[k + 1, w] < 0.0:
