@@ -203,15 +203,11 @@ class Bezier5:
         _, d1, d2 = self.derivatives(s, 2)
         return _cross(d1, d2) / np.hypot(d1[..., 0], d1[..., 1]) ** 3
 
-    def curvature_and_derivative(
-        self, s: np.ndarray, powers: np.ndarray | None = None
-    ) -> tuple[np.ndarray, np.ndarray]:
+    def curvature_and_derivative(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """kappa = (f' x f'') / |f'|^3 and dkappa/ds = (f' x f''') / |f'|^3
-        - 3 (f' x f'') (f' . f'') / |f'|^5, component-wise (optimal mode's curve grid calls
-        it for every new corner; ``powers``: s[..., None] ** [0..5] if the caller has them)."""
-        if powers is None:
-            powers = np.asarray(s, dtype=float)[..., None] ** _POW
-        out = powers @ self._a
+        - 3 (f' x f'') (f' . f'') / |f'|^5, component-wise (optimal mode's curve grid,
+        planner.optimal_kernels.curve_grid, evaluates the same at its samples)."""
+        out = (np.asarray(s, dtype=float)[..., None] ** _POW) @ self._a
         x1, y1, x2, y2, x3, y3 = (out[..., k] for k in range(2, 8))
         speed2 = x1 * x1 + y1 * y1
         inv3 = 1.0 / (speed2 * np.sqrt(speed2))

@@ -203,8 +203,7 @@ class Trajectory:
     def state_at(self, t: float) -> tuple[np.ndarray, float, float]:
         """(position, heading, speed v) at time t (a scalar fast path of :meth:`sample`)."""
         t = min(max(float(t), 0.0), self.duration)
-        k = min(bisect.bisect_right(self._starts_list, t) - 1, len(self.segments) - 1)
-        seg = self.segments[max(k, 0)]
+        seg = self.segments[self.segment_index(t)]
         s, sd, _ = seg.profile.scalar(t - seg.t_start)
         x, y, yaw, scale = seg.geometry.pose(s)
         return np.array((x, y)), yaw, scale * sd
