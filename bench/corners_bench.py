@@ -10,23 +10,20 @@ the saving, for several deviation bounds.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import time
-from importlib import resources
 
 import numpy as np
 
-from planner import Planner, StartState, load_robot
-from planner.corners import plan_fastest_corners
+from twr.planner import Planner, StartState, load_robot
+from twr.planner.corners import plan_fastest_corners
+from twr.planner.scenario import load_case
 
 
 def routes(n_chains: int) -> list[tuple[str, list[list[float]]]]:
     out = []
     for case in ("I", "II", "III"):
-        doc = json.loads(
-            (resources.files("services") / "scenarios" / f"case_{case}.json").read_text()
-        )
+        doc = load_case(case)
         out.append((f"Case {case}", [p for w in doc["waypoints"] for p in w["points"]]))
     rng = np.random.default_rng(7)
     for i in range(n_chains):

@@ -48,7 +48,6 @@ import numpy as np
 import zenoh
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from services import wire  # noqa: E402
 from tests.procs import (  # noqa: E402
     NO_MULTICAST,
     ProcGroup,
@@ -57,6 +56,7 @@ from tests.procs import (  # noqa: E402
     free_port,
     wait_for,
 )
+from twr.services import wire  # noqa: E402
 
 CLK_TCK = os.sysconf("SC_CLK_TCK")
 AREA = 1.0  # goals lie in [-AREA, AREA]^2 around each robot's origin [m]
@@ -247,7 +247,7 @@ def run_fleet(n: int, seconds: float, seed: int, sim_procs: int, log_dir: Path,
     group = ProcGroup(log_dir / f"fleet-{n}")
     common = ["--connect", ep, *NO_MULTICAST]
     try:
-        group.python("router", "services.router", "--listen", ep, *NO_MULTICAST)
+        group.python("router", "twr.services.router", "--listen", ep, *NO_MULTICAST)
         conf = client_config(ep)
         conf.insert_json5("connect/timeout_ms", "10000")
         with zenoh.open(conf) as session:
@@ -260,15 +260,15 @@ def run_fleet(n: int, seconds: float, seed: int, sim_procs: int, log_dir: Path,
             subs = [state_sub, session.declare_subscriber("twr/*/events", obs.on_event)]
             if check_refs:
                 subs.append(session.declare_subscriber("twr/*/wheels/ref", obs.on_ref))
-            group.python("planner", "services.planner_service", *common, "--log-level",
+            group.python("planner", "twr.services.planner_service", *common, "--log-level",
                          "WARNING", *planner_args)
-            group.python("monitor", "services.monitor", *common, "--db",
+            group.python("monitor", "twr.services.monitor", *common, "--db",
                          str(group.log_dir / "metrics.db"))
             for k, shard in enumerate(shards):
                 argv = [*common, "--time-scale", "1"]
                 for rid in shard:
                     argv += ["--robot-id", rid]
-                group.python(f"simulator{k + 1}", "simulator.service", *argv)
+                group.python(f"simulator{k + 1}", "twr.simulator", *argv)
             want = {"twr/_planner/alive/planner", "twr/_monitor/alive/monitor",
                     *(f"twr/{r}/alive/simulator" for r in ids)}
 

@@ -13,13 +13,11 @@ scenario (all its plan/replan calls) per mode and limit.
 
 from __future__ import annotations
 
-import json
 import statistics
 from dataclasses import replace
-from importlib import resources
 
-from planner import PlanOptions, load_robot
-from planner.scenario import run_scenario
+from twr.planner import PlanOptions, load_robot
+from twr.planner.scenario import load_case, run_scenario
 
 JERKS = (None, 300.0, 100.0, 30.0)  # rad/s^3
 RUNS = 30
@@ -31,9 +29,7 @@ def main() -> int:
     print(f"{'case':<9}{'mode':<9}{head}")
     plan_ms: dict[tuple[str, float | None], list[float]] = {}
     for case in ("I", "II", "III"):
-        doc = json.loads(
-            (resources.files("services") / "scenarios" / f"case_{case}.json").read_text()
-        )
+        doc = load_case(case)
         m = doc.get("options", {}).get("m", 3)
         rows = {}
         for mode in ("paper", "optimal"):

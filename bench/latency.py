@@ -1,7 +1,7 @@
 """Latency of the planner service: way-point put -> first wheels/ref on the wire.
 
 One run, one Python Zenoh router on 127.0.0.1 (in this process), the planner service as a
-real process (``python -m services.planner_service``) and an echo process (this file with
+real process (``python -m twr.services.planner_service``) and an echo process (this file with
 ``--echo``) that re-publishes every ``bench/ping`` as ``bench/pong``.  Measured from this
 process (the clock of the put and of the arriving sample is the same):
 
@@ -226,7 +226,7 @@ def main(argv: list[str] | None = None) -> int:
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
     logdir = Path(tempfile.mkdtemp(prefix="twr-bench-"))
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    planner_argv = [sys.executable, "-m", "services.planner_service", "--connect", endpoint,
+    planner_argv = [sys.executable, "-m", "twr.services.planner_service", "--connect", endpoint,
                     "--no-multicast-scouting", "--log-level", "WARNING"]
     if args.robot_file:
         planner_argv += ["--robot-file", args.robot_file]

@@ -16,21 +16,19 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import math
 import statistics
 import sys
 import time
-from importlib import resources
 from pathlib import Path
 
 import numpy as np
 
-from planner import Planner, PlanOptions, StartState, Trajectory, load_robot
-from planner.model import DiffDriveModel
-from planner.optimal import ChainPath, path_chains, reference_time
-from planner.scenario import run_scenario
-from planner.waypoints import polyline_from_turns
+from twr.planner import Planner, PlanOptions, StartState, Trajectory, load_robot
+from twr.planner.model import DiffDriveModel
+from twr.planner.optimal import ChainPath, path_chains, reference_time
+from twr.planner.scenario import load_case, run_scenario
+from twr.planner.waypoints import polyline_from_turns
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from tests.toppra_adapter import duration, toppra_profile  # noqa: E402
@@ -157,9 +155,7 @@ def row_for(
 def scenario_rows(robot, model, args) -> list[dict]:
     rows = []
     for case in ("I", "II", "III"):
-        doc = json.loads(
-            (resources.files("services") / "scenarios" / f"case_{case}.json").read_text("utf-8")
-        )
+        doc = load_case(case)
         trajs = {}
         samplers = {}
         for mode in ("paper", "optimal"):
@@ -201,9 +197,7 @@ def case_one_replan(planner: Planner, runs: int) -> dict[str, float]:
     """As bench/planner_bench.py: one Algorithm 1 replan for Case I, warm, in-process; also
     with the corner not cached (the fold's curve-speed cache and the retiming's curve cache
     cleared before every call; the line staircases are the robot's, made with the Planner)."""
-    case = json.loads(
-        (resources.files("services") / "scenarios" / "case_I.json").read_text("utf-8")
-    )
+    case = load_case("I")
     first = case["waypoints"][0]["points"]
     t_new = case["waypoints"][1]["t"]
     route = first + case["waypoints"][1]["points"]

@@ -7,13 +7,12 @@ sampling a 5 s trajectory at 1 kHz.  Prints medians and p99 beside the paper's f
 from __future__ import annotations
 
 import argparse
-import json
 import time
-from importlib import resources
 
 import numpy as np
 
-from planner import Planner, PlanOptions, StartState, load_robot
+from twr.planner import Planner, PlanOptions, StartState, load_robot
+from twr.planner.scenario import load_case
 
 PAPER_MS = 6.0  # Algorithm 1 for Case I, MATLAB R2016a, i7-6700 3.4 GHz (5 runs, std 0.45 ms)
 
@@ -27,9 +26,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=2000)
     args = parser.parse_args(argv)
-    case = json.loads(
-        (resources.files("services") / "scenarios" / "case_I.json").read_text(encoding="utf-8")
-    )
+    case = load_case("I")
     robot = load_robot()
     planner = Planner(robot)
     opts = PlanOptions(m=case["options"]["m"])

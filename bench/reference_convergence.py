@@ -18,9 +18,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
 from test_reference import bump_curve, line, line_closed_form  # noqa: E402
 
-from planner.model import DiffDriveModel  # noqa: E402
-from planner.reference import coefficients_from_twist, solve_time_optimal_path  # noqa: E402
-from planner.robot import load_robot  # noqa: E402
+from twr.planner.model import DiffDriveModel  # noqa: E402
+from twr.planner.reference import coefficients_from_twist, solve_time_optimal_path  # noqa: E402
+from twr.planner.robot import load_robot  # noqa: E402
 
 
 def timed(coeffs, s, tau, qd, sd0, sd1, repeat=3):

@@ -1,6 +1,6 @@
 """State rate and real-time factor of the simulator service with 1 and 10 robots.
 
-Starts an in-process Zenoh router and ``python -m simulator.service`` at ``--time-scale max``
+Starts an in-process Zenoh router and ``python -m twr.simulator`` at ``--time-scale max``
 (and at real time), subscribes to every robot's state for a few seconds and prints, per run,
 the state messages per robot per wall second and the sim seconds per wall second.
 
@@ -18,8 +18,8 @@ from pathlib import Path
 import zenoh
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from services import wire  # noqa: E402
 from tests.procs import endpoint, free_port, proc_group, router_config, wait_for  # noqa: E402
+from twr.services import wire  # noqa: E402
 
 
 def measure(n: int, scale: str, seconds: float, layout: str) -> tuple[float, float]:
@@ -34,7 +34,7 @@ def measure(n: int, scale: str, seconds: float, layout: str) -> tuple[float, flo
 
     with zenoh.open(router_config(ep)) as session, proc_group() as group:
         sub = session.declare_subscriber("twr/*/state", on_state)
-        group.python("sim", "simulator.service", "--robots", str(n), "--time-scale", scale,
+        group.python("sim", "twr.simulator", "--robots", str(n), "--time-scale", scale,
                      "--layout", layout, "--connect", ep, "--no-multicast-scouting")
         wait_for(lambda: len(seen) == n, 30.0, "states of every robot")
         time.sleep(0.5)

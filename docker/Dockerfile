@@ -30,7 +30,7 @@ RUN --mount=type=bind,from=build,source=/wheels,target=/wheels \
 # The planner's compiled kernels (numba, planner/optimal_kernels.py) are compiled here once,
 # into a cache the services read, instead of at every container start.
 ENV NUMBA_CACHE_DIR=/opt/twr-numba-cache
-RUN python -c "from planner import Planner, load_robot; Planner(load_robot())"
+RUN python -c "from twr.planner import Planner, load_robot; Planner(load_robot())"
 # An unprivileged user; /data is where the monitor's metrics database lives (a named
 # volume in compose.yaml is initialised with this directory's owner).
 RUN useradd --create-home --uid 10001 twr \

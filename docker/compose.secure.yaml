@@ -2,7 +2,7 @@
 # (and TLS when generated with --tls), see docs/SECURITY.md.  Generate the directory first
 # (it is git-ignored; nothing secret is in the repository), then combine both files:
 #
-#   python -m services.security init docker/secure --config-root /secure \
+#   python -m twr.services.runtime.security init docker/secure --config-root /secure \
 #       --router-listen tcp/0.0.0.0:7447
 #   sudo chown -R 10001 docker/secure        # the services run as uid 10001 (Dockerfile)
 #   docker compose -f docker/compose.yaml -f docker/compose.secure.yaml up --build
@@ -31,7 +31,7 @@ services:
     volumes:
       - ./secure:/secure:ro
     healthcheck:
-      test: ["CMD", "python", "-m", "services.healthcheck", "--service", "monitor",
+      test: ["CMD", "python", "-m", "twr.services.tools.healthcheck", "--service", "monitor",
              "--connect", "tcp/router:7447", "--no-multicast-scouting",
              "--config", "/secure/launcher.json5", "--quiet"]
 
@@ -46,7 +46,7 @@ services:
     volumes:
       - ./secure:/secure:ro
     healthcheck:
-      test: ["CMD", "python", "-m", "services.healthcheck", "--service", "planner",
+      test: ["CMD", "python", "-m", "twr.services.tools.healthcheck", "--service", "planner",
              "--connect", "tcp/router:7447", "--no-multicast-scouting",
              "--config", "/secure/launcher.json5", "--quiet"]
 
@@ -65,6 +65,6 @@ services:
     volumes:
       - ./secure:/secure:ro
     healthcheck:
-      test: ["CMD", "python", "-m", "services.healthcheck", "--service", "simulator",
+      test: ["CMD", "python", "-m", "twr.services.tools.healthcheck", "--service", "simulator",
              "--connect", "tcp/router:7447", "--no-multicast-scouting",
              "--config", "/secure/launcher.json5", "--quiet"]

@@ -62,7 +62,7 @@ services:
         condition: service_started
     healthcheck:
       <<: *healthcheck-timing
-      test: ["CMD", "python", "-m", "services.healthcheck", "--service", "monitor",
+      test: ["CMD", "python", "-m", "twr.services.tools.healthcheck", "--service", "monitor",
              "--connect", "tcp/router:7447", "--no-multicast-scouting", "--quiet"]
 
   planner:
@@ -79,7 +79,7 @@ services:
         condition: service_healthy
     healthcheck:
       <<: *healthcheck-timing
-      test: ["CMD", "python", "-m", "services.healthcheck", "--service", "planner",
+      test: ["CMD", "python", "-m", "twr.services.tools.healthcheck", "--service", "planner",
              "--connect", "tcp/router:7447", "--no-multicast-scouting", "--quiet"]
 
   simulator:
@@ -100,7 +100,7 @@ services:
         condition: service_healthy
     healthcheck:
       <<: *healthcheck-timing
-      test: ["CMD", "python", "-m", "services.healthcheck", "--service", "simulator",
+      test: ["CMD", "python", "-m", "twr.services.tools.healthcheck", "--service", "simulator",
              "--connect", "tcp/router:7447", "--no-multicast-scouting", "--quiet"]
 
 volumes:

@@ -177,7 +177,7 @@ def _check_number(name: str, value: Any, field: str | None = None) -> None:
 
 def default_robot_path() -> Path:
     """Path of the shipped default robot file."""
-    return Path(str(resources.files("planner") / "robots" / DEFAULT_ROBOT_FILE))
+    return Path(str(resources.files(__package__) / "robots" / DEFAULT_ROBOT_FILE))
 
 
 def load_robot(path: str | Path | None = None) -> RobotParams:

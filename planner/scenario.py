@@ -13,8 +13,11 @@ trajectory as executed from its start to the end, replans included.
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import replace
+from importlib import resources
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -24,6 +27,22 @@ from .errors import PlannerError
 from .options import PlanOptions, StartState
 from .robot import RobotParams
 from .trajectory import Trajectory, chain_segments
+
+CASES = ("I", "II", "III")
+"""The paper's cases, shipped as ``scenarios/case_<N>.json`` beside this module."""
+
+
+def case_path(case: str) -> Path:
+    """The shipped scenario file of a paper case (``"I"``, ``"II"``, ``"III"``)."""
+    return Path(str(resources.files(__package__) / "scenarios" / f"case_{case}.json"))
+
+
+def load_case(case: str) -> dict[str, Any]:
+    """The scenario document of a paper case."""
+    if case not in CASES:
+        raise PlannerError(f"unknown case {case!r}; expected one of {', '.join(CASES)}",
+                           field="case")
+    return json.loads(case_path(case).read_text(encoding="utf-8"))
 
 
 def parse_scenario(doc: Any) -> tuple[StartState, list[tuple[float, np.ndarray]], dict[str, Any]]:

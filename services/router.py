@@ -16,7 +16,7 @@ from types import FrameType
 
 import zenoh
 
-from services.zenoh_flags import DEFAULT_ROUTER, add_zenoh_args, config_from_args
+from twr.services.runtime.flags import DEFAULT_ROUTER, add_zenoh_args, config_from_args
 
 READY_MARK = "twr-router: listening on"
 

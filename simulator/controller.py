@@ -1,28 +1,16 @@
-"""Per-robot wheel controller: reference timeline, feed-forward + feedback, clipping, watchdog.
+"""Per-robot wheel controller: feed-forward + feedback, clipping, watchdog.
 
-It knows only wire messages (docs/WIRE.md ``wheels/ref``, sample pairs as lists or packed
-float64) and the robot's limits; no planner algorithm.  Everything on the per-step path is
-plain Python floats (numpy per step is ~4x slower, PYBULLET-NOTES "Speed").
+It follows the reference timeline of :mod:`twr.services.wire.references` (the ``wheels/ref``
+messages in sim time) and knows the robot's limits; no planner algorithm.  Everything on the
+per-step path is plain Python floats (numpy per step is ~4x slower, PYBULLET-NOTES "Speed").
 """
 
 from __future__ import annotations
 
-import math
-from bisect import bisect_right
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
-from services.wire import DecodeError, all_finite, unpack_f8
-
-Pair = tuple[float, float]
-
-
-class BadReferenceError(ValueError):
-    """A wheels/ref message is malformed; ``field`` names the offending field."""
-
-    def __init__(self, message: str, field: str | None = None) -> None:
-        super().__init__(message)
-        self.field = field
+from twr.services.wire.references import Pair, Segment, Timeline
 
 
 @dataclass(frozen=True)
@@ -33,150 +21,6 @@ class ControllerParams:
     watchdog_timeout: float = 0.2  # s of sim time without a covering reference
     brake_gain: float = 0.05  # N m s/rad; braking torque clip(-K qd, +-tau_max)
     stopped_speed: float = 0.02  # rad/s: both wheels below this count as stopped
-
-
-@dataclass
-class Segment:
-    """The samples of one wheels/ref message, possibly cut short by a later message."""
-
-    t0: float
-    dt: float
-    qd: list[Pair]
-    tau_ff: list[Pair]
-    hold: bool
-    plan_id: str | None
-    end: float = field(init=False)  # sim time up to which this segment is valid
-
-    def __post_init__(self) -> None:
-        # The last sample stays valid for one more dt so that back-to-back messages
-        # (t0' = t_last + dt) leave no gap.
-        self.end = self.t0 + len(self.qd) * self.dt
-
-    @property
-    def last_time(self) -> float:
-        return self.t0 + (len(self.qd) - 1) * self.dt
-
-
-def _pairs(msg: dict[str, Any], key: str, n: int | None) -> list[Pair]:
-    raw = msg.get(key)
-    if isinstance(raw, bytes | bytearray | memoryview):
-        return _packed_pairs(raw, key, n)
-    if not isinstance(raw, list) or not raw:
-        raise BadReferenceError(f"{key} must be a non-empty list of [right, left] or packed "
-                                "float64 pairs", key)
-    if n is not None and len(raw) != n:
-        raise BadReferenceError(f"{key} has {len(raw)} samples, qd has {n}", key)
-    out: list[Pair] = []
-    for row in raw:
-        if not isinstance(row, list | tuple) or len(row) != 2:
-            raise BadReferenceError(f"{key} samples must be pairs [right, left]", key)
-        try:
-            a, b = float(row[0]), float(row[1])
-        except (TypeError, ValueError) as exc:
-            raise BadReferenceError(f"{key} samples must be numbers", key) from exc
-        if not (math.isfinite(a) and math.isfinite(b)):
-            raise BadReferenceError(f"{key} holds a non-finite value", key)
-        out.append((a, b))
-    return out
-
-
-def _packed_pairs(raw: bytes | bytearray | memoryview, key: str, n: int | None) -> list[Pair]:
-    """Pairs from a packed array (docs/WIRE.md: little-endian float64, right, left, ...)."""
-    try:
-        values = unpack_f8(raw, key, width=2)
-    except DecodeError as exc:
-        raise BadReferenceError(str(exc), key) from exc
-    if n is not None and len(values) != 2 * n:
-        raise BadReferenceError(f"{key} has {len(values) // 2} samples, qd has {n}", key)
-    if not all_finite(values):
-        raise BadReferenceError(f"{key} holds a non-finite value", key)
-    return list(zip(values[0::2], values[1::2], strict=True))
-
-
-def parse_reference(msg: Any) -> Segment:
-    """Validate a decoded wheels/ref message and turn it into a :class:`Segment`."""
-    if not isinstance(msg, dict):
-        raise BadReferenceError("wheels/ref must be a map", "payload")
-    try:
-        t0 = float(msg["t0"])
-        dt = float(msg["dt"])
-    except (KeyError, TypeError, ValueError) as exc:
-        raise BadReferenceError("t0 and dt must be numbers", "t0") from exc
-    if not math.isfinite(t0):
-        raise BadReferenceError("t0 must be finite", "t0")
-    if not (math.isfinite(dt) and dt > 0.0):
-        raise BadReferenceError("dt must be > 0", "dt")
-    qd = _pairs(msg, "qd", None)
-    tau = _pairs(msg, "tau_ff", len(qd)) if msg.get("tau_ff") is not None else [(0.0, 0.0)] * len(
-        qd
-    )
-    plan_id = msg.get("plan_id")
-    return Segment(t0, dt, qd, tau, bool(msg.get("hold", False)),
-                   None if plan_id is None else str(plan_id))
-
-
-class Timeline:
-    """The references of one robot in sim time; a new segment replaces all from its t0 on."""
-
-    def __init__(self) -> None:
-        self.segments: list[Segment] = []
-        self._starts: list[float] = []
-
-    def insert(self, seg: Segment) -> None:
-        """Add ``seg``, dropping or cutting everything at or after ``seg.t0``."""
-        i = bisect_right(self._starts, seg.t0 - 1e-12)
-        del self.segments[i:]
-        del self._starts[i:]
-        if self.segments and self.segments[-1].end > seg.t0:
-            self.segments[-1].end = seg.t0
-            # A cut segment no longer ends with its plan's last sample.
-            self.segments[-1].hold = False
-        self.segments.append(seg)
-        self._starts.append(seg.t0)
-
-    def prune(self, t: float) -> None:
-        """Forget segments wholly before ``t`` (keep the last one for holding)."""
-        n = 0
-        while n < len(self.segments) - 1 and self.segments[n].end <= t:
-            n += 1
-        if n:
-            del self.segments[:n]
-            del self._starts[:n]
-
-    def sample(self, t: float) -> tuple[Pair, Pair, Segment] | None:
-        """Interpolated (qd, tau_ff, segment) at ``t``; None if no segment covers ``t``."""
-        segs = self.segments
-        i = bisect_right(self._starts, t) - 1
-        if i < 0:
-            return None
-        seg = segs[i]
-        if t >= seg.end:
-            return None
-        x = (t - seg.t0) / seg.dt
-        j = int(x)
-        qd, tf = seg.qd, seg.tau_ff
-        if j >= len(qd) - 1:
-            return qd[-1], tf[-1], seg
-        a = x - j
-        q0, q1 = qd[j], qd[j + 1]
-        f0, f1 = tf[j], tf[j + 1]
-        return (
-            (q0[0] + a * (q1[0] - q0[0]), q0[1] + a * (q1[1] - q0[1])),
-            (f0[0] + a * (f1[0] - f0[0]), f0[1] + a * (f1[1] - f0[1])),
-            seg,
-        )
-
-    def held(self, t: float) -> Segment | None:
-        """The segment in force at ``t`` (the last one starting at or before ``t``) if it is
-        a ``hold`` segment that ended before ``t``.  Not only the last segment: a plan that
-        ended holds its last sample until the next plan's ``t0``, which the planner puts a
-        little ahead of the time it sends it (docs/WIRE.md)."""
-        i = bisect_right(self._starts, t) - 1
-        if i >= 0:
-            seg = self.segments[i]
-            if seg.hold and t >= seg.end:
-                return seg
-        return None
 
 
 @dataclass

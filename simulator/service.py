@@ -5,7 +5,7 @@ Per robot (docs/WIRE.md): subscribes ``{prefix}/{robot}/wheels/ref``, publishes
 events on ``{prefix}/{robot}/events``, and holds the liveliness token
 ``{prefix}/{robot}/alive/simulator``.
 
-    python -m simulator.service --robots 2 --connect tcp/127.0.0.1:7447 --time-scale max
+    python -m twr.simulator --robots 2 --connect tcp/127.0.0.1:7447 --time-scale max
 """
 
 from __future__ import annotations
@@ -23,18 +23,12 @@ from typing import Any
 
 import zenoh
 
-from planner.robot import RobotParams, load_robot
-from services import wire
-from services.zenoh_flags import add_zenoh_args, config_from_args
+from twr.planner.robot import RobotParams, load_robot
+from twr.services import wire
+from twr.services.runtime.flags import add_zenoh_args, config_from_args
+from twr.services.wire.references import BadReferenceError, Segment, parse_reference
 
-from .controller import (
-    BadReferenceError,
-    Command,
-    ControllerParams,
-    Segment,
-    WheelController,
-    parse_reference,
-)
+from .controller import Command, ControllerParams, WheelController
 from .world import SimRobot, World, WorldParams
 
 SOURCE = "simulator"

@@ -14,7 +14,7 @@ import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
-from planner.robot import RobotParams
+from twr.planner.robot import RobotParams
 
 RIGHT_WHEEL_LINK = 0
 LEFT_WHEEL_LINK = 1

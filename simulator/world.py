@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pybullet as pb
 
-from planner.robot import RobotParams
+from twr.planner.robot import RobotParams
 
 from .urdf import LEFT_WHEEL_LINK, RIGHT_WHEEL_LINK, UrdfOptions, write_urdf
 

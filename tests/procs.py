@@ -175,7 +175,7 @@ class WireRecorder:
     """
 
     def __init__(self, keep_refs: int = 50) -> None:
-        from services.wire import decode
+        from twr.services.wire import decode
 
         self._decode = decode
         self._keep_refs = keep_refs

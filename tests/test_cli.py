@@ -19,9 +19,10 @@ from typing import Any
 import numpy as np
 import pytest
 
-from planner import Trajectory
-from services import cli
 from tests.procs import REPO, client_config, endpoint, free_port, router_config
+from twr.planner import Trajectory
+from twr.planner.scenario import load_case
+from twr.services.tools import cli
 
 WAYPOINTS = "[[0, 0], [1, 0], [1, 1]]"
 ZFLAGS = ["--no-multicast-scouting"]
@@ -30,7 +31,7 @@ ZFLAGS = ["--no-multicast-scouting"]
 def run_cli(*args: str, timeout: float = 60.0) -> subprocess.CompletedProcess[str]:
     env = {**os.environ, "PYTHONPATH": str(REPO)}
     return subprocess.run(
-        [sys.executable, "-m", "services.cli", *args], capture_output=True, text=True,
+        [sys.executable, "-m", "twr.services.tools.cli", *args], capture_output=True, text=True,
         timeout=timeout, cwd=REPO, env=env,
     )
 
@@ -84,7 +85,7 @@ def test_plan_case_I(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None
 
 
 def test_plan_user_scenario(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    doc = json.loads(cli.scenario_path("I").read_text())
+    doc = load_case("I")
     doc["name"] = "mine"
     path = tmp_path / "s.json"
     path.write_text(json.dumps(doc))
@@ -94,10 +95,9 @@ def test_plan_user_scenario(tmp_path: Path, capsys: pytest.CaptureFixture[str]) 
 
 @pytest.mark.parametrize("case", ["II", "III"])
 def test_plan_later_cases(case: str, capsys: pytest.CaptureFixture[str]) -> None:
-    if not cli.scenario_path(case).is_file():
-        pytest.skip(f"case_{case}.json not added yet")
     assert cli.main(["plan", "--case", case]) == 0
-    assert f"paper: {100 * cli.PAPER_RBAR_P[case]:.1f} %" in capsys.readouterr().out
+    paper = load_case(case)["paper"]["rbar_p"]
+    assert f"paper: {100 * paper:.1f} %" in capsys.readouterr().out
 
 
 def test_plot_png(tmp_path: Path) -> None:
@@ -127,8 +127,8 @@ def test_plot_png(tmp_path: Path) -> None:
 
 
 def test_plot_fast_and_rp_comparison(tmp_path: Path) -> None:
-    import planner
-    from services import plot
+    from twr import planner
+    from twr.services.tools import plot
 
     robot = planner.load_robot()
     traj = planner.Planner(robot).plan(planner.StartState((0.0, 0.0), None, 0.0),
@@ -154,8 +154,8 @@ def test_plot_fast_and_rp_comparison(tmp_path: Path) -> None:
 
 
 def test_footprint_polygons() -> None:
-    import planner
-    from services.plot import footprint_polygons
+    from twr import planner
+    from twr.services.tools.plot import footprint_polygons
 
     robot = planner.load_robot()
     body, wheels = footprint_polygons(robot, np.array([1.0]), np.array([2.0]),
@@ -272,7 +272,7 @@ def router() -> Iterator[tuple[str, Any]]:
 def _fake_planner(session: Any, received: list[Any]) -> Any:
     import zenoh
 
-    from services import wire
+    from twr.services import wire
 
     def on_query(query: Any) -> None:
         goal = json.loads(query.payload.to_bytes())
@@ -354,7 +354,7 @@ def test_metrics_and_status(router: tuple[str, Any], capsys: pytest.CaptureFixtu
                             ) -> None:
     import zenoh
 
-    from services import wire
+    from twr.services import wire
 
     ep, session = router
     summary = {"robot": "r1", "plans": 2, "rejected": 1, "violations": 0,
@@ -429,7 +429,7 @@ def test_status_nothing_alive(router: tuple[str, Any]) -> None:
 def test_up_delegates_to_launcher(monkeypatch: pytest.MonkeyPatch) -> None:
     import argparse
 
-    from services import launcher
+    from twr.services.tools import launcher
 
     seen: dict[str, Any] = {}
 

@@ -22,7 +22,7 @@ from typing import Any
 import pytest
 import zenoh
 
-from services.zenoh_flags import TX_QUEUE, make_config
+from twr.services.runtime.flags import TX_QUEUE, make_config
 
 REPO = Path(__file__).resolve().parents[1]
 COMPOSE_FILE = REPO / "docker" / "compose.yaml"
@@ -168,7 +168,7 @@ def test_healthcheck_command_is_accepted(
     assert test[0] in ("CMD", "CMD-SHELL")
     argv = test[1:] if test[0] == "CMD" else shlex.split(test[1])
     module, flags = resolve_program(argv, scripts)
-    assert module == "services.healthcheck"
+    assert module == "twr.services.tools.healthcheck"
     args = parse_with_program(module, flags, f"health check of {service}")
     assert args.service == service
     assert args.zenoh_connect == ["tcp/router:7447"]

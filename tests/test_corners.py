@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from planner import Planner, StartState, load_robot
-from planner.corners import plan_fastest_corners
 from tests.test_timing import check_limits
+from twr.planner import Planner, StartState, load_robot
+from twr.planner.corners import plan_fastest_corners
 
 PLANNER = Planner(load_robot())
 POINTS = [[1.0, 0.0], [1.0, 1.0], [0.0, 1.2], [0.5, 1.6]]

@@ -19,10 +19,10 @@ import numpy as np
 import pytest
 import zenoh
 
-from planner import load_robot
-from services.wire import decode, encode
 from tests.procs import ProcGroup, WireRecorder, client_config, endpoint, free_port, wait_for
 from tests.test_compose import as_argv, compose_binary
+from twr.planner import load_robot
+from twr.services.wire import decode, encode
 
 pytestmark = pytest.mark.system
 
@@ -61,7 +61,7 @@ def stack(tmp_path_factory):
     group = ProcGroup(tmp)
     rec = WireRecorder()
     try:
-        group.python("router", "services.router", "--listen", ep, "--no-multicast-scouting")
+        group.python("router", "twr.services.router", "--listen", ep, "--no-multicast-scouting")
         cmds = compose_commands(ep, tmp / "twr-metrics.db")
         with zenoh.open(client_config_retry(ep)) as session:
             session.declare_subscriber("twr/*/state", rec.on_state)

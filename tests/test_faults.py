@@ -28,8 +28,6 @@ import numpy as np
 import pytest
 import zenoh
 
-from planner import load_robot
-from services.wire import decode, encode
 from tests.procs import (
     NO_MULTICAST,
     Proc,
@@ -40,6 +38,8 @@ from tests.procs import (
     free_port,
     wait_for,
 )
+from twr.planner import load_robot
+from twr.services.wire import decode, encode
 
 pytestmark = pytest.mark.system
 
@@ -76,14 +76,14 @@ class FaultStack:
 
     def start(self, name: str) -> Proc:
         if name == "router":
-            argv = ["services.router", "--listen", self.ep, *NO_MULTICAST]
+            argv = ["twr.services.router", "--listen", self.ep, *NO_MULTICAST]
         elif name == "planner":
-            argv = ["services.planner_service", *self.client()]
+            argv = ["twr.services.planner_service", *self.client()]
         elif name == "simulator":
-            argv = ["simulator.service", "--robots", "2", "--time-scale", str(TIME_SCALE),
+            argv = ["twr.simulator", "--robots", "2", "--time-scale", str(TIME_SCALE),
                     *self.client()]
         else:
-            argv = ["services.monitor", "--db", str(self.db), "--flush-interval", "0.2",
+            argv = ["twr.services.monitor", "--db", str(self.db), "--flush-interval", "0.2",
                     *self.client()]
         self.procs[name] = self.group.python(name, argv[0], *argv[1:])
         return self.procs[name]

@@ -29,13 +29,13 @@ import zenoh
 from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
 
-import planner
-from planner.errors import PlannerError
-from services import cli
-from services.goals import GoalError, parse_goal
-from services.launcher import Stack, StackOptions
-from services.wire import decode, encode
 from tests.procs import WireRecorder, client_config, endpoint, free_port, wait_for
+from twr import planner
+from twr.planner.errors import PlannerError
+from twr.services.tools import cli
+from twr.services.tools.launcher import Stack, StackOptions
+from twr.services.wire import decode, encode
+from twr.services.wire.goals import GoalError, parse_goal
 
 pytestmark = pytest.mark.system
 
@@ -495,7 +495,7 @@ def test_cli_plan_reports_bad_input(capsys, waypoints, r, m, rate, fh, fs, sh, m
     (["--waypoints", "[[0,0],[1,0]]", "--rate", "1e9"], 2, "--rate"),
 ])
 def test_cli_process_exit_codes(argv: list[str], code: int, words: str) -> None:
-    proc = subprocess.run([sys.executable, "-m", "services.cli", "plan", *argv],
+    proc = subprocess.run([sys.executable, "-m", "twr.services.tools.cli", "plan", *argv],
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == code, (proc.returncode, proc.stderr)
     assert words in proc.stderr and "Traceback" not in proc.stderr, proc.stderr

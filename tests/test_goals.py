@@ -8,7 +8,8 @@ import math
 import msgpack
 import pytest
 
-from services.goals import (
+from twr.services.wire import JSON, MAX_PAYLOAD_BYTES, MSGPACK
+from twr.services.wire.goals import (
     MAX_POINTS,
     Goal,
     GoalError,
@@ -16,7 +17,6 @@ from services.goals import (
     goal_from_value,
     parse_goal,
 )
-from services.wire import JSON, MAX_PAYLOAD_BYTES, MSGPACK
 
 
 def js(value: object) -> bytes:

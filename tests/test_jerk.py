@@ -8,12 +8,12 @@ import math
 import numpy as np
 import pytest
 
-from planner import Planner, PlanOptions, StartState, load_robot
-from planner.jerk_ramps import LineBounds, jerk_limited_line
-from planner.profile import PhaseProfile
-from planner.tvp import AccelLimits, TVPInfeasibleError, plan_scurve
-from planner.waypoints import polyline_from_turns
 from tests.test_timing import check_limits, integrate_unicycle
+from twr.planner import Planner, PlanOptions, StartState, load_robot
+from twr.planner.jerk_ramps import LineBounds, jerk_limited_line
+from twr.planner.profile import PhaseProfile
+from twr.planner.tvp import AccelLimits, TVPInfeasibleError, plan_scurve
+from twr.planner.waypoints import polyline_from_turns
 
 PLANNER = Planner(load_robot())
 

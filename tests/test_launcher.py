@@ -1,4 +1,4 @@
-"""The router (``python -m services.router``) and the launcher (``twr up``).
+"""The router (``python -m twr.services.router``) and the launcher (``twr up``).
 
 System tests start real processes with Zenoh sessions on 127.0.0.1, multicast scouting off,
 and stop only what they started, by PID.  Besides the real services (whichever exist), a
@@ -35,8 +35,8 @@ from procs import (
     wait_for,
 )
 
-from services import launcher
-from services.launcher import SERVICES, Stack, StackError, StackOptions, service_ready
+from twr.services.tools import launcher
+from twr.services.tools.launcher import SERVICES, Stack, StackError, StackOptions, service_ready
 
 READY_TIMEOUT = 90.0  # first imports of scipy / pybullet can be slow on a cold machine
 
@@ -76,7 +76,7 @@ import time
 
 import zenoh
 
-from services.zenoh_flags import add_zenoh_args, config_from_args
+from twr.services.runtime.flags import add_zenoh_args, config_from_args
 
 
 def main():
@@ -172,7 +172,7 @@ def test_command_lines_default() -> None:
     opts = StackOptions(listen=["tcp/0.0.0.0:7447"], robots=3, db="x.db", time_scale=2.0)
     argvs = launcher.command_lines(opts)
     assert list(argvs) == ["router", "planner", "simulator", "monitor"]
-    assert argvs["router"][1:] == ["-m", "services.router", "--listen", "tcp/0.0.0.0:7447"]
+    assert argvs["router"][1:] == ["-m", "twr.services.router", "--listen", "tcp/0.0.0.0:7447"]
     for name in SERVICES:
         assert argvs[name][:3] == [sys.executable, "-m", launcher.MODULES[name]]
         assert "--connect" in argvs[name]
@@ -223,7 +223,7 @@ def test_up_parser_defaults() -> None:
 def test_router_routes_pubsub_and_queries() -> None:
     ep = endpoint(free_port())
     with proc_group() as group:
-        router = group.python("router", "services.router", "--listen", ep, *NO_MULTICAST)
+        router = group.python("router", "twr.services.router", "--listen", ep, *NO_MULTICAST)
         wait_for(lambda: "listening on" in router.log(), 20, "the router's ready line")
         got: list[str] = []
         lock = threading.Lock()
@@ -258,9 +258,9 @@ def test_router_routes_pubsub_and_queries() -> None:
 def test_router_fails_on_busy_port() -> None:
     ep = endpoint(free_port())
     with proc_group() as group:
-        first = group.python("router", "services.router", "--listen", ep, *NO_MULTICAST)
+        first = group.python("router", "twr.services.router", "--listen", ep, *NO_MULTICAST)
         wait_for(lambda: "listening on" in first.log(), 20, "the first router")
-        second = group.python("router2", "services.router", "--listen", ep, *NO_MULTICAST)
+        second = group.python("router2", "twr.services.router", "--listen", ep, *NO_MULTICAST)
         assert second.popen.wait(20) == 1
         assert "cannot open" in second.log()
 
@@ -271,7 +271,7 @@ def launcher_argv(tmp_path: Path, services: list[str], *extra: str):
     ready = tmp_path / "ready.json"
     db = tmp_path / "metrics.db"
     argv = [
-        sys.executable, "-m", "services.launcher", "--listen", endpoint(free_port()),
+        sys.executable, "-m", "twr.services.tools.launcher", "--listen", endpoint(free_port()),
         *NO_MULTICAST, "--db", str(db), "--ready-file", str(ready),
         "--ready-timeout", str(READY_TIMEOUT), "--services", ",".join(services), *extra,
     ]
@@ -324,7 +324,7 @@ def test_launcher_ready_and_clean_shutdown(tmp_path: Path, which: str) -> None:
 
 @pytest.mark.system
 def test_launcher_no_router_without_router_fails_fast(tmp_path: Path) -> None:
-    argv = [sys.executable, "-m", "services.launcher", "--no-router",
+    argv = [sys.executable, "-m", "twr.services.tools.launcher", "--no-router",
             "--connect", endpoint(free_port()), *NO_MULTICAST, "--services", "",
             "--ready-timeout", "2"]
     result = subprocess.run(argv, capture_output=True, text=True, timeout=60, cwd=REPO)

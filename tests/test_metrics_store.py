@@ -17,9 +17,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from planner.robot import load_robot
-from services import monitor as mon
-from services.metrics_store import MetricsStore, percentile, summarize
+from twr.planner.robot import load_robot
+from twr.services.monitor import service as mon
+from twr.services.monitor.store import MetricsStore, percentile, summarize
 
 REPO = Path(__file__).resolve().parents[1]
 LIMITS = mon.Limits((6.67, 6.67), (0.022, 0.022))
@@ -216,7 +216,7 @@ def test_csv_export(tmp_path: Path) -> None:
 
 WRITER = r"""
 import sys, time
-from services.metrics_store import MetricsStore
+from twr.services.monitor.store import MetricsStore
 store = MetricsStore(sys.argv[1])
 i = 0
 while True:

@@ -1,4 +1,4 @@
-"""System tests of the monitor: a real `python -m services.monitor` process behind an
+"""System tests of the monitor: a real `python -m twr.services.monitor` process behind an
 in-process Zenoh router on 127.0.0.1 (no multicast), fed with synthetic messages."""
 
 from __future__ import annotations
@@ -19,9 +19,9 @@ import numpy as np
 import pytest
 import zenoh
 
-from services import wire
-from services.metrics_store import MetricsStore
 from tests.procs import NO_MULTICAST, endpoint, free_port, proc_group, router_config, wait_for
+from twr.services import wire
+from twr.services.monitor.store import MetricsStore
 
 pytestmark = [pytest.mark.system, pytest.mark.timeout(60)]
 
@@ -176,7 +176,7 @@ def test_monitor_end_to_end(tmp_path: Path) -> None:
     router, ep = open_router()
     try:
         with proc_group() as group:
-            proc = group.python("monitor", "services.monitor", *monitor_argv(db, ep),
+            proc = group.python("monitor", "twr.services.monitor", *monitor_argv(db, ep),
                                 "--watch-refs")
             try:
                 wait_monitor(router)
@@ -282,7 +282,7 @@ def test_monitor_restart_is_idempotent(tmp_path: Path) -> None:
     try:
         with proc_group() as group:
             try:
-                first = group.python("monitor", "services.monitor", *monitor_argv(db, ep))
+                first = group.python("monitor", "twr.services.monitor", *monitor_argv(db, ep))
                 wait_monitor(router)
                 publish_scenario(router)
                 before = wait_reached(router)
@@ -292,7 +292,7 @@ def test_monitor_restart_is_idempotent(tmp_path: Path) -> None:
                     stored = store.get_plan(PLAN)
                     assert store.count_plans() == 1 and stored["outcome"] == "reached"
                     assert stored["rbar_p_measured"] == pytest.approx(RBAR_CLOSED_FORM)
-                group.python("monitor", "services.monitor", *monitor_argv(db, ep))
+                group.python("monitor", "twr.services.monitor", *monitor_argv(db, ep))
                 wait_monitor(router)
                 after = get_one(router, "twr/r1/metrics")
                 assert after["plans"] == 1 and after["last_goal"]["outcome"] == "reached"
@@ -322,11 +322,11 @@ def test_cli_help_and_export(tmp_path: Path) -> None:
     with MetricsStore(db) as store:
         store.upsert_plan({"plan_id": "a-1", "robot": "a", "outcome": "reached"})
     out = tmp_path / "x.csv"
-    res = subprocess.run([sys.executable, "-m", "services.monitor", "export", "--db", str(db),
+    res = subprocess.run([sys.executable, "-m", "twr.services.monitor", "export", "--db", str(db),
                           "--out", str(out)], capture_output=True, text=True, timeout=20)
     assert res.returncode == 0, res.stderr
     assert out.read_text().splitlines()[1].startswith("a-1,a,")
-    res = subprocess.run([sys.executable, "-m", "services.monitor", "--help"],
+    res = subprocess.run([sys.executable, "-m", "twr.services.monitor", "--help"],
                          capture_output=True, text=True, timeout=20)
     assert res.returncode == 0 and "--db" in res.stdout and "--connect" in res.stdout
     assert math.isfinite(RBAR_CLOSED_FORM)
@@ -336,7 +336,7 @@ def test_sigterm_while_waiting_for_the_router(tmp_path: Path) -> None:
     # No router on this port: the monitor waits for it (retry_connect) and must still stop.
     ep = endpoint(free_port())
     with proc_group() as group:
-        proc = group.python("monitor", "services.monitor", *monitor_argv(tmp_path / "m.db", ep))
+        proc = group.python("monitor", "twr.services.monitor", *monitor_argv(tmp_path / "m.db", ep))
         time.sleep(1.5)
         assert proc.alive(), proc.log()
         t = time.monotonic()

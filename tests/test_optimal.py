@@ -8,9 +8,7 @@ from finite-difference wheel accelerations of the sampled wheel speeds).
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
-from importlib import resources
 
 import numpy as np
 import pytest
@@ -18,20 +16,17 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from test_timing import MODEL, PLANNER, ROBOT, chain_points, check_limits, integrate_unicycle
 
-from planner import Planner, PlanOptions, StartState, Trajectory
-from planner.optimal import RetimeCache, reference_time, retime
-from planner.path import Bezier5, Line
-from planner.profile import PhaseProfile
-from planner.scenario import run_scenario
-from planner.trajectory import TimedSegment, chain_segments
+from twr.planner import Planner, PlanOptions, StartState, Trajectory
+from twr.planner.optimal import RetimeCache, reference_time, retime
+from twr.planner.path import Bezier5, Line
+from twr.planner.profile import PhaseProfile
+from twr.planner.scenario import load_case, run_scenario
+from twr.planner.trajectory import TimedSegment, chain_segments
 
 OPT = PlanOptions(mode="optimal")
 RATIO = 1.01  # goal: T_opt / T_ref <= 1.01
 
 
-def load_case(name: str) -> dict:
-    text = (resources.files("services") / "scenarios" / f"case_{name}.json").read_text("utf-8")
-    return json.loads(text)
 
 
 def t_ref(traj: Trajectory) -> float:
@@ -231,12 +226,12 @@ def test_retime_keeps_geometry_and_falls_back_to_paper() -> None:
 
 
 def test_paper_mode_does_not_call_the_retiming(monkeypatch: pytest.MonkeyPatch) -> None:
-    import planner.api
+    import twr.planner.api
 
     def boom(*args, **kwargs):
         raise AssertionError("retime called in paper mode")
 
-    monkeypatch.setattr(planner.api, "retime", boom)
+    monkeypatch.setattr(twr.planner.api, "retime", boom)
     traj = PLANNER.plan(StartState(), [[0.5, 0.0], [0.8, 0.4]])
     assert traj.mode == "paper"
     with pytest.raises(AssertionError, match="paper mode"):
@@ -309,7 +304,7 @@ def test_passes_agree_with_plain_steps(turn_deg: float, r: float) -> None:
     """The passes, which keep the steps from the cap in the (cached) tables and reuse them,
     give what a plain step-by-step pass gives, the first time and again (150 deg, r = 3 cm
     crosses zero effective inertia)."""
-    from planner import optimal as po
+    from twr.planner import optimal as po
 
     st = po.DEFAULT_SETTINGS
     tau = MODEL.tau_max * (1.0 - st.torque_margin)
@@ -340,7 +335,7 @@ def test_passes_agree_with_plain_steps(turn_deg: float, r: float) -> None:
 
 
 def test_curve_grid_halves_the_end_intervals() -> None:
-    from planner import optimal as po
+    from twr.planner import optimal as po
 
     curve = _corner(70.0, 0.1)
     plain = po._curve_grid(curve, dataclasses.replace(po.DEFAULT_SETTINGS, end_splits=0))
@@ -355,7 +350,7 @@ def test_curve_grid_halves_the_end_intervals() -> None:
 def test_plain_corners_need_no_repair_round(turn_deg: float, monkeypatch) -> None:
     """With the curve's end intervals halved, the interior torque check passes at the first
     try on corners of moderate turn (the repair loop remains for sharp ones)."""
-    from planner import optimal as po
+    from twr.planner import optimal as po
 
     rounds = []
     real = po._forward_chain
@@ -369,8 +364,8 @@ def test_plain_corners_need_no_repair_round(turn_deg: float, monkeypatch) -> Non
 @pytest.mark.parametrize("angle", [2.1, -0.4, math.pi])
 def test_rotation_in_angular_units_matches_its_own_parametrisation(angle: float) -> None:
     """The cached unit rotation over |angle| rad gives the rotation's own profile."""
-    from planner import optimal as po
-    from planner.path import Rotation
+    from twr.planner import optimal as po
+    from twr.planner.path import Rotation
 
     st = po.DEFAULT_SETTINGS
     tau = MODEL.tau_max * (1.0 - st.torque_margin)
@@ -414,8 +409,8 @@ def test_caps_where_effective_inertia_changes_sign(turn_deg: float, r: float,
     """Across an interval where a wheel's m_i(s) changes sign, both node caps are at most
     that wheel's sdd = 0 limit (eq. 24 at the interval's sub-samples, the MVC at m_i = 0),
     which spares the repair round that found the conflict before; limits still hold."""
-    from planner import optimal as po
-    from planner.curve_speed import first_violation_speed
+    from twr.planner import optimal as po
+    from twr.planner.curve_speed import first_violation_speed
 
     st = po.DEFAULT_SETTINGS
     tau = MODEL.tau_max * (1.0 - st.torque_margin)
@@ -448,9 +443,9 @@ def test_caps_where_effective_inertia_changes_sign(turn_deg: float, r: float,
 def test_compiled_curve_terms_match_the_vectorised_model(turn_deg: float, r: float) -> None:
     """planner/optimal_kernels.py's loops against the model's vectorised functions
     (Bezier5.zeta, DiffDriveModel.path_terms, first_violation_speed, torque_mvc)."""
-    from planner import optimal as po
-    from planner.curve_speed import first_violation_speed
-    from planner.reference import speed_mvc, torque_mvc
+    from twr.planner import optimal as po
+    from twr.planner.curve_speed import first_violation_speed
+    from twr.planner.reference import speed_mvc, torque_mvc
 
     st = po.DEFAULT_SETTINGS
     tau = MODEL.tau_max * (1.0 - st.torque_margin)
@@ -480,7 +475,7 @@ def test_compiled_curve_terms_match_the_vectorised_model(turn_deg: float, r: flo
 def test_kernels_are_compiled_once() -> None:
     """Every call site passes the kernels the same argument types: a second signature would
     be compiled in the middle of a plan (seconds, the first time)."""
-    from planner import optimal_kernels as kernels
+    from twr.planner import optimal_kernels as kernels
 
     planner = Planner(ROBOT)
     for pts in ([[0.5, 0.0], [0.5, 0.5]], [[0.6, 0.0], [0.1, 0.05], [0.3, 0.6]],

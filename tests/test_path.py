@@ -10,9 +10,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial import Delaunay
 
-from planner import Planner, PlanOptions, StartState, load_robot
-from planner.path import Bezier5, Line, Rotation
-from planner.waypoints import lane_change, point_to_point, polyline_from_turns, turn_angle
+from twr.planner import Planner, PlanOptions, StartState, load_robot
+from twr.planner.path import Bezier5, Line, Rotation
+from twr.planner.waypoints import lane_change, point_to_point, polyline_from_turns, turn_angle
 
 ROBOT = load_robot()
 PLANNER = Planner(ROBOT)

@@ -1,4 +1,4 @@
-"""System tests of the planner service: a real ``python -m services.planner_service``
+"""System tests of the planner service: a real ``python -m twr.services.planner_service``
 process, an in-process Zenoh router on 127.0.0.1 (multicast off) and a synthetic state
 stream for robot ``r1`` published from the test.  The samples on the wire are checked
 against the planner library called here, independently of the service."""
@@ -21,9 +21,6 @@ import numpy as np
 import pytest
 import zenoh
 
-import planner
-from services.planner_service import Settings
-from services.wire import decode
 from tests.procs import (
     ProcGroup,
     endpoint,
@@ -33,6 +30,9 @@ from tests.procs import (
     unpack_ref,
     wait_for,
 )
+from twr import planner
+from twr.services.planner_service.service import Settings
+from twr.services.wire import decode
 
 pytestmark = pytest.mark.system
 
@@ -169,7 +169,7 @@ def rig() -> Iterator[Rig]:
         subs = [session.declare_subscriber("twr/*/wheels/ref", refs),
                 session.declare_subscriber("twr/*/events", events),
                 session.declare_subscriber("twr/*/trajectory", trajs)]
-        proc = group.python("planner", "services.planner_service", "--connect", ep,
+        proc = group.python("planner", "twr.services.planner_service", "--connect", ep,
                             "--no-multicast-scouting")
         states = StateStream(session)
         states.start()
@@ -480,7 +480,7 @@ def test_clean_exit_on_signal(rig: Rig, sig: str) -> None:
     import signal as signal_module
 
     group = ProcGroup()
-    proc = group.python("planner-extra", "services.planner_service", "--connect",
+    proc = group.python("planner-extra", "twr.services.planner_service", "--connect",
                         endpoint(rig.port), "--no-multicast-scouting", "--robots", "r9")
     try:
         wait_for(lambda: "serving" in proc.log() or not proc.alive(), 20, "planner start")
@@ -493,7 +493,7 @@ def test_clean_exit_on_signal(rig: Rig, sig: str) -> None:
 
 def test_bad_flags_exit_nonzero() -> None:
     out = subprocess.run(
-        [sys.executable, "-m", "services.planner_service", "--ref-rate", "0"],
+        [sys.executable, "-m", "twr.services.planner_service", "--ref-rate", "0"],
         capture_output=True, text=True, timeout=30, cwd=Path(__file__).resolve().parents[1],
     )
     assert out.returncode == 2 and "--ref-rate" in out.stderr
@@ -503,7 +503,7 @@ def test_lead_grows_with_reported_late_starts_and_decays() -> None:
     """The lead of new plans: --lead at least; 1.5 x (state age + planning time) under load;
     plus the allowance for the late starts the simulators report, which halves every
     LATE_HALF_LIFE; capped at MAX_LEAD; a stop gets half --lead at least."""
-    from services.planner_service import LATE_HALF_LIFE, MAX_LEAD, LeadEstimator
+    from twr.services.planner_service.service import LATE_HALF_LIFE, MAX_LEAD, LeadEstimator
 
     est = LeadEstimator(0.06)
     assert est.lead(100.0) == 0.06 and est.lead(100.0, urgent=True) == 0.03
@@ -535,7 +535,7 @@ def test_replaced_plan_is_streamed_up_to_the_switch() -> None:
         refs, events = Inbox(unpack_ref), Inbox()
         subs = [session.declare_subscriber("twr/*/wheels/ref", refs),
                 session.declare_subscriber("twr/*/events", events)]
-        proc = group.python("planner", "services.planner_service", "--connect", ep,
+        proc = group.python("planner", "twr.services.planner_service", "--connect", ep,
                             "--no-multicast-scouting", "--preview", str(preview),
                             "--lead", str(lead))
         states = StateStream(session)

@@ -11,8 +11,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.optimize import brentq
 
-from planner.model import DiffDriveModel
-from planner.reference import (
+from twr.planner.model import DiffDriveModel
+from twr.planner.reference import (
     ReferenceSolution,
     coefficients_from_twist,
     sdd_bounds,
@@ -20,7 +20,7 @@ from planner.reference import (
     solve_time_optimal_path,
     torque_mvc,
 )
-from planner.robot import load_robot
+from twr.planner.robot import load_robot
 
 HUGE = np.array([1e6, 1e6])
 

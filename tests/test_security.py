@@ -22,12 +22,12 @@ import msgpack
 import pytest
 import zenoh
 
-from services import security
-from services.launcher import Stack, StackOptions
-from services.wire import decode, encode
-from services.zenoh_flags import TX_QUEUE
 from tests.procs import free_port, wait_for
 from tests.test_compose import as_argv, compose_binary
+from twr.services.runtime import security
+from twr.services.runtime.flags import TX_QUEUE
+from twr.services.tools.launcher import Stack, StackOptions
+from twr.services.wire import decode, encode
 
 pytestmark = pytest.mark.system
 
@@ -206,8 +206,8 @@ def test_auth_and_access_control(secure_stack) -> None:
             wait_for(lambda: any(s["plan_id"] == "from-planner-user"
                                  for s in watch.since(t_ok)), 5.0, "planner user's reference")
     # The twr CLI with the CLI user's config file, and without.
-    base = [sys.executable, "-m", "services.cli", "metrics", "--robot", "r1", "--connect", ep,
-            "--no-multicast-scouting"]
+    base = [sys.executable, "-m", "twr.services.tools.cli", "metrics", "--robot", "r1",
+            "--connect", ep, "--no-multicast-scouting"]
     ok = subprocess.run([*base, "--config", str(sd.client("cli"))], capture_output=True,
                         text=True, timeout=60)
     assert ok.returncode == 0, ok.stderr

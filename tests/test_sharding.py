@@ -20,7 +20,6 @@ from typing import Any
 import pytest
 import zenoh
 
-from services.wire import decode
 from tests.procs import (
     NO_MULTICAST,
     WireRecorder,
@@ -30,6 +29,7 @@ from tests.procs import (
     proc_group,
     wait_for,
 )
+from twr.services.wire import decode
 
 pytestmark = pytest.mark.system
 
@@ -47,19 +47,19 @@ def tokens(session: zenoh.Session) -> set[str]:
 def test_goals_and_metrics_cross_two_routers(tmp_path) -> None:
     ep_a, ep_b = endpoint(free_port()), endpoint(free_port())
     with proc_group() as group:
-        group.python("routerA", "services.router", "--listen", ep_a, *NO_MULTICAST)
+        group.python("routerA", "twr.services.router", "--listen", ep_a, *NO_MULTICAST)
         # Router B is the second machine's router: it listens for its own services and
         # connects to router A (a router retries until its peer router is up).
-        group.python("routerB", "services.router", "--listen", ep_b, "--connect", ep_a,
+        group.python("routerB", "twr.services.router", "--listen", ep_b, "--connect", ep_a,
                      *NO_MULTICAST)
         side = {"A": ["--connect", ep_a, *NO_MULTICAST], "B": ["--connect", ep_b, *NO_MULTICAST]}
-        group.python("plannerA", "services.planner_service", *side["A"], "--robots", "a$*")
-        group.python("plannerB", "services.planner_service", *side["B"], "--robots", "b$*")
-        group.python("simA", "simulator.service", *side["A"], "--robot-id", "a1",
+        group.python("plannerA", "twr.services.planner_service", *side["A"], "--robots", "a$*")
+        group.python("plannerB", "twr.services.planner_service", *side["B"], "--robots", "b$*")
+        group.python("simA", "twr.simulator", *side["A"], "--robot-id", "a1",
                      "--robot-id", "a2", "--time-scale", TIME_SCALE)
-        group.python("simB", "simulator.service", *side["B"], "--robot-id", "b1",
+        group.python("simB", "twr.simulator", *side["B"], "--robot-id", "b1",
                      "--robot-id", "b2", "--time-scale", TIME_SCALE)
-        group.python("monitorA", "services.monitor", *side["A"], "--db",
+        group.python("monitorA", "twr.services.monitor", *side["A"], "--db",
                      str(tmp_path / "metrics.db"))
 
         conf = client_config(ep_b)  # the test client sits on machine B only

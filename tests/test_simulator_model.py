@@ -13,17 +13,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from planner.model import DiffDriveModel
-from planner.robot import load_robot
-from simulator.controller import (
-    ControllerParams,
-    Segment,
-    Timeline,
-    WheelController,
-    parse_reference,
-)
-from simulator.urdf import inertia_split, robot_urdf, write_urdf
-from simulator.world import World, WorldParams
+from twr.planner.model import DiffDriveModel
+from twr.planner.robot import load_robot
+from twr.services.wire.references import BadReferenceError, Segment, Timeline, parse_reference
+from twr.simulator.controller import ControllerParams, WheelController
+from twr.simulator.urdf import inertia_split, robot_urdf, write_urdf
+from twr.simulator.world import World, WorldParams
 
 ROBOT = load_robot()
 MODEL = DiffDriveModel(ROBOT)
@@ -190,7 +185,6 @@ def test_timeline_replace_interpolate_hold_and_watchdog() -> None:
 
 
 def test_bad_reference_is_refused() -> None:
-    from simulator.controller import BadReferenceError
 
     for msg, field in [({"dt": 0.1, "qd": [[0, 0]]}, "t0"),
                        ({"t0": 0, "dt": 0, "qd": [[0, 0]]}, "dt"),
@@ -219,7 +213,6 @@ def test_packed_reference_equals_the_list_form() -> None:
 
 
 def test_bad_packed_reference_is_refused_naming_the_field() -> None:
-    from simulator.controller import BadReferenceError
 
     good = packed([[0.0, 0.0], [1.0, 1.0]])
     for msg, field, words in [

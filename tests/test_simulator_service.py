@@ -12,9 +12,9 @@ import pytest
 import zenoh
 from procs import endpoint, free_port, proc_group, router_config, wait_for
 
-from planner.model import DiffDriveModel
-from planner.robot import load_robot
-from services import wire
+from twr.planner.model import DiffDriveModel
+from twr.planner.robot import load_robot
+from twr.services import wire
 
 pytestmark = [pytest.mark.system, pytest.mark.timeout(60)]
 
@@ -102,7 +102,7 @@ def rig() -> Iterator[Rig]:
     ep = endpoint(free_port())
     with zenoh.open(router_config(ep)) as session, proc_group() as group:
         r = Rig(session)
-        proc = group.python("sim", "simulator.service", "--robot-id", "r1", "--time-scale",
+        proc = group.python("sim", "twr.simulator", "--robot-id", "r1", "--time-scale",
                             str(SCALE), "--connect", ep, "--no-multicast-scouting")
         try:
             wait_for(lambda: len(r.snapshot()) > 20, 30.0, "first states")
@@ -205,7 +205,7 @@ def test_two_robots_and_clean_sigterm() -> None:
     ep = endpoint(free_port())
     with zenoh.open(router_config(ep)) as session, proc_group() as group:
         rig = Rig(session)
-        proc = group.python("sim2", "simulator.service", "--robots", "2", "--time-scale", "max",
+        proc = group.python("sim2", "twr.simulator", "--robots", "2", "--time-scale", "max",
                             "--connect", ep, "--no-multicast-scouting")
         wait_for(lambda: len(rig.snapshot("r1")) > 10 and len(rig.snapshot("r2")) > 10, 30.0,
                  "states of r1 and r2")

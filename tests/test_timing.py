@@ -13,7 +13,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from planner import (
+from twr.planner import (
     DiffDriveModel,
     InfeasibleError,
     ModeError,
@@ -25,10 +25,10 @@ from planner import (
     WaypointError,
     load_robot,
 )
-from planner.curve_speed import curve_speed, first_violation_speed
-from planner.path import Bezier5
-from planner.spline import CubicSpline
-from planner.waypoints import polyline_from_turns
+from twr.planner.curve_speed import curve_speed, first_violation_speed
+from twr.planner.path import Bezier5
+from twr.planner.spline import CubicSpline
+from twr.planner.waypoints import polyline_from_turns
 
 ROBOT = load_robot()
 MODEL = DiffDriveModel(ROBOT)
@@ -350,7 +350,7 @@ def test_curve_cache_gives_the_uncached_plan() -> None:
 
 
 def test_long_trajectories_keep_metrics_and_exports_bounded() -> None:
-    from planner.trajectory import MAX_SAMPLES
+    from twr.planner.trajectory import MAX_SAMPLES
 
     traj = PLANNER.plan(StartState(), [[2e4, 0.0]])
     assert traj.duration > 9e4

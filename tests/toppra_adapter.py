@@ -13,7 +13,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from planner.model import DiffDriveModel
+from twr.planner.model import DiffDriveModel
 
 Twist = Callable[[np.ndarray], np.ndarray]
 

@@ -28,8 +28,8 @@ from matplotlib.figure import Figure  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 
 if TYPE_CHECKING:
-    from planner.robot import RobotParams
-    from planner.trajectory import Trajectory
+    from twr.planner.robot import RobotParams
+    from twr.planner.trajectory import Trajectory
 
 FOOTPRINT_DT = 0.02  # [s] one footprint every 20 ms (50 Hz, as the paper's animations)
 HIGHLIGHT_DT = 1.0  # [s] a darker footprint every second, to read the timing off the path

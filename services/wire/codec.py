@@ -1,16 +1,4 @@
-"""The wire: Zenoh key expressions and message (de)serialisation shared by all services.
-
-Keys (``prefix`` defaults to ``twr``, ``robot`` is the robot id)::
-
-    {prefix}/{robot}/waypoints        put  -> planner      a goal (see docs/WIRE.md)
-    {prefix}/{robot}/plan             get  -> planner      plan (dry run with "execute": false)
-    {prefix}/{robot}/stop             put  -> planner      stop along the path in minimum time
-    {prefix}/{robot}/wheels/ref       planner -> simulator wheel references with preview window
-    {prefix}/{robot}/state            simulator ->         measured state, 60 Hz
-    {prefix}/{robot}/trajectory       planner ->           the accepted plan (trajectory schema)
-    {prefix}/{robot}/events           all ->               accepted/rejected/reached/watchdog...
-    {prefix}/{robot}/metrics          monitor queryable    summary; .../metrics/plans[/<id>]
-    {prefix}/{robot}/alive/{service}  liveliness tokens
+"""Payload codecs of the wire: JSON or msgpack, packed float64 arrays, error bodies.
 
 Payloads are JSON or msgpack.  A receiver never trusts the declared encoding (zenoh-cli
 sends JSON as ``zenoh/bytes``): :func:`decode` sniffs the bytes.  Messages are plain dicts;
@@ -23,80 +11,39 @@ import array
 import json
 import math
 import sys
-from dataclasses import dataclass
 from typing import Any
 
 import msgpack
 
-DEFAULT_PREFIX = "twr"
 MAX_PAYLOAD_BYTES = 1 << 20  # goals larger than 1 MiB are refused before parsing
 
 JSON = "application/json"
 MSGPACK = "application/msgpack"
 
 
-@dataclass(frozen=True)
-class Keys:
-    """Key expressions of one robot (or of all robots with ``robot='*'``)."""
-
-    robot: str
-    prefix: str = DEFAULT_PREFIX
-
-    def _k(self, suffix: str) -> str:
-        return f"{self.prefix}/{self.robot}/{suffix}"
-
-    @property
-    def waypoints(self) -> str:
-        return self._k("waypoints")
-
-    @property
-    def plan(self) -> str:
-        return self._k("plan")
-
-    @property
-    def stop(self) -> str:
-        return self._k("stop")
-
-    @property
-    def wheels_ref(self) -> str:
-        return self._k("wheels/ref")
-
-    @property
-    def state(self) -> str:
-        return self._k("state")
-
-    @property
-    def trajectory(self) -> str:
-        return self._k("trajectory")
-
-    @property
-    def events(self) -> str:
-        return self._k("events")
-
-    @property
-    def metrics(self) -> str:
-        return self._k("metrics")
-
-    def alive(self, service: str) -> str:
-        return self._k(f"alive/{service}")
-
-
-def robot_of(key: str, prefix: str = DEFAULT_PREFIX) -> str:
-    """Robot id from a concrete key ``prefix/robot/...``."""
-    parts = str(key).split("/")
-    if len(parts) < 3 or parts[0] != prefix:
-        raise ValueError(f"key {key!r} is not under prefix {prefix!r}")
-    return parts[1]
-
-
-class DecodeError(ValueError):
-    """A payload is neither valid JSON nor valid msgpack (or is too large)."""
+class WireError(ValueError):
+    """A message is unusable; ``code`` (stable) and ``field`` go on the wire unchanged
+    (:func:`error_body`), ``encoding`` is the request's, for the answer."""
 
     code = "malformed_payload"
 
-    def __init__(self, message: str, *, field: str | None = None) -> None:
+    def __init__(self, message: str, *, field: str | None = None, code: str | None = None,
+                 encoding: str = JSON) -> None:
         super().__init__(message)
+        self.message = message
         self.field = field
+        if code is not None:
+            self.code = code
+        self.encoding = encoding
+
+    def body(self) -> dict[str, Any]:
+        return error_body(self.code, self.message, self.field)
+
+
+class DecodeError(WireError):
+    """A payload is neither valid JSON nor valid msgpack (or is too large)."""
+
+    code = "malformed_payload"
 
 
 def decode(payload: bytes, max_bytes: int = MAX_PAYLOAD_BYTES) -> tuple[Any, str]:

@@ -8,7 +8,7 @@ Subcommands::
     twr stop     stop a robot along its path (put on {prefix}/{robot}/stop)
     twr metrics  query the monitor ({prefix}/{robot}/metrics[/plans[/<id>]])
     twr status   services and robots alive (liveliness) and each robot's summary
-    twr up       start the router and the services (services.launcher)
+    twr up       start the router and the services (twr.services.tools.launcher)
     twr demo     the main job: start everything, drive Cases I-III, metrics table, plots
 
 Exit codes: 0 ok; 2 usage or bad input; 3 the planner rejected the input (``error: <code>:
@@ -24,7 +24,6 @@ import json
 import math
 import sys
 from collections.abc import Sequence
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -33,8 +32,6 @@ EXIT_USAGE = 2
 EXIT_REJECTED = 3
 EXIT_UNREACHABLE = 4
 
-CASES = ("I", "II", "III")
-PAPER_RBAR_P = {"I": 0.666, "II": 0.682, "III": 0.689}  # the paper's Rbar_p of Cases I-III
 DEFAULT_TIMEOUT = 5.0  # [s] Zenoh get timeout
 MAX_PLAN_DURATION = 600.0  # [s] default --max-duration of 'twr plan'
 MAX_RATE = 10_000.0  # [Hz] largest --rate of 'twr plan'
@@ -113,15 +110,6 @@ def _finite(value: float | None, option: str) -> float | None:
     return value
 
 
-def scenario_path(case: str) -> Path:
-    """The shipped scenario file of a paper case (I, II, III)."""
-    name = f"case_{case}.json"
-    try:
-        return Path(str(resources.files("services") / "scenarios" / name))
-    except (ModuleNotFoundError, TypeError):  # pragma: no cover - unusual installs
-        return Path(__file__).resolve().parent / "scenarios" / name
-
-
 def _load_scenario(path: Path, option: str) -> dict[str, Any]:
     try:
         doc = json.loads(path.read_text(encoding="utf-8"))
@@ -142,8 +130,8 @@ def _load_scenario(path: Path, option: str) -> dict[str, Any]:
 
 # ---------------------------------------------------------------------- twr plan
 def cmd_plan(args: argparse.Namespace) -> int:
-    import planner
-    from planner.scenario import run_scenario
+    from twr import planner
+    from twr.planner.scenario import case_path, run_scenario
 
     rate = _finite(args.rate, "--rate")
     if rate is None or not 0.0 <= rate <= MAX_RATE:
@@ -158,6 +146,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
     robot = planner.load_robot(args.robot)
 
     case: str | None = None
+    paper_rbar_p: float | None = None
     if args.waypoints is not None:
         points = _points(_json_or_file(args.waypoints, "--waypoints"), "--waypoints",
                          min_points=2)
@@ -174,7 +163,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
         )
         core = planner.Planner(robot)
         if args.max_deviation is not None:
-            from planner.corners import plan_fastest_corners
+            from twr.planner.corners import plan_fastest_corners
 
             choice = plan_fastest_corners(
                 core, start, points[1:], options, max_deviation=args.max_deviation
@@ -198,7 +187,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
                            code="invalid_argument", field="max-deviation")
         if args.case is not None:
             case = args.case
-            path, option = scenario_path(case), "--case"
+            path, option = case_path(case), "--case"
             if not path.is_file():
                 raise CliError(f"--case {case}: scenario file {path} not found",
                                code="unknown_case", field="case")
@@ -214,11 +203,15 @@ def cmd_plan(args: argparse.Namespace) -> int:
             raise CliError(f"{option}: malformed scenario {path}: {type(exc).__name__}: {exc}",
                            code="invalid_scenario", field="scenario") from exc
         label = str(doc.get("name") or path.stem)
+        paper = doc.get("paper")
+        if case is not None and isinstance(paper, dict):
+            paper_rbar_p = paper.get("rbar_p")
 
     written = _write_trajectory(traj, args.out, rate) if args.out else None
-    print(summary_text(traj, label, case=case, written=written, rate=rate))
+    print(summary_text(traj, label, case=case, written=written, rate=rate,
+                       paper_rbar_p=paper_rbar_p))
     if args.plot:
-        _write_plot(traj, args.plot, label, case)
+        _write_plot(traj, args.plot, label, case, paper_rbar_p)
         print(f"Figure: {args.plot}")
     return EXIT_OK
 
@@ -259,13 +252,14 @@ def _write_trajectory(traj: Any, out: str, rate: float) -> str:
     return f"{path} ({kind})"
 
 
-def _write_plot(traj: Any, out: str, label: str, case: str | None) -> None:
-    from services import plot
+def _write_plot(traj: Any, out: str, label: str, case: str | None,
+                paper_rbar_p: float | None) -> None:
+    from twr.services.tools import plot
 
     title = f"Case {case}" if case else label
     try:
         plot.plot_trajectory(
-            traj, out, title=title, paper_rbar_p=PAPER_RBAR_P.get(case or ""),
+            traj, out, title=title, paper_rbar_p=paper_rbar_p,
         )
     except (OSError, ValueError) as exc:
         raise CliError(f"--plot: cannot write {out} ({exc})", code="unwritable_file",
@@ -274,7 +268,7 @@ def _write_plot(traj: Any, out: str, label: str, case: str | None) -> None:
 
 def summary_text(
     traj: Any, label: str, *, case: str | None = None, written: str | None = None,
-    rate: float | None = None,
+    rate: float | None = None, paper_rbar_p: float | None = None,
 ) -> str:
     """The one-paragraph summary printed by ``twr plan``."""
     m = traj.metrics()
@@ -286,8 +280,8 @@ def summary_text(
         f"{'Case ' + case if case else label}: {len(kinds)} segments ({counts}), "
         f"duration {m.duration:.3f} s, Rbar_p {100.0 * m.rbar_p:.1f} %"
     )
-    if case in PAPER_RBAR_P:
-        text += f" (paper: {100.0 * PAPER_RBAR_P[case]:.1f} %)"
+    if paper_rbar_p is not None:
+        text += f" (paper: {100.0 * paper_rbar_p:.1f} %)"
     text += (
         f", Rbar_v {100.0 * m.rbar_v:.1f} %, Rbar_tau {100.0 * m.rbar_tau:.1f} %, "
         f"max R_v {m.R_v_max:.3f}, max R_tau {m.R_tau_max:.3f}; "
@@ -311,7 +305,7 @@ class _Session:
     def __enter__(self) -> Any:
         import zenoh
 
-        from services.zenoh_flags import config_from_args
+        from twr.services.runtime.flags import config_from_args
 
         try:
             conf = config_from_args(self.args)
@@ -334,7 +328,7 @@ class _Session:
 
 
 def _decode(payload: Any) -> Any:
-    from services import wire
+    from twr.services import wire
 
     raw = payload.to_bytes() if hasattr(payload, "to_bytes") else bytes(payload)
     try:
@@ -444,7 +438,7 @@ def goal_body(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def cmd_send(args: argparse.Namespace) -> int:
-    from services.wire import Keys, encode
+    from twr.services.wire import Keys, encode
 
     timeout = _timeout(args)
     body = goal_body(args)
@@ -480,7 +474,7 @@ def plan_summary_text(s: Any, *, dry_run: bool = False) -> str:
 
 
 def cmd_stop(args: argparse.Namespace) -> int:
-    from services.wire import Keys
+    from twr.services.wire import Keys
 
     timeout = _timeout(args)
     keys = Keys(args.robot, args.prefix)
@@ -687,9 +681,10 @@ def cmd_status(args: argparse.Namespace) -> int:
 def run_up(argv: Sequence[str]) -> int:
     """``twr up``: the launcher's options and entry point, imported only here."""
     try:
-        from services import launcher
+        from twr.services.tools import launcher
     except ImportError as exc:
-        print(f"error: unavailable: twr up needs services.launcher ({exc})", file=sys.stderr)
+        print(f"error: unavailable: twr up needs twr.services.tools.launcher ({exc})",
+              file=sys.stderr)
         return EXIT_USAGE
     parser = argparse.ArgumentParser(
         prog="twr up", description="Start the router, planner, simulator and monitor."
@@ -704,8 +699,8 @@ def run_up(argv: Sequence[str]) -> int:
 
 # ---------------------------------------------------------------------- parser
 def _zenoh_parent() -> argparse.ArgumentParser:
-    from services.wire import DEFAULT_PREFIX
-    from services.zenoh_flags import add_zenoh_args
+    from twr.services.runtime.flags import add_zenoh_args
+    from twr.services.wire import DEFAULT_PREFIX
 
     parent = argparse.ArgumentParser(add_help=False)
     add_zenoh_args(parent, default_mode="client")
@@ -718,6 +713,8 @@ def _zenoh_parent() -> argparse.ArgumentParser:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from twr.planner.scenario import CASES
+
     parser = argparse.ArgumentParser(
         prog="twr",
         description="Near-time-optimal trajectories for differential-drive robots "
@@ -738,7 +735,7 @@ def build_parser() -> argparse.ArgumentParser:
     src.add_argument("--waypoints", metavar="JSON|FILE",
                      help="[[x0, y0], [x1, y1], ...] inline or a JSON file; first = start")
     src.add_argument("--case", type=str.upper, choices=CASES,
-                     help="a paper case (services/scenarios/case_<N>.json)")
+                     help="a paper case (planner/scenarios/case_<N>.json)")
     src.add_argument("--scenario", metavar="FILE", help="a scenario JSON file")
     p.add_argument("--start-heading", type=float, default=None, metavar="RAD",
                    help="start yaw (default: facing the first way-point)")
@@ -825,7 +822,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--robot", default=None, help="only this robot")
     p.set_defaults(func=cmd_status)
 
-    # up (options come from services.launcher, parsed separately: see main)
+    # up (options come from twr.services.tools.launcher, parsed separately: see main)
     sub.add_parser("up", add_help=False, help="start the router and the services "
                    "(twr up --help for its options)")
     sub.add_parser("demo", add_help=False, help="start everything, drive Cases I-III "
@@ -855,7 +852,7 @@ def main(argv: list[str] | None = None) -> int:
     if argv and argv[0] == "up":
         return run_up(argv[1:])
     if argv and argv[0] == "demo":
-        from services.demo import main as demo_main
+        from twr.services.tools.demo import main as demo_main
 
         return demo_main(argv[1:])
     parser = build_parser()
@@ -863,7 +860,7 @@ def main(argv: list[str] | None = None) -> int:
         args = parser.parse_args(argv)
     except SystemExit as exc:
         return _exit_code(exc)
-    from planner.errors import PlannerError
+    from twr.planner.errors import PlannerError
 
     try:
         return int(args.func(args))

@@ -1,6 +1,6 @@
 """Health check of one twr service: is its liveliness token visible through the router?
 
-    python -m services.healthcheck --service planner --connect tcp/router:7447
+    python -m twr.services.tools.healthcheck --service planner --connect tcp/router:7447
 
 Exit 0 when a token ``{prefix}/<robot>/alive/<service>`` exists (``--robot`` narrows it to
 one robot; by default any robot, ``_planner`` and ``_monitor`` included), 1 when none does
@@ -16,8 +16,8 @@ from collections.abc import Sequence
 
 import zenoh
 
-from services.wire import DEFAULT_PREFIX
-from services.zenoh_flags import add_zenoh_args, config_from_args
+from twr.services.runtime.flags import add_zenoh_args, config_from_args
+from twr.services.wire import DEFAULT_PREFIX
 
 SERVICES = ("router", "planner", "simulator", "monitor")
 

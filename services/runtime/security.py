@@ -1,8 +1,8 @@
 """Zenoh security configs for the twr stack: user/password authentication, access control
 and (optionally) TLS, written to a directory at deployment time (docs/SECURITY.md).
 
-``python -m services.security init DIR [--tls] [--prefix twr]`` (or ``twr up --secure DIR``,
-which calls :func:`ensure`) writes::
+``python -m twr.services.runtime.security init DIR [--tls] [--prefix twr]`` (or
+``twr up --secure DIR``, which calls :func:`ensure`) writes::
 
     DIR/credentials.txt   the router's user:password dictionary (mode 0600)
     DIR/router.json5      router: usrpwd (dictionary) + access_control (+ TLS listener)
@@ -41,8 +41,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from services.wire import DEFAULT_PREFIX
-from services.zenoh_flags import tx_queue_tree
+from twr.services.runtime.flags import tx_queue_tree
+from twr.services.wire import DEFAULT_PREFIX
 
 USERS: tuple[str, ...] = ("planner", "simulator", "monitor", "cli", "launcher")
 CREDENTIALS = "credentials.txt"
@@ -274,7 +274,7 @@ def ensure(root: str | Path, *, tls: bool = False, prefix: str = DEFAULT_PREFIX,
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m services.security",
+    parser = argparse.ArgumentParser(prog="python -m twr.services.runtime.security",
                                      description="Write Zenoh security configs for twr.")
     sub = parser.add_subparsers(dest="cmd", required=True)
     init = sub.add_parser("init", help="create or refresh a security directory")

@@ -40,16 +40,16 @@ from typing import Any
 
 import zenoh
 
-from services.security import SecureDir
-from services.security import ensure as ensure_secure_dir
-from services.wire import DEFAULT_PREFIX
-from services.zenoh_flags import DEFAULT_ROUTER, add_zenoh_args, make_config
+from twr.services.runtime.flags import DEFAULT_ROUTER, add_zenoh_args, make_config
+from twr.services.runtime.security import SecureDir
+from twr.services.runtime.security import ensure as ensure_secure_dir
+from twr.services.wire import DEFAULT_PREFIX
 
 MODULES: dict[str, str] = {
-    "router": "services.router",
-    "planner": "services.planner_service",
-    "simulator": "simulator.service",
-    "monitor": "services.monitor",
+    "router": "twr.services.router",
+    "planner": "twr.services.planner_service",
+    "simulator": "twr.simulator",
+    "monitor": "twr.services.monitor",
 }
 SERVICES: tuple[str, ...] = ("planner", "simulator", "monitor")
 DEFAULT_DB = "./twr-metrics.db"
@@ -487,7 +487,7 @@ def start_stack(
 
 # -- command line -----------------------------------------------------------------------
 def add_up_arguments(parser: argparse.ArgumentParser) -> None:
-    """The options of ``twr up`` (also used by ``python -m services.launcher``)."""
+    """The options of ``twr up`` (also used by ``python -m twr.services.tools.launcher``)."""
     add_zenoh_args(parser, default_mode="client")
     parser.set_defaults(zenoh_listen=None)
     up = parser.add_argument_group("stack")

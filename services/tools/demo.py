@@ -11,26 +11,22 @@ Way-points go out exactly as a user would send them: a Zenoh get on
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 import threading
 import time
 from dataclasses import dataclass, field
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import zenoh
 
-from planner import load_robot
-from planner.scenario import parse_scenario, run_scenario
-from services.launcher import Stack, StackOptions
-from services.wire import Keys, decode, encode
-from services.zenoh_flags import make_config
-
-CASES = ("I", "II", "III")
+from twr.planner import load_robot
+from twr.planner.scenario import CASES, load_case, parse_scenario, run_scenario
+from twr.services.runtime.flags import make_config
+from twr.services.tools.launcher import Stack, StackOptions
+from twr.services.wire import Keys, decode, encode
 
 
 @dataclass
@@ -44,11 +40,6 @@ class CaseRun:
     states: list[dict[str, Any]] = field(default_factory=list)
     reached: threading.Event = field(default_factory=threading.Event)
     t_first: float | None = None  # sim time of the first state after the first goal
-
-
-def load_case(case: str) -> dict[str, Any]:
-    text = (resources.files("services") / "scenarios" / f"case_{case}.json").read_text("utf-8")
-    return json.loads(text)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -183,7 +174,7 @@ def report(runs: list[CaseRun], summaries: dict[str, dict[str, Any]], robot, out
           "measured wheel speeds and applied torques; paper: Kim 2020, Sec. V (its robot and "
           "way-point coordinates are not published: ours differ).")
     if plots:
-        from services.plot import plot_rp_comparison, plot_trajectory
+        from twr.services.tools.plot import plot_rp_comparison, plot_trajectory
 
         for r in runs:
             fig = plot_trajectory(offline[r.case], None, title=f"Case {r.case} (planned)")

@@ -27,7 +27,7 @@ import reprlib
 from dataclasses import dataclass
 from typing import Any
 
-from .wire import MAX_PAYLOAD_BYTES, DecodeError, decode
+from .codec import JSON, MAX_PAYLOAD_BYTES, DecodeError, WireError, decode
 
 MAX_POINTS = 1000
 """Largest number of way-points in one goal."""
@@ -45,7 +45,7 @@ GOAL_KEYS = frozenset(
 POINT_KEYS = frozenset({"x", "y"})
 
 
-class GoalError(ValueError):
+class GoalError(WireError):
     """A goal payload is unusable; ``code`` and ``field`` go on the wire unchanged.
 
     Codes: ``malformed_payload`` (not JSON/msgpack, empty), ``payload_too_large``,
@@ -54,11 +54,9 @@ class GoalError(ValueError):
     ``unknown_key``, ``invalid_field`` (an option of the wrong type or out of range).
     """
 
-    def __init__(self, code: str, message: str, field: str | None = None) -> None:
-        super().__init__(message)
-        self.code = code
-        self.field = field
-        self.message = message
+    def __init__(self, code: str, message: str, field: str | None = None,
+                 encoding: str = JSON) -> None:
+        super().__init__(message, field=field, code=code, encoding=encoding)
 
 
 @dataclass(frozen=True)

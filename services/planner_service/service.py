@@ -28,7 +28,7 @@ holds the plan's last sample has ``hold: true`` and ends the stream of that plan
 request turns into a new plan (a new ``plan_id``) whose samples decelerate along the path;
 it is announced by a ``stopped`` event.
 
-Run: ``python -m services.planner_service --connect tcp/127.0.0.1:7447`` (or ``twr-planner``).
+Run: ``python -m twr.services.planner_service --connect tcp/127.0.0.1:7447`` (or ``twr-planner``).
 """
 
 from __future__ import annotations
@@ -56,30 +56,30 @@ from typing import Any
 import numpy as np
 import zenoh
 
-import planner
-from planner.errors import PlannerError, WaypointError
-from planner.trajectory import MAX_SAMPLES
-
-from .goals import Goal, GoalError, decode_payload, goal_from_value
-from .wire import (
+from twr import planner
+from twr.planner.errors import PlannerError, WaypointError
+from twr.planner.trajectory import MAX_SAMPLES
+from twr.services.runtime.flags import add_zenoh_args, config_from_args
+from twr.services.wire import (
     DEFAULT_PREFIX,
     JSON,
     MSGPACK,
     DecodeError,
     Keys,
+    WireError,
     decode,
     encode,
     error_body,
     pack_f8,
 )
-from .zenoh_flags import add_zenoh_args, config_from_args
+from twr.services.wire.goals import Goal, GoalError, decode_payload, goal_from_value
+from twr.services.wire.stop import check_stop_payload
 
 SERVICE = "planner"
 WILDCARD_CHARS = ("*", "$")
 FOLLOWUP_DELAY = 0.002  # [s] after a first reference, see PlannerService._later
 MAX_PLAN_DURATION = 300.0  # [s] longer plans are refused (their documents cost O(duration))
 AT_START = 1e-3  # [m] leading way-points this close to an idle robot are dropped
-STOP_KEYS = frozenset({"id"})  # the only key a stop payload may carry (docs/WIRE.md)
 STATE_PERIOD = 0.02  # [s] the state ring is drained (newest state per robot decoded) this often
 STATE_RING = 4096  # states buffered between two drains (20 robots at 60 Hz: ~24 per drain)
 REF_BLOCK = 1.0  # [s] of plan sampled at once for the streamed windows (see _ref_samples)
@@ -954,8 +954,9 @@ class PlannerService:
             raw = sample.payload.to_bytes()
             try:
                 encoding = check_stop_payload(raw)
-            except RequestError as exc:
-                problem = exc  # reported, but a stop is never refused on its form
+            except WireError as exc:
+                # Reported, but a stop is never refused on its form.
+                problem = RequestError(exc.code, exc.message, exc.field, encoding=exc.encoding)
                 encoding = exc.encoding
             self.handle_stop(robot, wall_received, encoding)
         except RequestError as exc:  # unknown robot: that one error says it all
@@ -1287,39 +1288,6 @@ def make_doc_pool(workers: int, method: str = "fork") -> ProcessPoolExecutor:
         for fut in [pool.submit(time.sleep, 0.05) for _ in range(max(1, workers))]:
             fut.result()
     return pool
-
-
-def check_stop_payload(raw: bytes) -> str:
-    """The encoding of a well-formed stop payload; raises RequestError for a bad one.
-
-    Well-formed (docs/WIRE.md): empty or blank, JSON/msgpack ``null``, or an object whose only
-    key is ``id`` (a string of at most 200 characters).  The caller stops the robot anyway
-    and reports a bad payload with an ``error`` event: a stop is never refused on its form.
-    """
-    if not raw.strip():
-        return JSON
-    try:
-        value, encoding = decode_payload(raw)
-    except GoalError as exc:
-        raise RequestError(exc.code, exc.message, exc.field) from exc
-    err = None
-    if value is None:
-        return encoding
-    if not isinstance(value, dict):
-        err = ("invalid_stop", "stop payload must be empty or an object such as {} or "
-               f'{{"id": "..."}}, got {type(value).__name__}', "payload")
-    else:
-        for key, item in value.items():
-            if key not in STOP_KEYS:
-                name = key if isinstance(key, str) and key else repr(key)
-                err = ("unknown_key", f"unknown key {key!r} in stop (allowed: id)", name)
-                break
-            if not isinstance(item, str) or len(item) > 200:
-                err = ("invalid_field", "id must be a string of at most 200 characters", "id")
-                break
-    if err is not None:
-        raise RequestError(*err, encoding=encoding)
-    return encoding
 
 
 def traj_error() -> str:

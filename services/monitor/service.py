@@ -17,7 +17,7 @@ Measured metrics of a plan come from the state samples that carry its ``plan_id`
   final position error and final heading error (wrapped to [-pi, pi]).
 
 Run: ``twr-monitor --db ./twr-metrics.db --connect tcp/127.0.0.1:7447``;
-export: ``python -m services.monitor export --db PATH --out plans.csv``.
+export: ``python -m twr.services.monitor export --db PATH --out plans.csv``.
 """
 
 from __future__ import annotations
@@ -39,9 +39,9 @@ from typing import Any
 
 import numpy as np
 
-from planner.robot import RobotParams, load_robot
-from services import wire
-from services.metrics_store import ACTIVE, FINAL_OUTCOMES, PLAN_COLUMNS, MetricsStore, summarize
+from twr.planner.robot import RobotParams, load_robot
+from twr.services import wire
+from twr.services.monitor.store import ACTIVE, FINAL_OUTCOMES, PLAN_COLUMNS, MetricsStore, summarize
 
 LOG = logging.getLogger("twr.monitor")
 
@@ -939,7 +939,7 @@ class MonitorService:
 
 # ---------------------------------------------------------------------- CLI
 def build_parser() -> argparse.ArgumentParser:
-    from services.zenoh_flags import add_zenoh_args
+    from twr.services.runtime.flags import add_zenoh_args
 
     p = argparse.ArgumentParser(
         prog="twr-monitor",
@@ -1020,7 +1020,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     import zenoh
 
-    from services.zenoh_flags import config_from_args
+    from twr.services.runtime.flags import config_from_args
 
     try:
         robot = load_robot(args.robot_file)

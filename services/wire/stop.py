@@ -1,0 +1,39 @@
+"""The payload of ``{prefix}/<robot>/stop`` (docs/WIRE.md).
+
+Well-formed: empty or blank, JSON/msgpack ``null``, or an object whose only key is ``id`` (a
+string of at most :data:`MAX_ID_LENGTH` characters).  A stop is never refused on its form: the
+planner stops the robot anyway and reports a bad payload with an ``error`` event.
+"""
+
+from __future__ import annotations
+
+from .codec import JSON, WireError
+from .goals import MAX_ID_LENGTH, GoalError, decode_payload
+
+STOP_KEYS = frozenset({"id"})  # the only key a stop payload may carry
+
+
+def check_stop_payload(raw: bytes) -> str:
+    """The encoding of a well-formed stop payload; raises :class:`WireError` (with the
+    payload's encoding) for a bad one."""
+    if not raw.strip():
+        return JSON
+    try:
+        value, encoding = decode_payload(raw)
+    except GoalError as exc:
+        raise WireError(exc.message, field=exc.field, code=exc.code) from exc
+    if value is None:
+        return encoding
+    if not isinstance(value, dict):
+        raise WireError("stop payload must be empty or an object such as {} or "
+                        f'{{"id": "..."}}, got {type(value).__name__}', field="payload",
+                        code="invalid_stop", encoding=encoding)
+    for key, item in value.items():
+        if key not in STOP_KEYS:
+            name = key if isinstance(key, str) and key else repr(key)
+            raise WireError(f"unknown key {key!r} in stop (allowed: id)", field=name,
+                            code="unknown_key", encoding=encoding)
+        if not isinstance(item, str) or len(item) > MAX_ID_LENGTH:
+            raise WireError(f"id must be a string of at most {MAX_ID_LENGTH} characters",
+                            field="id", code="invalid_field", encoding=encoding)
+    return encoding

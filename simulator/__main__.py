@@ -1,0 +1,7 @@
+"""``python -m twr.simulator``."""
+
+import sys
+
+from .service import main
+
+sys.exit(main())
