@@ -17,7 +17,9 @@ from .errors import (
 from .model import DiffDriveModel
 from .options import MODES, PlanOptions, StartState
 from .robot import Geometry, RobotParams, default_robot_path, load_robot
-from .trajectory import Metrics, Samples, TimedSegment, Trajectory
+from .saturation import Metrics
+from .timed_segment import TimedSegment
+from .trajectory import Samples, Trajectory
 
 __all__ = [
     "MODES",

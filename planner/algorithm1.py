@@ -39,7 +39,7 @@ from .options import DEFAULT_R, PlanOptions
 from .path import Bezier5, Line, Rotation, wrap_angle
 from .profile import PhaseProfile
 from .segment_limits import LineLimits, segment_limits
-from .trajectory import TimedSegment
+from .timed_segment import TimedSegment
 from .tvp import (
     AccelLimits,
     TVPInfeasibleError,

@@ -13,15 +13,17 @@ from .algorithm1 import V_EPS, fold
 from .braking import brake
 from .curve_speed import CurveSpeedCache
 from .errors import PathParameterError, WaypointError
-from .jerk_ramps import LineBounds, retime_lines
+from .jerk_ramps import LineBounds
 from .model import DiffDriveModel
-from .optimal import DEFAULT_SETTINGS, RetimeCache, retime
+from .optimal import DEFAULT_SETTINGS, RetimeCache
 from .options import DEFAULT_R, PlanOptions, StartState
 from .path import Bezier5, Rotation
 from .profile import PhaseProfile
 from .robot import RobotParams
 from .segment_limits import line_limits
-from .trajectory import TimedSegment, Trajectory, chain_segments
+from .timed_segment import TimedSegment, chain_segments
+from .timing_laws import TIMING_LAWS
+from .trajectory import Trajectory
 from .waypoints import merge_repeated, turn_angle, validate_points
 
 COLLINEAR_EPS = 1e-9  # [rad] turns smaller than this need no curve
@@ -87,6 +89,7 @@ class Planner:
                 field="v_final",
             )
         route = self._route(np.asarray(start.position, dtype=float), start, pts, options)
+        law = TIMING_LAWS[options.mode]
         segs, info = fold(
             self.model,
             route[0],
@@ -95,20 +98,14 @@ class Planner:
             route[1:],
             options,
             self.line_limits,
-            # Optimal mode takes its corner decisions with the retiming's own curve tables;
-            # with a jerk limit its curves keep the paper's constant speed (eq. 24).
-            self.retime_cache
-            if options.mode == "optimal" and options.wheel_jerk_max is None
-            else self.curve_cache,
+            law.corner_speeds(self, options),
             radii,
         )
-        if options.mode == "optimal" and options.wheel_jerk_max is not None:
-            linear_jerk = options.wheel_jerk_max * self.robot.wheel_radius
-            segs = retime_lines(segs, self.line_bounds, linear_jerk)
-        elif options.mode == "optimal":
-            segs = retime(self.model, segs, start.speed, options.v_final, cache=self.retime_cache)
+        timed = law.retime(self, segs, start.speed, options)
         info["route"] = route.tolist()
-        return segs, info, pts
+        info["mode_used"] = timed.mode_used
+        info["fallback"] = timed.fallback
+        return timed.segments, info, pts
 
     def _route(
         self, p0: np.ndarray, start: StartState, pts: np.ndarray, options: PlanOptions

@@ -21,7 +21,8 @@ from .model import DiffDriveModel
 from .path import Bezier5
 from .profile import PhaseProfile
 from .segment_limits import segment_limits
-from .trajectory import TimedSegment, Trajectory, chain_segments
+from .timed_segment import TimedSegment, chain_segments
+from .trajectory import Trajectory
 
 _GRID = 33
 

@@ -39,7 +39,7 @@ from dataclasses import dataclass
 from .path import Line
 from .profile import PhaseProfile
 from .segment_limits import LineLimits
-from .trajectory import TimedSegment
+from .timed_segment import TimedSegment
 from .tvp import TVPInfeasibleError
 
 __all__ = ["LineBounds", "jerk_limited_line", "retime_lines"]
@@ -221,15 +221,25 @@ def retime_lines(segments: list[TimedSegment], bounds: LineBounds, jerk: float
     """Every line of the fold's jerk-limited plan re-timed with :func:`jerk_limited_line`
     between the same boundary speeds (curves, rotations and lines that do not fit keep
     their profiles: the paper's, which the fold found feasible).  ``jerk`` in m/s^3."""
+    return retime_lines_or_keep(segments, bounds, jerk)[0]
+
+
+def retime_lines_or_keep(segments: list[TimedSegment], bounds: LineBounds, jerk: float
+                         ) -> tuple[list[TimedSegment], str | None]:
+    """:func:`retime_lines`, and which lines kept the paper's profile (None: none did)."""
     out = []
+    kept = 0
+    lines = 0
     for seg in segments:
         g, prof = seg.geometry, seg.profile
         if isinstance(g, Line) and g.length > 1e-12 and prof.s[0] == 0.0:
             L = g.length
+            lines += 1
             try:
                 phases = jerk_limited_line(bounds, L, float(prof.sd[0]) * L,
                                            prof.sd_end * L, jerk)
             except TVPInfeasibleError:
+                kept += 1
                 out.append(seg)
                 continue
             scaled = [(dt, a / L, jk / L) for dt, a, jk in phases]
@@ -237,4 +247,6 @@ def retime_lines(segments: list[TimedSegment], bounds: LineBounds, jerk: float
             out.append(TimedSegment(g, new, 0.0, seg.target, seg.corner_r))
         else:
             out.append(seg)
-    return out
+    reason = (f"{kept} of {lines} lines kept the paper's jerk-limited profile (the ramps along "
+              "the torque bound do not fit between their boundary speeds)") if kept else None
+    return out, reason

@@ -99,7 +99,7 @@ from .path import Bezier5, Line, Rotation
 from .profile import PhaseProfile
 from .reference import SINGULAR_RTOL, solve_time_optimal_path, torque_mvc
 from .segment_limits import constant_coefficients
-from .trajectory import TimedSegment
+from .timed_segment import TimedSegment
 
 
 class _Kernels:
@@ -125,6 +125,7 @@ __all__ = [
     "path_chains",
     "reference_time",
     "retime",
+    "retime_or_keep",
 ]
 
 
@@ -590,14 +591,27 @@ def retime(
     ``cache``: the robot's :class:`RetimeCache` (a fresh one when None: nothing reused).
     Returns the input unchanged when no feasible retiming is found.
     """
+    return retime_or_keep(model, segments, v_start, v_end, settings, cache)[0]
+
+
+def retime_or_keep(
+    model: DiffDriveModel,
+    segments: Sequence[TimedSegment],
+    v_start: float,
+    v_end: float,
+    settings: RetimeSettings = DEFAULT_SETTINGS,
+    cache: RetimeCache | None = None,
+) -> tuple[list[TimedSegment], str | None]:
+    """:func:`retime` and why it kept the input: ``(segments, None)`` when the retiming
+    succeeded, ``(the input, reason)`` when it found no feasible retiming."""
     if cache is None:
         cache = RetimeCache(model)
     elif cache.model is not model:
         raise ValueError("the cache belongs to another robot model")
     try:
-        return _retime(cache, list(segments), float(v_start), float(v_end), settings)
-    except RetimeInfeasibleError:
-        return list(segments)
+        return _retime(cache, list(segments), float(v_start), float(v_end), settings), None
+    except RetimeInfeasibleError as exc:
+        return list(segments), str(exc)
 
 
 def _interval_limits(tau: np.ndarray, n: int) -> np.ndarray:

@@ -7,13 +7,13 @@ from dataclasses import dataclass, field
 
 from .errors import ModeError, PathParameterError, WaypointError
 from .spline import KnotRule
+from .timing_laws import MODES
 from .waypoints import MAX_COORDINATE
 
 # [m/s] speeds above this are input errors, not robots (they would overflow the
 # kinematics; whether a robot reaches a lower one is the planner's to say)
 MAX_SPEED = 100.0
 
-MODES = ("paper", "optimal")
 DEFAULT_R = 0.1  # [m] corner distance when none is given (clipped to the room available)
 
 

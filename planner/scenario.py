@@ -26,7 +26,8 @@ from .api import Planner
 from .errors import PlannerError
 from .options import PlanOptions, StartState
 from .robot import RobotParams
-from .trajectory import Trajectory, chain_segments
+from .timed_segment import chain_segments
+from .trajectory import Trajectory
 
 CASES = ("I", "II", "III")
 """The paper's cases, shipped as ``scenarios/case_<N>.json`` beside this module."""

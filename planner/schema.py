@@ -12,17 +12,25 @@
      "metrics": {"duration", "rbar_p", "rbar_v", "rbar_tau", "R_v_max", "R_tau_max"},
      "samples": {"rate": 100.0, "t": [...], "x", "y", "yaw", "v", "omega", "s", "sd", "sdd",
                  "qd": [[right, left], ...], "qdd", "tau", "segment", "R_v", "R_tau", "R_p"},
-     "info": {...diagnostics: corners, r used, back-offs...}}
+     "info": {...diagnostics: corners, r used, back-offs, the timing law used...}}
 
 Times are seconds from the trajectory's start; the segments and their timing laws define
 the trajectory (the samples are a convenience and are recomputed on import).
+
+Packed samples (``packed=True``, the msgpack form): every array of ``samples`` is a byte
+string of little-endian float64 (:data:`PACKED_DTYPE`; pairs interleaved right, left, ...;
+``segment`` as float64 too) and ``"count"``, the number of samples, stands beside ``"rate"``:
+packing and unpacking is a copy, where a list costs a Python float object per number.
+
+This module knows the document, not the :class:`planner.trajectory.Trajectory` class:
+:func:`fields_of` returns the constructor arguments that ``Trajectory.from_dict`` uses.
 """
 
 from __future__ import annotations
 
 import json
 import math
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import msgpack
 import numpy as np
@@ -31,19 +39,25 @@ from .errors import ScheduleError
 from .path import segment_from_dict
 from .profile import PhaseProfile
 from .robot import RobotParams
-from .trajectory import MAX_SAMPLES, METRICS_RATE, TimedSegment, Trajectory
+from .saturation import MAX_SAMPLES, METRICS_RATE
+from .timed_segment import TimedSegment
+
+if TYPE_CHECKING:
+    from .trajectory import Trajectory
 
 SCHEMA = "twr.trajectory"
 VERSION = 1
+PACKED_DTYPE = "<f8"  # packed arrays: little-endian IEEE-754 float64
 
 
 def to_dict(
-    traj: Trajectory, sample_rate: float | None = 100.0, metrics_rate: float = METRICS_RATE
+    traj: Trajectory, sample_rate: float | None = 100.0, metrics_rate: float = METRICS_RATE,
+    packed: bool = False,
 ) -> dict[str, Any]:
     """The document of ``traj``; ``sample_rate=None`` leaves the samples out.
 
     ``metrics`` are eq. 25 on a uniform grid at ``metrics_rate`` Hz
-    (:meth:`Trajectory.metrics`)."""
+    (:meth:`Trajectory.metrics`); ``packed``: the samples as packed arrays (module doc)."""
     doc: dict[str, Any] = {
         "schema": SCHEMA,
         "version": VERSION,
@@ -69,13 +83,19 @@ def to_dict(
     }
     if sample_rate:
         rate = min(float(sample_rate), MAX_SAMPLES / max(traj.duration, 1e-9))
-        samples = traj.sample_uniform(rate).to_dict()
-        doc["samples"] = {"rate": rate, **samples}
+        smp = traj.sample_uniform(rate)
+        if packed:
+            doc["samples"] = {"rate": rate, "count": len(smp), **{
+                name: np.ascontiguousarray(getattr(smp, name), dtype=PACKED_DTYPE).tobytes()
+                for name in smp.__dataclass_fields__}}
+        else:
+            doc["samples"] = {"rate": rate, **smp.to_dict()}
     return doc
 
 
-def from_dict(doc: Any) -> Trajectory:
-    """Rebuild a :class:`Trajectory` from its document (raises :class:`ScheduleError`)."""
+def fields_of(doc: Any) -> dict[str, Any]:
+    """The :class:`Trajectory` constructor arguments of a document (raises
+    :class:`ScheduleError` naming what is wrong)."""
     if not isinstance(doc, dict):
         raise ScheduleError("a trajectory document must be a JSON object / msgpack map")
     if doc.get("schema") != SCHEMA:
@@ -123,42 +143,40 @@ def from_dict(doc: Any) -> Trajectory:
             )
         if not segments:
             raise ScheduleError("a trajectory needs at least one segment", field="segments")
-        return Trajectory(
-            robot,
-            tuple(segments),
-            np.asarray(doc.get("waypoints", []), dtype=float).reshape(-1, 2),
-            str(doc.get("mode", "paper")),
-            float(doc.get("planning_time_s", 0.0)),
-            dict(doc.get("info", {})),
-        )
+        return {
+            "robot": robot,
+            "segments": tuple(segments),
+            "waypoints": np.asarray(doc.get("waypoints", []), dtype=float).reshape(-1, 2),
+            "mode": str(doc.get("mode", "paper")),
+            "planning_time": float(doc.get("planning_time_s", 0.0)),
+            "info": dict(doc.get("info", {})),
+        }
     except ScheduleError:
         raise
     except (KeyError, TypeError, ValueError) as exc:
         raise ScheduleError(f"malformed trajectory document: {exc}") from exc
 
 
-def to_json(traj: Trajectory, sample_rate: float | None = 100.0) -> str:
-    return json.dumps(to_dict(traj, sample_rate), allow_nan=False)
+def dump_json(doc: dict[str, Any]) -> str:
+    return json.dumps(doc, allow_nan=False)
 
 
-def from_json(text: str | bytes) -> Trajectory:
+def load_json(text: str | bytes) -> Any:
     try:
-        doc = json.loads(text)
+        return json.loads(text)
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise ScheduleError(f"invalid JSON: {exc}") from exc
-    return from_dict(doc)
 
 
-def to_msgpack(traj: Trajectory, sample_rate: float | None = 100.0) -> bytes:
-    return msgpack.packb(to_dict(traj, sample_rate), use_bin_type=True)
+def dump_msgpack(doc: dict[str, Any]) -> bytes:
+    return msgpack.packb(doc, use_bin_type=True)
 
 
-def from_msgpack(data: bytes) -> Trajectory:
+def load_msgpack(data: bytes) -> Any:
     try:
-        doc = msgpack.unpackb(data, raw=False)
+        return msgpack.unpackb(data, raw=False)
     except Exception as exc:  # msgpack raises several unrelated exception types
         raise ScheduleError(f"invalid msgpack: {exc}") from exc
-    return from_dict(doc)
 
 
 def _plain(value: Any) -> Any:

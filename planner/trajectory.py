@@ -14,35 +14,11 @@ from typing import Any
 
 import numpy as np
 
+from . import schema
 from .model import DiffDriveModel
-from .path import Bezier5, Line, Rotation, Segment
-from .profile import PhaseProfile
 from .robot import RobotParams
-
-MAX_SAMPLES = 200_000  # metrics and exports never sample more points than this
-METRICS_RATE = 2000.0  # [Hz] default grid of the eq. 25 averages (Trajectory.metrics)
-
-
-@dataclass(frozen=True, eq=False)
-class TimedSegment:
-    """One path segment and its timing law; ``t_start`` is relative to the trajectory."""
-
-    geometry: Segment
-    profile: PhaseProfile
-    t_start: float
-    target: int = -1  # index of the way-point this segment heads to (-1: unknown)
-    corner_r: float | None = None  # the corner distance r used for a curve
-
-    @property
-    def duration(self) -> float:
-        return self.profile.duration
-
-    @property
-    def t_end(self) -> float:
-        return self.t_start + self.profile.duration
-
-    def shifted(self, t_start: float) -> TimedSegment:
-        return TimedSegment(self.geometry, self.profile, t_start, self.target, self.corner_r)
+from .saturation import MAX_SAMPLES, METRICS_RATE, Metrics, time_average, wheel_ratios
+from .timed_segment import TimedSegment
 
 
 @dataclass(frozen=True, eq=False)
@@ -71,21 +47,6 @@ class Samples:
 
     def to_dict(self) -> dict[str, Any]:
         return {name: getattr(self, name).tolist() for name in self.__dataclass_fields__}
-
-
-@dataclass(frozen=True)
-class Metrics:
-    """Saturation metrics of eq. 25 (time averages over the whole trajectory)."""
-
-    duration: float
-    rbar_p: float
-    rbar_v: float
-    rbar_tau: float
-    R_v_max: float
-    R_tau_max: float
-
-    def to_dict(self) -> dict[str, float]:
-        return dict(self.__dict__)
 
 
 @dataclass(frozen=True, eq=False)
@@ -161,11 +122,7 @@ class Trajectory:
         qd = twist @ model.J_inv.T
         qdd = (z1 * sdd[:, None] + z2 * (sd * sd)[:, None]) @ model.J_inv.T
         tau = model.inverse_dynamics(qd, qdd)
-        # np.maximum of the two columns: a reduction along an axis of length 2 is slow.
-        rv = np.abs(qd) / model.qd_max
-        rt = np.abs(tau) / model.tau_max
-        R_v = np.maximum(rv[:, 0], rv[:, 1])
-        R_tau = np.maximum(rt[:, 0], rt[:, 1])
+        R_v, R_tau, R_p = wheel_ratios(qd, tau, model.qd_max, model.tau_max)
         return Samples(
             t=t,
             x=pos[:, 0],
@@ -182,7 +139,7 @@ class Trajectory:
             segment=idx,
             R_v=R_v,
             R_tau=R_tau,
-            R_p=np.maximum(R_v, R_tau),
+            R_p=R_p,
         )
 
     def sample_uniform(self, rate: float) -> Samples:
@@ -223,7 +180,7 @@ class Trajectory:
             return Metrics(0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
         def mean(x: np.ndarray) -> float:
-            return float(np.trapezoid(x, smp.t) / T)
+            return time_average(smp.t, x, span=T)
 
         return Metrics(
             duration=T,
@@ -255,59 +212,31 @@ class Trajectory:
 
     # ------------------------------------------------------------------ export
     def to_dict(
-        self, sample_rate: float | None = 100.0, metrics_rate: float = METRICS_RATE
+        self, sample_rate: float | None = 100.0, metrics_rate: float = METRICS_RATE,
+        packed: bool = False,
     ) -> dict[str, Any]:
         """The trajectory document (see :mod:`planner.schema`)."""
-        from .schema import to_dict
-
-        return to_dict(self, sample_rate, metrics_rate)
+        return schema.to_dict(self, sample_rate, metrics_rate, packed)
 
     def to_json(self, sample_rate: float | None = 100.0) -> str:
-        from .schema import to_json
-
-        return to_json(self, sample_rate)
+        return schema.dump_json(self.to_dict(sample_rate))
 
     def to_msgpack(self, sample_rate: float | None = 100.0) -> bytes:
-        from .schema import to_msgpack
-
-        return to_msgpack(self, sample_rate)
+        """The document as msgpack, its samples packed (:mod:`planner.schema`)."""
+        return schema.dump_msgpack(self.to_dict(sample_rate, packed=True))
 
     @classmethod
     def from_dict(cls, doc: dict[str, Any]) -> Trajectory:
-        from .schema import from_dict
-
-        return from_dict(doc)
+        """Rebuild a trajectory from its document (raises ScheduleError)."""
+        return cls(**schema.fields_of(doc))
 
     @classmethod
     def from_json(cls, text: str | bytes) -> Trajectory:
-        from .schema import from_json
-
-        return from_json(text)
+        return cls.from_dict(schema.load_json(text))
 
     @classmethod
     def from_msgpack(cls, data: bytes) -> Trajectory:
-        from .schema import from_msgpack
-
-        return from_msgpack(data)
+        return cls.from_dict(schema.load_msgpack(data))
 
 
-def chain_segments(parts: list[TimedSegment]) -> tuple[TimedSegment, ...]:
-    """Re-time consecutive segments so that each starts where the previous one ends."""
-    out = []
-    t = 0.0
-    for seg in parts:
-        out.append(seg.shifted(t))
-        t += seg.duration
-    return tuple(out)
-
-
-__all__ = [
-    "Bezier5",
-    "Line",
-    "Rotation",
-    "Samples",
-    "Metrics",
-    "TimedSegment",
-    "Trajectory",
-    "chain_segments",
-]
+__all__ = ["Metrics", "Samples", "TimedSegment", "Trajectory"]

@@ -21,7 +21,7 @@ from twr.planner.optimal import RetimeCache, reference_time, retime
 from twr.planner.path import Bezier5, Line
 from twr.planner.profile import PhaseProfile
 from twr.planner.scenario import load_case, run_scenario
-from twr.planner.trajectory import TimedSegment, chain_segments
+from twr.planner.timed_segment import TimedSegment, chain_segments
 
 OPT = PlanOptions(mode="optimal")
 RATIO = 1.01  # goal: T_opt / T_ref <= 1.01
@@ -226,12 +226,12 @@ def test_retime_keeps_geometry_and_falls_back_to_paper() -> None:
 
 
 def test_paper_mode_does_not_call_the_retiming(monkeypatch: pytest.MonkeyPatch) -> None:
-    import twr.planner.api
+    import twr.planner.timing_laws
 
     def boom(*args, **kwargs):
         raise AssertionError("retime called in paper mode")
 
-    monkeypatch.setattr(twr.planner.api, "retime", boom)
+    monkeypatch.setattr(twr.planner.timing_laws, "retime_or_keep", boom)
     traj = PLANNER.plan(StartState(), [[0.5, 0.0], [0.8, 0.4]])
     assert traj.mode == "paper"
     with pytest.raises(AssertionError, match="paper mode"):
@@ -490,3 +490,30 @@ def test_kernels_are_compiled_once() -> None:
     assert {n: len(k.signatures) for n, k in zip(names, kernel, strict=True)} == dict.fromkeys(
         names, 1
     )
+
+
+# A rest start whose optimal retiming stalls (found by a random search: about 0.5 % of
+# random optimal plans); the fold's own timing is kept and the plan must say so.
+FALLBACK_POINTS = [[-0.49, -0.08], [-1.31, 0.42], [-0.58, 1.01], [-1.46, 0.67]]
+FALLBACK_OPTIONS = PlanOptions(mode="optimal", m=7)
+
+
+def test_optimal_fallback_is_reported_in_the_trajectory() -> None:
+    traj = PLANNER.plan(StartState((0.0, 0.0), 0.0, 0.0), FALLBACK_POINTS, FALLBACK_OPTIONS)
+    assert traj.mode == "optimal"  # what was asked for ...
+    assert traj.info["mode_used"] == "paper"  # ... and what it got
+    assert "no feasible optimal retiming" in traj.info["fallback"]
+    check_limits(traj)  # the fold's timing is feasible
+    doc = traj.to_dict(sample_rate=None)
+    assert doc["info"]["mode_used"] == "paper" and doc["info"]["fallback"]
+    assert Trajectory.from_json(traj.to_json()).info["fallback"] == traj.info["fallback"]
+    # Every segment kept the fold's profile: constant speed on the curves.
+    for seg in traj.segments:
+        if seg.geometry.kind == "bezier5":
+            assert np.all(seg.profile.sdd == 0.0)
+
+
+def test_no_fallback_is_reported_where_there_is_none() -> None:
+    for options in (OPT, PlanOptions(mode="paper"), PlanOptions(mode="optimal", m=7)):
+        traj = PLANNER.plan(StartState(), [[0.5, 0.0], [0.8, 0.4]], options)
+        assert traj.info["mode_used"] == options.mode and traj.info["fallback"] is None

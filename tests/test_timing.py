@@ -350,7 +350,7 @@ def test_curve_cache_gives_the_uncached_plan() -> None:
 
 
 def test_long_trajectories_keep_metrics_and_exports_bounded() -> None:
-    from twr.planner.trajectory import MAX_SAMPLES
+    from twr.planner.saturation import MAX_SAMPLES
 
     traj = PLANNER.plan(StartState(), [[2e4, 0.0]])
     assert traj.duration > 9e4

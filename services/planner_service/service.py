@@ -58,7 +58,6 @@ import zenoh
 
 from twr import planner
 from twr.planner.errors import PlannerError, WaypointError
-from twr.planner.trajectory import MAX_SAMPLES
 from twr.services.runtime.flags import add_zenoh_args, config_from_args
 from twr.services.wire import (
     DEFAULT_PREFIX,
@@ -521,16 +520,6 @@ class PlannerService:
     def _n_last(self, duration: float) -> int:
         return max(0, math.ceil(duration / self.settings.dt - 1e-9))
 
-    @staticmethod
-    def _options(goal: Goal) -> planner.PlanOptions:
-        kw: dict[str, Any] = {
-            "mode": goal.mode, "r": goal.r, "final_heading": goal.heading,
-            "v_final": goal.v_final, "wheel_jerk_max": goal.wheel_jerk_max,
-        }
-        if goal.m is not None:
-            kw["m"] = goal.m
-        return planner.PlanOptions(**kw)
-
     def _summary(self, entry: RobotEntry, plan_id: str, traj: Any, t0: float,
                  goal: Goal | None, doc: DocResult | None = None) -> dict[str, Any]:
         rbar_p: float | None = None
@@ -603,7 +592,7 @@ class PlannerService:
             current = entry.plan
             now = state.sim_now(time.time())
         began = time.monotonic()
-        opts = self._options(goal)
+        opts = goal.options()
         points = [list(p) for p in goal.points]
         started_from = current
         replaces = None
@@ -1134,16 +1123,8 @@ def build_document(traj: Any, plan_id: str, t0: float, timing: dict[str, float |
     ``fmt`` MSGPACK (the default): msgpack whose ``samples`` arrays are packed float64
     (docs/WIRE.md), built and decoded at the cost of a copy; JSON: the same document with
     lists, several times dearer for both ends (float formatting and parsing dominate)."""
-    if fmt == JSON:
-        doc = traj.to_dict(sample_rate=DOC_RATE, metrics_rate=DOC_METRICS_RATE)
-    else:
-        doc = traj.to_dict(sample_rate=None, metrics_rate=DOC_METRICS_RATE)
-        rate = min(DOC_RATE, MAX_SAMPLES / max(float(traj.duration), 1e-9))
-        smp = traj.sample_uniform(rate)
-        packed: dict[str, Any] = {"rate": rate, "count": len(smp)}
-        for name in smp.__dataclass_fields__:
-            packed[name] = pack_f8(getattr(smp, name))
-        doc["samples"] = packed
+    doc = traj.to_dict(sample_rate=DOC_RATE, metrics_rate=DOC_METRICS_RATE,
+                       packed=fmt == MSGPACK)
     doc.update({"plan_id": plan_id, "t0": t0, "timing": timing})
     return DocResult(doc.get("metrics"), encode(doc, fmt))
 

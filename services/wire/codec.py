@@ -15,6 +15,8 @@ from typing import Any
 
 import msgpack
 
+from twr.planner.schema import PACKED_DTYPE
+
 MAX_PAYLOAD_BYTES = 1 << 20  # goals larger than 1 MiB are refused before parsing
 
 JSON = "application/json"
@@ -112,7 +114,6 @@ def _json_safe(value: Any) -> Any:
 # ``bin`` values of little-endian IEEE-754 float64, pairs interleaved (right, left, right,
 # ...): packing and unpacking them is a copy, where a msgpack or JSON list costs a Python
 # float object per number (docs/WIRE.md "Packed arrays").
-PACKED_DTYPE = "<f8"
 
 
 def pack_f8(values: Any) -> bytes:

@@ -27,6 +27,8 @@ import reprlib
 from dataclasses import dataclass
 from typing import Any
 
+from twr.planner.options import PlanOptions
+
 from .codec import JSON, MAX_PAYLOAD_BYTES, DecodeError, WireError, decode
 
 MAX_POINTS = 1000
@@ -73,6 +75,16 @@ class Goal:
     id: str | None = None
     execute: bool = True
     wheel_jerk_max: float | None = None
+
+    def options(self) -> PlanOptions:
+        """The planner core's options of this goal (None fields keep PlanOptions' defaults)."""
+        kw: dict[str, Any] = {
+            "mode": self.mode, "r": self.r, "final_heading": self.heading,
+            "v_final": self.v_final, "wheel_jerk_max": self.wheel_jerk_max,
+        }
+        if self.m is not None:
+            kw["m"] = self.m
+        return PlanOptions(**kw)
 
 
 def decode_payload(payload: bytes | bytearray | memoryview) -> tuple[Any, str]:
