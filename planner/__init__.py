@@ -4,7 +4,7 @@ A pure library (no I/O, no Zenoh, no plotting) implementing J. Kim, "Trajectory 
 a Two-Wheeled Mobile Robot in an Uncertain Environment", IEEE TIE 67(7), 2020.
 """
 
-from .api import Planner, plan, replan, stop
+from .api import Planner, plan, planner_for, replan, stop
 from .errors import (
     InfeasibleError,
     ModeError,
@@ -43,6 +43,7 @@ __all__ = [
     "default_robot_path",
     "load_robot",
     "plan",
+    "planner_for",
     "replan",
     "stop",
 ]

@@ -73,11 +73,37 @@ class FoldState:
     v_a: float
 
 
-def _line_jerk(model: DiffDriveModel, options: PlanOptions) -> float | None:
-    """The wheel jerk limit as a linear jerk on lines [m/s^3] (both wheels turn alike)."""
-    if options.wheel_jerk_max is None:
-        return None
-    return options.wheel_jerk_max * model.robot.wheel_radius
+@dataclass(frozen=True)
+class FoldContext:
+    """What every corner of one fold shares: the robot, its line limits, the options, where
+    the corner speeds come from, and the wheel jerk limit as a linear jerk on lines [m/s^3]
+    (both wheels turn alike there; None: the paper's TVP)."""
+
+    model: DiffDriveModel
+    lim: LineLimits
+    options: PlanOptions
+    curves: CurveSpeeds | None = None
+    jerk: float | None = None
+
+    @classmethod
+    def of(cls, model: DiffDriveModel, lim: LineLimits, options: PlanOptions,
+           curves: CurveSpeeds | None = None) -> FoldContext:
+        jerk = (None if options.wheel_jerk_max is None
+                else options.wheel_jerk_max * model.robot.wheel_radius)
+        return cls(model, lim, options, curves, jerk)
+
+
+@dataclass(frozen=True)
+class Corner:
+    """The corner at way-point ``p`` (index ``k`` of the targets) on the way to ``q``."""
+
+    k: int
+    p: np.ndarray
+    q: np.ndarray
+    turn: float  # [rad] signed turn angle at p
+    v_end: float  # [m/s] speed at the end of the outgoing line (v_final on the last one)
+    moving_first: bool  # the first corner of a moving start (its r is clipped, not refused)
+    r: float | None = None  # this corner's r instead of the options' one (clipped to fit)
 
 
 def _line_profile(
@@ -142,6 +168,7 @@ def fold(
     ``targets`` are the way-points after the start, collinear points already merged; a
     moving start must face targets[0] (the caller inserts a corner ahead otherwise).
     """
+    ctx = FoldContext.of(model, lim, options, curves)
     segs: list[TimedSegment] = []
     corners: list[dict[str, Any]] = []
     state = FoldState(np.asarray(start, dtype=float), float(speed))
@@ -158,30 +185,20 @@ def fold(
     n = len(targets)
     for k in range(n - 1):
         p, q = targets[k], targets[k + 1]
-        last = k + 1 == n - 1
-        v_next_end = options.v_final if last else 0.0
         turn = turn_angle(state.a, p, q)
+        corner = Corner(
+            k, p, q, turn,
+            v_end=options.v_final if k + 1 == n - 1 else 0.0,
+            moving_first=k == 0 and speed > V_EPS,
+            r=radii[k] if radii is not None and k < len(radii) else None,
+        )
         if abs(turn) > options.pivot_angle:
-            segs.extend(_pivot(model, lim, state, p, turn, k, options))
+            segs.extend(_pivot(ctx, corner, state))
             corners.append({"index": k, "type": "pivot", "turn": turn})
             continue
         curve_state = FoldState(state.a.copy(), state.v_a)
         try:
-            seg_line, seg_curve, info = _corner(
-                model,
-                lim,
-                curve_state,
-                p,
-                q,
-                v_next_end,
-                last,
-                options,
-                k == 0 and speed > V_EPS,
-                k,
-                turn,
-                curves,
-                radii[k] if radii is not None and k < len(radii) else None,
-            )
+            seg_line, seg_curve, info = _corner(ctx, corner, curve_state)
         except InfeasibleError:
             if abs(turn) <= COMPARE_PIVOT:
                 raise
@@ -192,14 +209,14 @@ def fold(
             # timed up to the next way-point.
             pivot_state = FoldState(state.a.copy(), state.v_a)
             try:
-                pivot = _pivot(model, lim, pivot_state, p, turn, k, options)
+                pivot = _pivot(ctx, corner, pivot_state)
             except InfeasibleError:
                 pivot = None
             if pivot is not None and (
                 seg_line is None
-                or _time_to(lim, pivot_state, q, v_next_end, model, options)
+                or _time_to(ctx, pivot_state, q, corner.v_end)
                 + sum(s.duration for s in pivot)
-                < _time_to(lim, curve_state, q, v_next_end, model, options)
+                < _time_to(ctx, curve_state, q, corner.v_end)
                 + seg_line.duration
                 + seg_curve.duration
             ):
@@ -219,7 +236,7 @@ def fold(
         corners.append(info)
     final = Line(tuple(state.a), tuple(targets[-1]))
     try:
-        prof = _line_profile(lim, final, state.v_a, options.v_final, _line_jerk(model, options))
+        prof = _line_profile(lim, final, state.v_a, options.v_final, ctx.jerk)
     except TVPInfeasibleError as exc:
         if exc.needs_decel:
             raise InfeasibleError(
@@ -236,18 +253,11 @@ def fold(
     return segs, {"corners": corners}
 
 
-def _time_to(
-    lim: LineLimits,
-    state: FoldState,
-    q: np.ndarray,
-    v_end: float,
-    model: DiffDriveModel,
-    options: PlanOptions,
-) -> float:
+def _time_to(ctx: FoldContext, state: FoldState, q: np.ndarray, v_end: float) -> float:
     """Duration of the line from the fold state to q (ending at v_end), inf if none fits."""
+    lim, jerk = ctx.lim, ctx.jerk
     try:
         line = Line(tuple(state.a), tuple(q))
-        jerk = _line_jerk(model, options)
         length = line.length
         if jerk is not None or length <= MIN_LINE:
             return _line_profile(lim, line, state.v_a, v_end, jerk).duration
@@ -257,45 +267,31 @@ def _time_to(
         return math.inf
 
 
-def _pivot(
-    model: DiffDriveModel,
-    lim: LineLimits,
-    state: FoldState,
-    p: np.ndarray,
-    turn: float,
-    k: int,
-    options: PlanOptions,
-) -> list[TimedSegment]:
+def _pivot(ctx: FoldContext, corner: Corner, state: FoldState) -> list[TimedSegment]:
+    """Stop at the corner's way-point and rotate in place towards the next one."""
+    p, k = corner.p, corner.k
     line = Line(tuple(state.a), tuple(p))
     try:
-        prof = _line_profile(lim, line, state.v_a, 0.0, _line_jerk(model, options))
+        prof = _line_profile(ctx.lim, line, state.v_a, 0.0, ctx.jerk)
     except TVPInfeasibleError as exc:
         raise InfeasibleError(
-            f"cannot stop at way-point {k} to turn in place ({turn:.3f} rad)", field="points"
+            f"cannot stop at way-point {k} to turn in place ({corner.turn:.3f} rad)",
+            field="points",
         ) from exc
     out = [TimedSegment(line, prof, 0.0, k)]
-    out.append(rotation_segment(model, p, line.yaw, turn, k + 1, options.wheel_jerk_max))
+    out.append(rotation_segment(ctx.model, p, line.yaw, corner.turn, k + 1,
+                                ctx.options.wheel_jerk_max))
     state.a = np.asarray(p, dtype=float)
     state.v_a = 0.0
     return out
 
 
 def _corner(
-    model: DiffDriveModel,
-    lim: LineLimits,
-    state: FoldState,
-    p: np.ndarray,
-    q: np.ndarray,
-    v_next_end: float,
-    last: bool,
-    options: PlanOptions,
-    moving_first: bool,
-    k: int,
-    turn: float,
-    curves: CurveSpeeds | None,
-    r_corner: float | None = None,
+    ctx: FoldContext, corner: Corner, state: FoldState
 ) -> tuple[TimedSegment, TimedSegment, dict[str, Any]]:
     """Steps 1-9 of Algorithm 1 for the corner at p (the robot on the line state.a -> p)."""
+    model, lim, options, curves, jerk = ctx.model, ctx.lim, ctx.options, ctx.curves, ctx.jerk
+    p, q, k, turn, v_next_end = corner.p, corner.q, corner.k, corner.turn, corner.v_end
     ax, ay = float(state.a[0]), float(state.a[1])
     px, py = float(p[0]), float(p[1])
     qx, qy = float(q[0]), float(q[1])
@@ -306,9 +302,9 @@ def _corner(
     # Half of the outgoing line stays for the next corner or for stopping at the goal; from
     # rest half of the incoming line stays for speeding up.
     room = min(l_in if state.v_a > V_EPS else 0.5 * l_in, 0.5 * l_out)
-    if r_corner is not None:
-        r_wanted = r_corner
-    elif options.r is not None and options.r > room * (1.0 + 1e-12) and not moving_first:
+    if corner.r is not None:
+        r_wanted = corner.r
+    elif options.r is not None and options.r > room * (1.0 + 1e-12) and not corner.moving_first:
         # While moving, the room on the current line shrinks with time: clip, don't fail.
         raise PathParameterError(
             f"r = {options.r:g} m is too large for the corner at way-point {k} "
@@ -320,7 +316,6 @@ def _corner(
         r_wanted = options.r if options.r is not None else DEFAULT_R
     r = min(r_wanted, room)
     backoffs = 0
-    jerk = _line_jerk(model, options)
     # Step 1 needs the TVP from rest on f_{n+1}; its feasibility to v_final is checked once.
     if v_next_end > 0.0 and v_next_end * v_next_end > 2.0 * lim.accel * l_out + 1e-12:
         raise InfeasibleError(

@@ -1,8 +1,10 @@
 """The planner's entry points: :class:`Planner` (reuse it: it precomputes the robot's
-constants) and the functions :func:`plan`, :func:`replan`, :func:`stop`."""
+constants) and the functions :func:`plan`, :func:`replan`, :func:`stop`, which reuse one
+Planner per robot (:func:`planner_for`)."""
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from collections.abc import Sequence
@@ -235,14 +237,21 @@ def _drop_collinear(route: np.ndarray) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------- functions
+@functools.lru_cache(maxsize=16)
+def planner_for(robot: RobotParams) -> Planner:
+    """The one :class:`Planner` of ``robot`` that the functions below reuse (its constants,
+    curve caches and warmed kernels are made once per robot, not per call)."""
+    return Planner(robot)
+
+
 def plan(
     robot: RobotParams,
     start: StartState,
     points: Sequence[Sequence[float]] | np.ndarray,
     options: PlanOptions | None = None,
 ) -> Trajectory:
-    """See :meth:`Planner.plan`."""
-    return Planner(robot).plan(start, points, options)
+    """See :meth:`Planner.plan` (on :func:`planner_for` ``(robot)``)."""
+    return planner_for(robot).plan(start, points, options)
 
 
 def replan(
@@ -252,13 +261,13 @@ def replan(
     options: PlanOptions | None = None,
     append: bool = False,
 ) -> Trajectory:
-    """See :meth:`Planner.replan`."""
-    return Planner(current.robot).replan(current, t, points, options, append)
+    """See :meth:`Planner.replan` (on the Planner of ``current``'s robot)."""
+    return planner_for(current.robot).replan(current, t, points, options, append)
 
 
 def stop(current: Trajectory, t: float) -> Trajectory:
-    """See :meth:`Planner.stop`."""
-    return Planner(current.robot).stop(current, t)
+    """See :meth:`Planner.stop` (on the Planner of ``current``'s robot)."""
+    return planner_for(current.robot).stop(current, t)
 
 
-__all__ = ["Planner", "PhaseProfile", "plan", "replan", "stop"]
+__all__ = ["Planner", "PhaseProfile", "plan", "planner_for", "replan", "stop"]

@@ -378,3 +378,30 @@ def test_absurd_speeds_are_refused_not_overflowed() -> None:
     with pytest.raises(PathParameterError, match="start speed") as info:
         PLANNER.plan(StartState((0.0, 0.0), 0.0, 1e300), [[1.0, 0.0], [1.0, 1.0]])
     assert info.value.field == "start.speed"
+
+
+def test_module_functions_reuse_one_planner_per_robot() -> None:
+    import dataclasses
+
+    from twr import planner as core
+
+    robot = load_robot()  # equal to ROBOT, another object
+    shared = core.planner_for(robot)
+    assert shared is core.planner_for(ROBOT)
+    assert core.planner_for(dataclasses.replace(ROBOT, name="other")) is not shared
+    start, pts = StartState((0.0, 0.0), 0.0, 0.0), [[0.5, 0.0], [0.8, 0.4]]
+    first = core.plan(robot, start, pts)
+    hits = shared.curve_cache.hits
+    again = core.plan(robot, start, pts)  # the corner comes from the shared Planner's cache
+    assert shared.curve_cache.hits > hits
+    mine = PLANNER.plan(start, pts)
+    for traj in (first, again):
+        np.testing.assert_array_equal(traj.sample_uniform(100.0).qd,
+                                      mine.sample_uniform(100.0).qd)
+    later = core.replan(first, 0.3, [[0.2, 0.6]], append=True)
+    np.testing.assert_array_equal(
+        later.sample_uniform(100.0).qd,
+        PLANNER.replan(mine, 0.3, [[0.2, 0.6]], append=True).sample_uniform(100.0).qd)
+    halt = core.stop(first, 0.5)
+    np.testing.assert_array_equal(halt.sample_uniform(100.0).qd,
+                                  PLANNER.stop(mine, 0.5).sample_uniform(100.0).qd)
