@@ -1,0 +1,184 @@
+"""The ROS 2 dialect's bytes against software nobody here wrote: the ROS 2 Python packages
+from PyPI (rclpy's serialiser and the type hashes their wheels ship) and zenoh-ext's
+serialiser (which produces rmw_zenoh's attachment)."""
+
+from __future__ import annotations
+
+import importlib
+import json
+import math
+import struct
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zenoh.ext
+from rclpy.serialization import deserialize_message, serialize_message
+
+from twr.services.ros2 import attachment, names
+from twr.services.ros2.messages import (
+    JOINT_STATE,
+    ODOMETRY,
+    PATH,
+    POSE_STAMPED,
+    TWIST,
+    TWIST_STAMPED,
+    TYPES,
+    MessageError,
+    codec,
+    odometry_of,
+    path_of,
+    pose_of,
+    twist_of,
+)
+
+CODEC = codec("jazzy")
+
+
+def ros_class(ros_type: str):
+    pkg, _, name = ros_type.split("/")
+    return getattr(importlib.import_module(f"{pkg}.msg"), name)
+
+
+def wheel_hash(ros_type: str) -> str:
+    pkg, _, name = ros_type.split("/")
+    doc = json.loads((Path(sys.prefix) / "share" / pkg / "msg" / f"{name}.json").read_text())
+    return doc["type_hashes"][0]["hash_string"]
+
+
+@pytest.mark.parametrize("ros_type", TYPES)
+def test_type_hashes_equal_those_the_ros_wheels_ship(ros_type: str) -> None:
+    assert CODEC.type_hash(ros_type) == wheel_hash(ros_type)
+    assert codec("humble").type_hash(ros_type) == names.NO_HASH
+
+
+def samples() -> dict[str, object]:
+    """Non-trivial values: odd-length frames, non-zero stamps, several poses."""
+    c = CODEC
+    return {
+        TWIST: c.twist(0.2, -1.25),
+        TWIST_STAMPED: c.twist_stamped(-0.05, 2.5, 1734450000.125, "base_link"),
+        POSE_STAMPED: c.pose_stamped(1.5, -2.25, 2.0, 17.5, "odom"),
+        ODOMETRY: c.odometry(0.3, 0.4, -3.0, 0.21, -0.7, 42.000001, "odom", "base_footprint"),
+        PATH: c.path([0.0, 0.5, 1.0], [0.0, 0.25, -0.5], [0.0, 1.0, -2.5], 3.25, "odom"),
+        JOINT_STATE: c.joint_state(["wheel_left_joint", "wheel_right_joint"], [1.5, -2.0],
+                                   [3.0, 3.5], [0.01, -0.02], 5.5),
+    }
+
+
+def plain(msg: object) -> object:
+    """Field values of a rosbags or rclpy message, for comparison."""
+    if hasattr(msg, "get_fields_and_field_types"):
+        return {k: plain(getattr(msg, k)) for k in msg.get_fields_and_field_types()}
+    if hasattr(msg, "__dataclass_fields__"):
+        return {k: plain(getattr(msg, k)) for k in msg.__dataclass_fields__
+                if not k.startswith("__")}
+    if isinstance(msg, list | tuple | np.ndarray) or type(msg).__name__ == "array":
+        return [plain(v) for v in msg]
+    if isinstance(msg, np.generic):
+        return msg.item()
+    return msg
+
+
+@pytest.mark.parametrize("ros_type", list(samples()))
+def test_our_cdr_is_what_rclpy_reads_and_writes(ros_type: str) -> None:
+    ours = samples()[ros_type]
+    raw = CODEC.serialize(ours, ros_type)
+    theirs = deserialize_message(raw, ros_class(ros_type))  # rclpy reads our bytes ...
+    assert plain(theirs) == plain(ours)
+    back = CODEC.deserialize(serialize_message(theirs), ros_type)  # ... and we read rclpy's
+    assert plain(back) == plain(ours)
+    # Byte for byte, except the CDR padding rclpy leaves uninitialised: rclpy's bytes,
+    # re-serialised from what they decode to, are ours.
+    assert CODEC.serialize(back, ros_type) == raw
+
+
+def test_twist_bytes_as_rclpy_writes_them() -> None:
+    raw = CODEC.serialize(CODEC.twist(0.2, 1.0), TWIST)
+    assert raw == serialize_message(deserialize_message(raw, ros_class(TWIST)))
+    assert raw[:4] == b"\x00\x01\x00\x00" and len(raw) == 52
+    assert struct.unpack_from("<6d", raw, 4) == (0.2, 0.0, 0.0, 0.0, 0.0, 1.0)
+
+
+def test_readers() -> None:
+    s = samples()
+    assert twist_of(s[TWIST], TWIST) == (0.2, -1.25)
+    assert twist_of(s[TWIST_STAMPED], TWIST_STAMPED) == (-0.05, 2.5)
+    x, y, yaw = pose_of(s[POSE_STAMPED].pose)
+    assert (x, y) == (1.5, -2.25) and yaw == pytest.approx(2.0, abs=1e-12)
+    odo = odometry_of(s[ODOMETRY])
+    assert (odo.frame, odo.child_frame, odo.v, odo.omega) == ("odom", "base_footprint", 0.21,
+                                                              -0.7)
+    assert odo.t == pytest.approx(42.000001, abs=1e-9)
+    assert odo.yaw == pytest.approx(-3.0, abs=1e-12)
+    frame, pts, yaws = path_of(s[PATH], 10)
+    assert frame == "odom" and pts.tolist() == [[0.0, 0.0], [0.5, 0.25], [1.0, -0.5]]
+    assert yaws == pytest.approx([0.0, 1.0, -2.5], abs=1e-12)
+    # An unnormalised quaternion has the same yaw.
+    msg = CODEC.pose_stamped(0.0, 0.0, 0.7, 0.0, "odom")
+    q = msg.pose.orientation
+    q.z, q.w = 3.0 * q.z, 3.0 * q.w
+    assert pose_of(msg.pose)[2] == pytest.approx(0.7, abs=1e-12)
+
+
+def test_readers_name_what_is_wrong() -> None:
+    msg = CODEC.odometry(0.0, 0.0, 0.0, 0.1, 0.0, 1.0, "odom", "base_footprint")
+    msg.pose.pose.position.x = math.nan
+    with pytest.raises(MessageError, match=r"pose\.pose\.position\.x must be finite") as err:
+        odometry_of(msg)
+    assert err.value.field == "pose.pose.position.x" and err.value.code == "non_finite"
+    zero = CODEC.pose_stamped(0.0, 0.0, 0.0, 0.0, "odom")
+    zero.pose.orientation.w = 0.0
+    with pytest.raises(MessageError, match="zero quaternion"):
+        pose_of(zero.pose)
+    empty = CODEC.path([], [], [], 0.0, "odom")
+    with pytest.raises(MessageError, match="no poses"):
+        path_of(empty, 10)
+    with pytest.raises(MessageError, match="at most 2") as err:
+        path_of(samples()[PATH], 2)
+    assert err.value.code == "too_many_points"
+    raw = CODEC.serialize(samples()[ODOMETRY], ODOMETRY)
+    with pytest.raises(MessageError, match="left over"):
+        CODEC.deserialize(raw, TWIST)
+    with pytest.raises(MessageError, match="malformed CDR"):
+        CODEC.deserialize(raw[:40], ODOMETRY)
+    with pytest.raises(MessageError, match="not CDR"):
+        CODEC.deserialize(b"\x07\x07", ODOMETRY)
+
+
+def test_attachment_is_zenoh_ext_serialisation() -> None:
+    gid = bytes(range(16))
+    ours = attachment.encode(7, 1_734_450_000_123_456_789, gid)
+    theirs = zenoh.ext.z_serialize((zenoh.ext.Int64(7), zenoh.ext.Int64(1_734_450_000_123_456_789),
+                                    gid)).to_bytes()
+    assert ours == theirs and len(ours) == attachment.SIZE
+    back = attachment.parse(theirs)
+    assert (back.sequence, back.timestamp_ns, back.gid) == (7, 1_734_450_000_123_456_789, gid)
+    legacy = attachment.encode(7, 11, gid, legacy=True)
+    assert len(legacy) == attachment.LEGACY_SIZE and attachment.parse(legacy).sequence == 7
+    for bad in (None, b"", ours[:-1], ours + b"x", b"\x00" * 33, legacy[:-3]):
+        with pytest.raises(attachment.AttachmentError):
+            attachment.parse(bad)
+
+
+def test_graph_tokens() -> None:
+    qos = names.QoS(depth=10)
+    tok = names.entity_token("MP", 0, "1234567890abcdef", 0, 1, "/", "twr_bridge",
+                             "/r1/cmd_vel", TWIST, CODEC.type_hash(TWIST), qos)
+    assert tok == ("@ros2_lv/0/1234567890abcdef/0/1/MP/%/%/twr_bridge/%r1%cmd_vel/"
+                   "geometry_msgs::msg::dds_::Twist_/" + CODEC.type_hash(TWIST)
+                   + "/1:2:1,10:9223372036,854775807:9223372036,854775807:1,"
+                   "9223372036,854775807")
+    ent = names.parse_token(tok)
+    assert (ent.kind, ent.topic, ent.ros_type, ent.node) == ("MP", "/r1/cmd_vel", TWIST,
+                                                            "twr_bridge")
+    assert names.data_key(0, "/r1/cmd_vel", TWIST, CODEC.type_hash(TWIST)) == (
+        "0/r1/cmd_vel/geometry_msgs::msg::dds_::Twist_/" + CODEC.type_hash(TWIST))
+    assert names.split_data_key("3/a/b/nav_msgs::msg::dds_::Path_/h") == (3, "/a/b", PATH, "h")
+    assert names.resolve("/r1", "cmd_vel") == "/r1/cmd_vel"
+    assert names.resolve("/", "cmd_vel") == "/cmd_vel"
+    assert names.resolve("/r1", "/odom") == "/odom"
+    for bad in ("r1", "/r1//x", "/1r", "/r-1", "/r1/"):
+        with pytest.raises(ValueError):
+            names.validate_name(bad, "namespace")
