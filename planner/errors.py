@@ -7,6 +7,9 @@ forward ``str(exc)`` and ``exc.code`` to its caller unchanged.
 
 from __future__ import annotations
 
+import reprlib
+from typing import Any
+
 
 class PlannerError(ValueError):
     """Base class; ``code`` is a short stable identifier used on the wire."""
@@ -36,6 +39,23 @@ class PathParameterError(PlannerError):
     code = "invalid_path_parameter"
 
 
+class FieldError(PathParameterError):
+    """A goal field (an option of the table in :mod:`planner.goal_fields`: r, m, v_final, a
+    heading, the mode's type, the jerk limit) of the wrong type or out of its range.
+
+    Its code is the wire's ``invalid_field``; it is a PathParameterError because those
+    fields are the path's and the timing's parameters.
+    """
+
+    code = "invalid_field"
+
+
+class UnknownKeyError(PlannerError):
+    """A key that names no field (in a scenario's options, say)."""
+
+    code = "unknown_key"
+
+
 class ModeError(PlannerError):
     """An unknown timing-law mode was asked for."""
 
@@ -52,3 +72,20 @@ class ScheduleError(PlannerError):
     """A trajectory document (JSON/msgpack) does not follow the schema."""
 
     code = "invalid_trajectory"
+
+
+_REPR = reprlib.Repr()
+_REPR.maxlevel, _REPR.maxlist, _REPR.maxtuple, _REPR.maxdict = 3, 4, 4, 4
+_REPR.maxstring = _REPR.maxother = _REPR.maxlong = 30
+
+
+def describe(value: Any) -> str:
+    """A bad value as error messages quote it: its type and a short repr (``str 'north'``);
+    a float as its repr (``nan``)."""
+    # reprlib: bounded work and depth whatever the value (deeply nested or huge lists).
+    if isinstance(value, float):
+        return repr(value)
+    text = _REPR.repr(value)
+    if len(text) > 40:
+        text = text[:37] + "..."
+    return f"{type(value).__name__} {text}"

@@ -3,16 +3,15 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
-from .errors import ModeError, PathParameterError, WaypointError
+from .errors import PathParameterError, WaypointError
+from .goal_fields import GOAL_FIELDS, MAX_SPEED, check_field
 from .spline import KnotRule
 from .timing_laws import MODES
 from .waypoints import MAX_COORDINATE
 
-# [m/s] speeds above this are input errors, not robots (they would overflow the
-# kinematics; whether a robot reaches a lower one is the planner's to say)
-MAX_SPEED = 100.0
+__all__ = ["DEFAULT_R", "MAX_SPEED", "MODES", "PlanOptions", "StartState"]
 
 DEFAULT_R = 0.1  # [m] corner distance when none is given (clipped to the room available)
 
@@ -93,49 +92,19 @@ class PlanOptions:
     wheel_jerk_max: float | None = None  # [rad/s^3] None: no jerk limit (the paper's TVP)
 
     def validate(self) -> None:
-        if not isinstance(self.mode, str) or self.mode not in MODES:
-            raise ModeError(
-                f"unknown mode {self.mode!r}; expected one of {', '.join(MODES)}", field="mode"
-            )
-        if self.r is not None and (
-            isinstance(self.r, bool)
-            or not isinstance(self.r, int | float)
-            or not math.isfinite(self.r)
-            or self.r <= 0.0
-        ):
-            raise PathParameterError(f"r must be a finite number > 0, got {self.r!r}", field="r")
-        if isinstance(self.m, bool) or not isinstance(self.m, int) or self.m <= 2:
-            raise PathParameterError(f"m must be an integer > 2, got {self.m!r}", field="m")
-        if self.final_heading is not None and (
-            not isinstance(self.final_heading, int | float) or not math.isfinite(self.final_heading)
-        ):
-            raise PathParameterError(
-                f"final_heading must be finite, got {self.final_heading!r}", field="final_heading"
-            )
-        if (
-            isinstance(self.v_final, bool)
-            or not isinstance(self.v_final, int | float)
-            or not math.isfinite(self.v_final)
-            or self.v_final < 0.0
-            or self.v_final > MAX_SPEED
-        ):
-            raise PathParameterError(
-                f"v_final must be a number in [0, {MAX_SPEED:g}] m/s, got {self.v_final!r}",
-                field="v_final",
-            )
+        # The goal fields' checks (planner/goal_fields.py), named as the fields here.
+        for f in GOAL_FIELDS:
+            value = getattr(self, f.option)
+            if value is None and f.option in _UNSET_IS_NONE:
+                continue
+            check_field(f, value, f.option)
         if not 0.0 < self.pivot_angle <= math.pi:
             raise PathParameterError("pivot_angle must be in (0, pi]", field="pivot_angle")
         if not 0.0 < self.r_backoff < 1.0:
             raise PathParameterError("r_backoff must be in (0, 1)", field="r_backoff")
-        if self.wheel_jerk_max is not None and (
-            isinstance(self.wheel_jerk_max, bool)
-            or not isinstance(self.wheel_jerk_max, int | float)
-            or not math.isfinite(self.wheel_jerk_max)
-            or self.wheel_jerk_max <= 0.0
-        ):
-            raise PathParameterError(
-                f"wheel_jerk_max must be a finite number > 0, got {self.wheel_jerk_max!r}",
-                field="wheel_jerk_max",
-            )
         if self.approach_distance is not None and not self.approach_distance > 0.0:
             raise PathParameterError("approach_distance must be > 0", field="approach_distance")
+
+
+# Options whose default None means "not set" (r, final_heading, wheel_jerk_max).
+_UNSET_IS_NONE = frozenset(f.name for f in fields(PlanOptions) if f.default is None)

@@ -6,6 +6,10 @@ A scenario is plain data (the CLI reads it from JSON)::
      "waypoints": [{"t": 0.0, "points": [[0.5, 0.0]]}, {"t": 0.3, "points": [[0.8, 0.4]]}],
      "options": {"r": 0.1, "m": 3}}
 
+``options`` are goal fields, named and checked as on the wire (:mod:`planner.goal_fields`:
+``heading``, ``v_final``, ``mode``, ``r``, ``m``, ``wheel_jerk_max``), so that a scenario's
+options can be sent as a goal's.
+
 :func:`run_scenario` plans at t = 0 with what is known, replans at each arrival time from
 the plan's state at that time (appending the new way-points to the route), and returns the
 trajectory as executed from its start to the end, replans included.
@@ -15,7 +19,6 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import replace
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -24,6 +27,7 @@ import numpy as np
 
 from .api import Planner
 from .errors import PlannerError
+from .goal_fields import goal_options
 from .options import PlanOptions, StartState
 from .robot import RobotParams
 from .timed_segment import chain_segments
@@ -46,7 +50,8 @@ def load_case(case: str) -> dict[str, Any]:
     return json.loads(case_path(case).read_text(encoding="utf-8"))
 
 
-def parse_scenario(doc: Any) -> tuple[StartState, list[tuple[float, np.ndarray]], dict[str, Any]]:
+def parse_scenario(doc: Any) -> tuple[StartState, list[tuple[float, np.ndarray]], PlanOptions]:
+    """The start, the way-points by arrival time (sorted) and the options of a scenario."""
     if not isinstance(doc, dict):
         raise PlannerError("a scenario must be an object", field="scenario")
     start_doc = doc.get("start", {})
@@ -64,22 +69,16 @@ def parse_scenario(doc: Any) -> tuple[StartState, list[tuple[float, np.ndarray]]
     if not events:
         raise PlannerError("a scenario needs at least one way-point", field="waypoints")
     events.sort(key=lambda e: e[0])
-    return start, events, dict(doc.get("options", {}))
+    options = goal_options(doc.get("options", {}), PlanOptions(), where="options")
+    return start, events, options
 
 
 def run_scenario(
     robot: RobotParams, doc: dict[str, Any], options: PlanOptions | None = None
 ) -> Trajectory:
     """The executed trajectory of a scenario; ``options`` override the scenario's own."""
-    start, events, opt_doc = parse_scenario(doc)
-    base = options or PlanOptions()
-    fields = {
-        k: v
-        for k, v in opt_doc.items()
-        if k in ("r", "m", "v_final", "final_heading", "mode", "wheel_jerk_max")
-    }
-    if options is None:
-        base = replace(base, **fields)
+    start, events, own = parse_scenario(doc)
+    base = own if options is None else options
     planner = Planner(robot)
     t_first, pts = events[0]
     current = planner.plan(start, pts, base)

@@ -177,7 +177,7 @@ def test_footprint_polygons() -> None:
         (["--waypoints", "[[0, 0], [1, NaN]]"], 3, ["invalid_waypoints", "points"]),
         (["--waypoints", "[[0, 0]]"], 2, ["waypoints", "at least 2"]),
         (["--waypoints", "[[0, 0], [1]]"], 2, ["waypoints[1]"]),
-        (["--waypoints", WAYPOINTS, "--m", "2"], 3, ["invalid_path_parameter", "m must"]),
+        (["--waypoints", WAYPOINTS, "--m", "2"], 3, ["invalid_field", "m must"]),
         (["--waypoints", WAYPOINTS, "--mode", "bogus"], 3, ["unknown_mode", "mode"]),
         (["--waypoints", WAYPOINTS, "--r", "5"], 3, ["invalid_path_parameter", "r = 5"]),
         (["--waypoints", "/no/such/file.json"], 2, ["unreadable_file", "--waypoints"]),
@@ -281,7 +281,8 @@ def _fake_planner(session: Any, received: list[Any]) -> Any:
             query.reply_err(wire.encode(wire.error_body(
                 "invalid_waypoints", "points[0] is behind the wall", "points")))
             return
-        summary = {"plan_id": "r1-000001", "robot": "r1", "mode": goal["mode"], "t0": 1.5,
+        summary = {"plan_id": "r1-000001", "robot": "r1", "mode": goal.get("mode", "paper"),
+                   "t0": 1.5,
                    "duration": 4.25, "rbar_p": 0.671, "planning_time_ms": 0.42,
                    "segments": 3, "goal": [1.0, 1.0, 1.57]}
         query.reply(query.key_expr, wire.encode(summary),

@@ -221,7 +221,7 @@ def _override_scenario(doc: dict[str, Any], args: argparse.Namespace) -> dict[st
     doc = dict(doc)
     opts = dict(doc.get("options") or {})
     for key, value in (("mode", args.mode), ("r", args.r), ("m", args.m),
-                       ("final_heading", args.final_heading), ("v_final", args.final_speed),
+                       ("heading", args.final_heading), ("v_final", args.final_speed),
                        ("wheel_jerk_max", args.jerk)):
         if value is not None:
             opts[key] = value

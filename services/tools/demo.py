@@ -64,7 +64,8 @@ def _send(session: zenoh.Session, key: str, goal: dict[str, Any]) -> dict[str, A
 
 def _drive(session: zenoh.Session, run: CaseRun, time_scale: float) -> None:
     """Send the case's way-points at their arrival times (scenario time = sim time)."""
-    _, events, options = parse_scenario(run.doc)
+    _, events, _ = parse_scenario(run.doc)
+    options = run.doc.get("options") or {}  # goal fields, as the wire names them
     keys = Keys(run.robot)
     t_wall0 = time.monotonic()
     for i, (t_k, points) in enumerate(events):

@@ -10,40 +10,42 @@ Pure parsing and validation, no Zenoh.  Accepted forms::
 Every key but ``points`` is optional.  Limits: the payload is refused above
 :data:`services.wire.MAX_PAYLOAD_BYTES` bytes *before* it is parsed, and a goal has at
 most :data:`MAX_POINTS` (1000) way-points and at least one, each coordinate within
-:data:`MAX_COORDINATE` (1e6 m) of the origin.  Every problem raises a
+:data:`~twr.planner.waypoints.MAX_COORDINATE` (1e6 m) of the origin.  Every problem raises a
 :class:`GoalError` whose ``code`` is stable on the wire, whose ``field`` names the offending
 field (``points[2][1]``, ``heading``, ...) and whose message says what was wrong, e.g.
 ``points[2][1] must be a finite number, got nan``.  Unknown keys are refused by name.
 
-Range checks that depend on the robot or on the path (a reachable final speed, an ``r``
-that fits between corners, the value of ``mode``, the range of ``m``) are left to the
-planner core, which raises its own errors.
+The options (``heading``, ``v_final``, ``mode``, ``r``, ``m``, ``wheel_jerk_max``) are the
+planner core's goal fields (:mod:`twr.planner.goal_fields`, which also parses the command
+line's and the scenarios'): their types and ranges are checked there, before planning
+(``invalid_field``, ``unknown_mode``).  What depends on the robot or on the path (a
+reachable final speed, an ``r`` that fits between corners) is the planner's.  This module
+adds what is the wire's own: the points, ``id``, ``append``, ``execute`` and the sizes.
 """
 
 from __future__ import annotations
 
 import math
-import reprlib
 from dataclasses import dataclass
 from typing import Any
 
+from twr.planner.errors import PlannerError, describe
+from twr.planner.goal_fields import GOAL_FIELDS, goal_options, parse_goal_fields
 from twr.planner.options import PlanOptions
+from twr.planner.waypoints import MAX_COORDINATE
 
 from .codec import JSON, MAX_PAYLOAD_BYTES, DecodeError, WireError, decode
 
 MAX_POINTS = 1000
 """Largest number of way-points in one goal."""
 
-MAX_COORDINATE = 1e6
-"""Largest absolute way-point coordinate [m] (the planner core's workspace limit)."""
-
 MAX_ID_LENGTH = 200
 """Longest client ``id`` string."""
 
-GOAL_KEYS = frozenset(
-    {"points", "heading", "v_final", "mode", "append", "r", "m", "id", "execute",
-     "wheel_jerk_max"}
-)
+WIRE_KEYS = frozenset({"points", "append", "id", "execute"})
+"""The keys of a goal that are the wire's own; the others are the core's goal fields."""
+FIELD_KEYS = frozenset(f.key for f in GOAL_FIELDS)
+GOAL_KEYS = WIRE_KEYS | FIELD_KEYS
 POINT_KEYS = frozenset({"x", "y"})
 
 
@@ -53,7 +55,8 @@ class GoalError(WireError):
     Codes: ``malformed_payload`` (not JSON/msgpack, empty), ``payload_too_large``,
     ``invalid_goal`` (wrong shape: not a list/dict, no points, points and x/y together),
     ``invalid_waypoints`` (a point that is not a pair of finite numbers), ``too_many_points``,
-    ``unknown_key``, ``invalid_field`` (an option of the wrong type or out of range).
+    ``unknown_key``, ``invalid_field`` (an option of the wrong type or out of range),
+    ``unknown_mode``.
     """
 
     def __init__(self, code: str, message: str, field: str | None = None,
@@ -63,12 +66,16 @@ class GoalError(WireError):
 
 @dataclass(frozen=True)
 class Goal:
-    """A validated goal.  ``None`` means "not given: use the planner's default"."""
+    """A validated goal.  ``None`` means "not given: use the planner's default".
+
+    The attributes other than points, append, id and execute are the goal fields of
+    :data:`~twr.planner.goal_fields.GOAL_FIELDS`, by wire key.
+    """
 
     points: tuple[tuple[float, float], ...]
     heading: float | None = None
-    v_final: float = 0.0
-    mode: str = "paper"
+    v_final: float = PlanOptions.v_final
+    mode: str = PlanOptions.mode
     append: bool = False
     r: float | None = None
     m: int | None = None
@@ -78,13 +85,7 @@ class Goal:
 
     def options(self) -> PlanOptions:
         """The planner core's options of this goal (None fields keep PlanOptions' defaults)."""
-        kw: dict[str, Any] = {
-            "mode": self.mode, "r": self.r, "final_heading": self.heading,
-            "v_final": self.v_final, "wheel_jerk_max": self.wheel_jerk_max,
-        }
-        if self.m is not None:
-            kw["m"] = self.m
-        return PlanOptions(**kw)
+        return goal_options({k: getattr(self, k) for k in FIELD_KEYS}, PlanOptions())
 
 
 def decode_payload(payload: bytes | bytearray | memoryview) -> tuple[Any, str]:
@@ -123,7 +124,7 @@ def goal_from_value(value: Any) -> Goal:
         raise GoalError(
             "invalid_goal",
             "goal must be an object with 'points', a list of [x, y] points or an object "
-            f"with 'x' and 'y', got {_describe(value)}",
+            f"with 'x' and 'y', got {describe(value)}",
             "payload",
         )
     for key in value:
@@ -149,37 +150,15 @@ def goal_from_value(value: Any) -> Goal:
     else:
         raise GoalError("invalid_goal", "goal has no 'points' (nor 'x' and 'y')", "points")
 
-    heading = value.get("heading")
-    if heading is not None:
-        heading = _number(heading, "heading")
-    v_final = _number(value.get("v_final", 0.0), "v_final")
-    if v_final < 0.0:
-        raise GoalError("invalid_field", f"v_final must be >= 0, got {v_final!r}", "v_final")
-    mode = value.get("mode", "paper")
-    if not isinstance(mode, str) or not mode:
-        raise GoalError(
-            "invalid_field", f"mode must be a non-empty string, got {_describe(mode)}", "mode"
-        )
-    r = value.get("r")
-    if r is not None:
-        r = _number(r, "r")
-        if r <= 0.0:
-            raise GoalError("invalid_field", f"r must be > 0, got {r!r}", "r")
-    m = value.get("m")
-    if m is not None:
-        m = _integer(m, "m")
-    jerk = value.get("wheel_jerk_max")
-    if jerk is not None:
-        jerk = _number(jerk, "wheel_jerk_max")
-        if jerk <= 0.0:
-            raise GoalError(
-                "invalid_field", f"wheel_jerk_max must be > 0, got {jerk!r}", "wheel_jerk_max"
-            )
+    try:
+        fields = parse_goal_fields({k: v for k, v in value.items() if k in FIELD_KEYS})
+    except PlannerError as exc:
+        raise GoalError(exc.code, str(exc), exc.field) from exc
     ident = value.get("id")
     if ident is not None:
         if isinstance(ident, bool) or not isinstance(ident, str | int):
             raise GoalError(
-                "invalid_field", f"id must be a string, got {_describe(ident)}", "id"
+                "invalid_field", f"id must be a string, got {describe(ident)}", "id"
             )
         ident = str(ident)
         if len(ident) > MAX_ID_LENGTH:
@@ -190,56 +169,18 @@ def goal_from_value(value: Any) -> Goal:
             )
     return Goal(
         points=points,
-        heading=heading,
-        v_final=v_final,
-        mode=mode,
         append=_boolean(value.get("append", False), "append"),
-        r=r,
-        m=m,
         id=ident,
         execute=_boolean(value.get("execute", True), "execute"),
-        wheel_jerk_max=jerk,
+        **fields,
     )
 
 
 # ---------------------------------------------------------------------------- helpers
-_REPR = reprlib.Repr()
-_REPR.maxlevel, _REPR.maxlist, _REPR.maxtuple, _REPR.maxdict = 3, 4, 4, 4
-_REPR.maxstring = _REPR.maxother = _REPR.maxlong = 30
-
-
-def _describe(value: Any) -> str:
-    # reprlib: bounded work and depth whatever the value (deeply nested or huge lists).
-    if isinstance(value, float):
-        return repr(value)
-    text = _REPR.repr(value)
-    if len(text) > 40:
-        text = text[:37] + "..."
-    return f"{type(value).__name__} {text}"
-
-
-def _number(value: Any, field: str, code: str = "invalid_field") -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise GoalError(code, f"{field} must be a finite number, got {_describe(value)}", field)
-    out = float(value)
-    if not math.isfinite(out):
-        raise GoalError(code, f"{field} must be a finite number, got {out!r}", field)
-    return out
-
-
-def _integer(value: Any, field: str) -> int:
-    if isinstance(value, float) and math.isfinite(value) and value.is_integer():
-        return int(value)
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise GoalError("invalid_field", f"{field} must be an integer, got {_describe(value)}",
-                        field)
-    return value
-
-
 def _boolean(value: Any, field: str) -> bool:
     if not isinstance(value, bool):
         raise GoalError(
-            "invalid_field", f"{field} must be true or false, got {_describe(value)}", field
+            "invalid_field", f"{field} must be true or false, got {describe(value)}", field
         )
     return value
 
@@ -248,7 +189,7 @@ def _points(value: Any, field: str) -> tuple[tuple[float, float], ...]:
     if not isinstance(value, list | tuple):
         raise GoalError(
             "invalid_waypoints", f"{field} must be a list of [x, y] points, got "
-            f"{_describe(value)}", field,
+            f"{describe(value)}", field,
         )
     if not value:
         raise GoalError("invalid_waypoints", f"{field} must contain at least one point", field)
@@ -263,14 +204,20 @@ def _points(value: Any, field: str) -> tuple[tuple[float, float], ...]:
         name = f"{field}[{i}]"
         if not isinstance(item, list | tuple) or len(item) != 2:
             raise GoalError(
-                "invalid_waypoints", f"{name} must be a pair [x, y], got {_describe(item)}", name
+                "invalid_waypoints", f"{name} must be a pair [x, y], got {describe(item)}", name
             )
         out.append((_coordinate(item[0], f"{name}[0]"), _coordinate(item[1], f"{name}[1]")))
     return tuple(out)
 
 
 def _coordinate(value: Any, field: str) -> float:
-    out = _number(value, field, "invalid_waypoints")
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise GoalError("invalid_waypoints",
+                        f"{field} must be a finite number, got {describe(value)}", field)
+    out = float(value)
+    if not math.isfinite(out):
+        raise GoalError("invalid_waypoints", f"{field} must be a finite number, got {out!r}",
+                        field)
     if abs(out) > MAX_COORDINATE:
         raise GoalError(
             "invalid_waypoints",
