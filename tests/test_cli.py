@@ -21,8 +21,10 @@ import pytest
 
 from tests.procs import REPO, client_config, endpoint, free_port, router_config
 from twr.planner import Trajectory
+from twr.planner.goal_fields import GOAL_FIELDS, GoalField
 from twr.planner.scenario import load_case
 from twr.services.tools import cli
+from twr.services.wire.goals import GOAL_KEYS, goal_from_value
 
 WAYPOINTS = "[[0, 0], [1, 0], [1, 1]]"
 ZFLAGS = ["--no-multicast-scouting"]
@@ -177,7 +179,7 @@ def test_footprint_polygons() -> None:
         (["--waypoints", "[[0, 0], [1, NaN]]"], 3, ["invalid_waypoints", "points"]),
         (["--waypoints", "[[0, 0]]"], 2, ["waypoints", "at least 2"]),
         (["--waypoints", "[[0, 0], [1]]"], 2, ["waypoints[1]"]),
-        (["--waypoints", WAYPOINTS, "--m", "2"], 3, ["invalid_field", "m must"]),
+        (["--waypoints", WAYPOINTS, "--m", "2"], 3, ["invalid_field", "--m must"]),
         (["--waypoints", WAYPOINTS, "--mode", "bogus"], 3, ["unknown_mode", "mode"]),
         (["--waypoints", WAYPOINTS, "--r", "5"], 3, ["invalid_path_parameter", "r = 5"]),
         (["--waypoints", "/no/such/file.json"], 2, ["unreadable_file", "--waypoints"]),
@@ -302,12 +304,12 @@ def test_send_reply_and_error(router: tuple[str, Any], capsys: pytest.CaptureFix
     qbl = _fake_planner(session, received)
     try:
         time.sleep(0.3)
-        code = cli.main(_send(ep, "--points", "[[1, 0], [1, 1]]", "--heading", "1.57",
+        code = cli.main(_send(ep, "--points", "[[1, 0], [1, 1]]", "--final-heading", "1.57",
                               "--r", "0.1", "--m", "3", "--dry-run", "--id", "abc"))
         out = capsys.readouterr()
         assert code == 0, out.err
         assert "r1-000001" in out.out and "4.250 s" in out.out and "67.1 %" in out.out
-        assert received[-1] == {"points": [[1.0, 0.0], [1.0, 1.0]], "mode": "paper",
+        assert received[-1] == {"points": [[1.0, 0.0], [1.0, 1.0]],
                                 "append": False, "execute": False, "heading": 1.57,
                                 "r": 0.1, "m": 3, "id": "abc"}
 
@@ -441,6 +443,10 @@ def test_up_delegates_to_launcher(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(launcher, "run_up", fake_run_up)
     assert cli.main(["up", "--robots", "2", "--no-multicast-scouting"]) == 0
     assert seen["args"].robots == 2 and seen["args"].zenoh_no_multicast
+    # twr up spells Zenoh's session mode --zenoh-mode and passes it on as the services' --mode.
+    assert cli.main(["up", "--zenoh-mode", "peer", "--no-multicast-scouting"]) == 0
+    argv = launcher.command_lines(launcher.options_from_args(seen["args"]))["planner"]
+    assert argv[argv.index("--mode") + 1] == "peer"
 
 
 def test_plan_jerk_and_corner_search(tmp_path: Path, capsys: pytest.CaptureFixture[str]
@@ -457,3 +463,96 @@ def test_plan_jerk_and_corner_search(tmp_path: Path, capsys: pytest.CaptureFixtu
     assert t_smooth > t_plain > t_wide
     assert cli.main(["plan", "--case", "I", "--max-deviation", "0.1"]) == 2
     assert cli.main(["plan", "--waypoints", pts, "--jerk", "-1"]) == 3
+
+
+# ---------------------------------------------------------------------- goal fields
+CLI_TYPES = {"number": float, "integer": int, "name": str}
+
+
+def _valid_text(f: GoalField) -> str:
+    """A value of the goal field within its range, as typed on the command line."""
+    if f.kind == "name":
+        return f.choices[-1]
+    if f.kind == "integer":
+        return str(int(f.minimum or 0) + 1)
+    return repr((f.minimum or 0.0) + 0.25)
+
+
+@pytest.mark.parametrize("f", GOAL_FIELDS, ids=lambda f: f.key)
+def test_every_goal_field_is_a_flag_of_send_and_plan(f: GoalField) -> None:
+    text = _valid_text(f)
+    value = CLI_TYPES[f.kind](text)
+    parser = cli.build_parser()
+    args = parser.parse_args(["send", "--robot", "r1", "--points", "[[1, 0]]", f.flag, text])
+    body = cli.goal_body(args)
+    assert body[f.key] == value  # under its wire key
+    assert getattr(goal_from_value(body).options(), f.option) == value
+    args = parser.parse_args(["plan", "--waypoints", WAYPOINTS, f.flag, text])
+    assert cli._goal_values(args) == {f.key: value}
+
+
+def test_send_reaches_every_wire_key() -> None:
+    argv = ["send", "--robot", "r1", "--points", "[[1, 0]]", "--append", "--id", "c7",
+            "--dry-run"]
+    for f in GOAL_FIELDS:
+        argv += [f.flag, _valid_text(f)]
+    body = cli.goal_body(cli.build_parser().parse_args(argv))
+    assert set(body) == GOAL_KEYS
+    assert body["append"] is True and body["execute"] is False and body["id"] == "c7"
+
+
+@pytest.mark.parametrize(("flag", "value", "words"), [
+    ("--final-speed", "-1", "invalid_field: --final-speed must be in [0, 100] m/s, got -1.0"),
+    ("--m", "2", "invalid_field: --m must be an integer > 2, got 2"),
+    ("--jerk", "nan", "invalid_field: --jerk must be a finite number, got nan"),
+    ("--mode", "fast", "unknown_mode: unknown --mode 'fast'"),
+])
+def test_send_errors_name_the_flag(flag: str, value: str, words: str,
+                                   capsys: pytest.CaptureFixture[str]) -> None:
+    # Checked by the same parser as the wire's goals, before any connection.
+    assert cli.main(["send", "--robot", "r1", "--points", "[[1, 0]]", f"{flag}={value}",
+                     "--connect", endpoint(free_port()), *ZFLAGS, "--timeout", "1"]) == 3
+    assert words in capsys.readouterr().err
+
+
+def test_zenoh_mode_flag_of_the_zenoh_commands() -> None:
+    parser = cli.build_parser()
+    for cmd in (["send", "--robot", "r1", "--points", "[[1, 0]]"], ["stop", "--robot", "r1"],
+                ["metrics", "--robot", "r1"], ["status"]):
+        args = parser.parse_args([*cmd, "--zenoh-mode", "peer"])
+        assert args.zenoh_mode == "peer"
+    args = parser.parse_args(["send", "--robot", "r1", "--points", "[[1, 0]]",
+                              "--mode", "optimal"])
+    assert args.mode == "optimal" and args.zenoh_mode == "client"
+
+
+@pytest.mark.system
+def test_send_mode_optimal_to_a_real_planner(capsys: pytest.CaptureFixture[str]) -> None:
+    """twr send --mode optimal, through a real router to a real planner (and simulator)."""
+    from twr.services.tools.launcher import Stack, StackOptions
+
+    ep = endpoint(free_port())
+    opts = StackOptions(listen=[ep], multicast=False, robots=1,
+                        services=("planner", "simulator"))
+    lines: list[str] = []
+    with Stack(opts, sink=lambda name, line: lines.append(f"{name}| {line}")):
+
+        def send(*extra: str) -> dict[str, Any]:
+            argv = ["send", "--robot", "r1", "--points", "[[0.6, 0.0], [0.6, 0.6]]",
+                    "--dry-run", "--json", "--connect", ep, "--zenoh-mode", "client", *ZFLAGS,
+                    *extra]
+            deadline = time.monotonic() + 20.0
+            while True:
+                code = cli.main(argv)
+                out = capsys.readouterr()
+                if code == 0:
+                    return json.loads(out.out)
+                # The planner knows r1 once the simulator's first state reached it.
+                assert "unknown_robot" in out.err and time.monotonic() < deadline, \
+                    (out.err, lines[-20:])
+                time.sleep(0.2)
+
+        optimal = send("--mode", "optimal")
+        paper = send()
+    assert optimal["mode"] == "optimal" and paper["mode"] == "paper"
+    assert optimal["duration"] < paper["duration"]

@@ -1,5 +1,8 @@
 """One helper for the usual Zenoh flags of every program (--mode, --connect, --listen,
---config, --no-multicast-scouting, --cfg KEY:VALUE), as in zenoh-python's examples."""
+--config, --no-multicast-scouting, --cfg KEY:VALUE), as in zenoh-python's examples.
+
+The ``twr`` command spells the session mode ``--zenoh-mode``: there ``--mode`` is the
+timing law of a goal (``twr plan``, ``twr send``), as on the wire."""
 
 from __future__ import annotations
 
@@ -12,10 +15,12 @@ import zenoh
 DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
 
 
-def add_zenoh_args(parser: argparse.ArgumentParser, *, default_mode: str = "client") -> None:
+def add_zenoh_args(parser: argparse.ArgumentParser, *, default_mode: str = "client",
+                   mode_flags: tuple[str, ...] = ("--mode", "-m")) -> None:
+    """The Zenoh flags, dests ``zenoh_*``; ``mode_flags`` spell the session mode's."""
     group = parser.add_argument_group("zenoh")
     group.add_argument(
-        "--mode", "-m", dest="zenoh_mode", choices=["peer", "client", "router"],
+        *mode_flags, dest="zenoh_mode", choices=["peer", "client", "router"],
         default=default_mode, help=f"zenoh session mode (default {default_mode})",
     )
     group.add_argument(

@@ -11,6 +11,11 @@ Subcommands::
     twr up       start the router and the services (twr.services.tools.launcher)
     twr demo     the main job: start everything, drive Cases I-III, metrics table, plots
 
+The goal's options are the same flags in ``plan`` and ``send`` (``--mode``, ``--r``, ``--m``,
+``--final-heading``, ``--final-speed``, ``--jerk``: the table of twr.planner.goal_fields,
+parsed by the core as the wire's goals are); the Zenoh commands spell the session mode
+``--zenoh-mode``.
+
 Exit codes: 0 ok; 2 usage or bad input; 3 the planner rejected the input (``error: <code>:
 <message>`` on stderr); 4 no connection, no reply or a timeout (Zenoh commands).
 Zenoh, matplotlib and the launcher are imported only by the subcommands that need them.
@@ -128,10 +133,35 @@ def _load_scenario(path: Path, option: str) -> dict[str, Any]:
     return doc
 
 
+_ARG_TYPES = {"number": float, "integer": int, "name": str}
+
+
+def _add_goal_flags(parser: argparse.ArgumentParser) -> None:
+    """One flag per goal field (twr.planner.goal_fields), dest = its wire key."""
+    from twr.planner.goal_fields import GOAL_FIELDS
+
+    for f in GOAL_FIELDS:
+        bounded = f.minimum is not None or f.maximum is not None
+        parser.add_argument(f.flag, dest=f.key, type=_ARG_TYPES[f.kind], default=None,
+                            metavar=f.metavar,
+                            help=f"{f.help}; {f.range_text()}" if bounded else f.help)
+
+
+def _goal_values(args: argparse.Namespace) -> dict[str, Any]:
+    """The goal fields given on the command line, by wire key, checked by the core (errors
+    name the flags)."""
+    from twr.planner.goal_fields import GOAL_FIELDS, parse_goal_fields
+
+    given = {f.key: getattr(args, f.key) for f in GOAL_FIELDS
+             if getattr(args, f.key) is not None}
+    return parse_goal_fields(given, spelling="flag")
+
+
 # ---------------------------------------------------------------------- twr plan
 def cmd_plan(args: argparse.Namespace) -> int:
     from twr import planner
-    from twr.planner.scenario import case_path, run_scenario
+    from twr.planner.goal_fields import goal_options
+    from twr.planner.scenario import case_path, parse_scenario, run_scenario
 
     rate = _finite(args.rate, "--rate")
     if rate is None or not 0.0 <= rate <= MAX_RATE:
@@ -140,9 +170,9 @@ def cmd_plan(args: argparse.Namespace) -> int:
     if not args.max_duration > 0.0 or not math.isfinite(args.max_duration):
         raise CliError(f"--max-duration must be a finite number > 0, got {args.max_duration!r}",
                        code="invalid_argument", field="max-duration")
-    for opt in ("start_heading", "start_speed", "final_heading", "final_speed", "r", "jerk",
-                "max_deviation"):
+    for opt in ("start_heading", "start_speed", "max_deviation"):
         _finite(getattr(args, opt), "--" + opt.replace("_", "-"))
+    goal = _goal_values(args)
     robot = planner.load_robot(args.robot)
 
     case: str | None = None
@@ -153,14 +183,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
         start = planner.StartState(
             (points[0][0], points[0][1]), args.start_heading, args.start_speed or 0.0
         )
-        options = planner.PlanOptions(
-            mode=args.mode or "paper",
-            r=args.r,
-            m=3 if args.m is None else args.m,
-            final_heading=args.final_heading,
-            v_final=args.final_speed or 0.0,
-            wheel_jerk_max=args.jerk,
-        )
+        options = goal_options(goal, planner.PlanOptions())
         core = planner.Planner(robot)
         if args.max_deviation is not None:
             from twr.planner.corners import plan_fastest_corners
@@ -193,10 +216,11 @@ def cmd_plan(args: argparse.Namespace) -> int:
                                code="unknown_case", field="case")
         else:
             path, option = Path(args.scenario), "--scenario"
-        doc = _load_scenario(path, option)
-        doc = _override_scenario(doc, args)
+        doc = _override_start(_load_scenario(path, option), args)
         try:
-            traj = run_scenario(robot, doc)
+            # The command line's goal fields over the scenario's own options.
+            options = goal_options(goal, parse_scenario(doc)[2])
+            traj = run_scenario(robot, doc, options)
         except planner.PlannerError:
             raise
         except (KeyError, TypeError, ValueError, AttributeError) as exc:
@@ -216,16 +240,9 @@ def cmd_plan(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def _override_scenario(doc: dict[str, Any], args: argparse.Namespace) -> dict[str, Any]:
-    """The scenario with the command line's options and start state on top of its own."""
+def _override_start(doc: dict[str, Any], args: argparse.Namespace) -> dict[str, Any]:
+    """The scenario with the command line's start state on top of its own."""
     doc = dict(doc)
-    opts = dict(doc.get("options") or {})
-    for key, value in (("mode", args.mode), ("r", args.r), ("m", args.m),
-                       ("heading", args.final_heading), ("v_final", args.final_speed),
-                       ("wheel_jerk_max", args.jerk)):
-        if value is not None:
-            opts[key] = value
-    doc["options"] = opts
     if args.start_heading is not None or args.start_speed is not None:
         start = dict(doc.get("start") or {})
         if args.start_heading is not None:
@@ -422,16 +439,8 @@ def goal_body(args: argparse.Namespace) -> dict[str, Any]:
         if not all(math.isfinite(v) for v in p):
             raise CliError(f"--points[{i}] must be finite numbers, got {p!r}",
                            code="invalid_waypoints", field=f"points[{i}]")
-    body: dict[str, Any] = {"points": points, "mode": args.plan_mode,
+    body: dict[str, Any] = {"points": points, **_goal_values(args),
                             "append": bool(args.append), "execute": not args.dry_run}
-    if args.heading is not None:
-        body["heading"] = _finite(args.heading, "--heading")
-    if args.v_final is not None:
-        body["v_final"] = _finite(args.v_final, "--v-final")
-    if args.r is not None:
-        body["r"] = _finite(args.r, "--r")
-    if args.m is not None:
-        body["m"] = args.m
     if args.id is not None:
         body["id"] = args.id
     return body
@@ -703,7 +712,7 @@ def _zenoh_parent() -> argparse.ArgumentParser:
     from twr.services.wire import DEFAULT_PREFIX
 
     parent = argparse.ArgumentParser(add_help=False)
-    add_zenoh_args(parent, default_mode="client")
+    add_zenoh_args(parent, default_mode="client", mode_flags=("--zenoh-mode",))
     parent.add_argument("--prefix", default=DEFAULT_PREFIX,
                         help=f"key prefix (default {DEFAULT_PREFIX})")
     parent.add_argument("--timeout", type=float, default=DEFAULT_TIMEOUT, metavar="S",
@@ -741,17 +750,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="start yaw (default: facing the first way-point)")
     p.add_argument("--start-speed", type=float, default=None, metavar="M_PER_S",
                    help="start speed along the heading (default 0)")
-    p.add_argument("--final-heading", type=float, default=None, metavar="RAD",
-                   help="yaw at the goal (default: free)")
-    p.add_argument("--final-speed", type=float, default=None, metavar="M_PER_S",
-                   help="speed at the goal (default 0)")
-    p.add_argument("--mode", default=None, help="timing law (default paper)")
-    p.add_argument("--r", type=float, default=None, metavar="M",
-                   help="corner distance r (default: automatic)")
-    p.add_argument("--m", type=int, default=None, metavar="INT",
-                   help="Bezier parameter m > 2 of eq. 8 (default 3)")
-    p.add_argument("--jerk", type=float, default=None, metavar="RAD_PER_S3",
-                   help="wheel jerk limit: jerk-limited ramps on lines (default: none)")
+    _add_goal_flags(p)
     p.add_argument("--max-deviation", type=float, default=None, metavar="M",
                    help="choose r per corner for the least time within this distance of the "
                    "way-point polyline (--waypoints only)")
@@ -775,21 +774,15 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser(
         "send", parents=[zparent], help="send a goal to the planner service",
         description="Zenoh get on {prefix}/{robot}/plan with a goal; prints the plan "
-        "summary or the planner's error. (--mode is the Zenoh session mode; the timing "
-        "law is --plan-mode.)",
+        "summary or the planner's error. The goal's options are twr plan's flags "
+        "(--mode is the timing law; --zenoh-mode the Zenoh session mode).",
     )
     p.add_argument("--robot", required=True, help="robot id, e.g. r1")
     p.add_argument("--points", required=True, metavar="JSON|FILE",
                    help="way-points [[x, y], ...] to pass, the last is the goal")
-    p.add_argument("--heading", type=float, default=None, metavar="RAD",
-                   help="final heading at the goal")
-    p.add_argument("--v-final", type=float, default=None, metavar="M_PER_S",
-                   help="speed at the goal (default 0)")
-    p.add_argument("--plan-mode", default="paper", help="timing law (default paper)")
+    _add_goal_flags(p)
     p.add_argument("--append", action="store_true",
                    help="append to the way-points of the current plan")
-    p.add_argument("--r", type=float, default=None, metavar="M", help="corner distance r")
-    p.add_argument("--m", type=int, default=None, metavar="INT", help="Bezier parameter m")
     p.add_argument("--id", default=None, help="client id echoed in the summary")
     p.add_argument("--dry-run", action="store_true", help="plan only, do not execute")
     p.set_defaults(func=cmd_send)

@@ -487,8 +487,9 @@ def start_stack(
 
 # -- command line -----------------------------------------------------------------------
 def add_up_arguments(parser: argparse.ArgumentParser) -> None:
-    """The options of ``twr up`` (also used by ``python -m twr.services.tools.launcher``)."""
-    add_zenoh_args(parser, default_mode="client")
+    """The options of ``twr up`` (also used by ``python -m twr.services.tools.launcher``);
+    ``--zenoh-mode`` is the services' ``--mode``."""
+    add_zenoh_args(parser, default_mode="client", mode_flags=("--zenoh-mode",))
     parser.set_defaults(zenoh_listen=None)
     up = parser.add_argument_group("stack")
     up.add_argument("--no-router", action="store_true",
