@@ -120,7 +120,8 @@ class Planner:
             )
         if options.final_heading is not None:
             route = self._insert_approach(route, options)
-        if start.speed > V_EPS:
+        if start.speed > V_EPS and start.heading is not None:
+            # Without a heading the robot faces the first way-point (StartState): no corner.
             route = self._insert_moving_corner(route, start, options)
         return _drop_collinear(route)
 

@@ -24,7 +24,8 @@ def _is_number(value: object) -> bool:
 class StartState:
     """Where the robot is: position [m], heading [rad] and speed along the heading [m/s].
 
-    ``heading=None`` at rest means "facing the first way-point" (no rotation in place).
+    ``heading=None`` means "facing the first way-point": at rest no rotation in place, moving
+    no corner on the current line (the planner resolves it with the way-points).
     """
 
     position: tuple[float, float] = (0.0, 0.0)
@@ -59,8 +60,6 @@ class StartState:
                 f"start speed must be a number in [0, {MAX_SPEED:g}] m/s, got {self.speed!r}",
                 field="start.speed",
             )
-        if self.speed > 0.0 and self.heading is None:
-            raise PathParameterError("a moving start needs a heading", field="start.heading")
 
 
 @dataclass(frozen=True)

@@ -7,6 +7,7 @@ The Zenoh tests use a real router session opened in this process on a free 127.0
 from __future__ import annotations
 
 import json
+import math
 import os
 import subprocess
 import sys
@@ -76,6 +77,17 @@ def test_plan_options_reach_the_planner(tmp_path: Path, capsys: pytest.CaptureFi
     traj = Trajectory.from_json(out.read_text())
     assert traj.end_pose[2] == pytest.approx(1.5708, abs=1e-3)
     assert "bezier5" in traj.segment_kinds()
+
+
+def test_plan_moving_start_without_heading(tmp_path: Path,
+                                           capsys: pytest.CaptureFixture[str]) -> None:
+    """--start-heading defaults to facing the first way-point, at rest or moving."""
+    out = tmp_path / "t.json"
+    code = cli.main(["plan", "--waypoints", "[[0, 0], [0.6, 0.8], [0, 1.5]]",
+                     "--start-speed", "0.2", "--out", str(out)])
+    assert code == 0, capsys.readouterr().err
+    first = Trajectory.from_json(out.read_text()).sample(0.0)
+    assert first.v[0] == pytest.approx(0.2) and first.yaw[0] == pytest.approx(math.atan2(0.8, 0.6))
 
 
 def test_plan_case_I(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

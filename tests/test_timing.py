@@ -373,6 +373,27 @@ def test_sharp_turns_take_the_faster_of_curve_and_pivot(turn_deg: float) -> None
         assert auto.segment_kinds() == ["line", "bezier5", "line"]
 
 
+@pytest.mark.parametrize("mode", ["paper", "optimal"])
+@pytest.mark.parametrize("pts", [[[1.0, 0.0], [1.0, 1.0]], [[0.6, 0.8], [0.0, 1.5]],
+                                 [[-1.0, 0.2]]])
+def test_start_without_heading_faces_the_first_waypoint(mode: str, pts: list) -> None:
+    """StartState(heading=None) is the heading towards the first way-point, moving or not."""
+    facing = math.atan2(pts[0][1], pts[0][0])
+    opts = PlanOptions(mode=mode)
+    moving = PLANNER.plan(StartState((0.0, 0.0), None, 0.15), pts, opts)
+    given = PLANNER.plan(StartState((0.0, 0.0), facing, 0.15), pts, opts)
+    assert moving.segment_kinds() == given.segment_kinds()
+    assert moving.duration == given.duration
+    first = moving.sample(0.0)
+    assert first.v[0] == pytest.approx(0.15) and first.yaw[0] == pytest.approx(facing)
+    check_limits(moving)
+    # At rest, as before: no rotation in place without a heading, one with another heading.
+    assert PLANNER.plan(StartState((0.0, 0.0), None, 0.0), pts, opts).segment_kinds()[0] \
+        == "line"
+    assert PLANNER.plan(StartState((0.0, 0.0), facing + 1.0, 0.0), pts,
+                        opts).segment_kinds()[0] == "rotation"
+
+
 def test_absurd_speeds_are_refused_not_overflowed() -> None:
     """Found by tests/test_fuzz.py: a start speed of 1e300 m/s overflowed v**2."""
     with pytest.raises(PathParameterError, match="start speed") as info:
