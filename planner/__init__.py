@@ -6,12 +6,14 @@ a Two-Wheeled Mobile Robot in an Uncertain Environment", IEEE TIE 67(7), 2020.
 
 from .api import Planner, plan, replan, stop
 from .errors import (
+    FieldError,
     InfeasibleError,
     ModeError,
     PathParameterError,
     PlannerError,
     RobotParamsError,
     ScheduleError,
+    UnknownKeyError,
     WaypointError,
 )
 from .model import DiffDriveModel
@@ -24,6 +26,7 @@ from .trajectory import Samples, Trajectory
 __all__ = [
     "MODES",
     "DiffDriveModel",
+    "FieldError",
     "Geometry",
     "InfeasibleError",
     "Metrics",
@@ -39,6 +42,7 @@ __all__ = [
     "StartState",
     "TimedSegment",
     "Trajectory",
+    "UnknownKeyError",
     "WaypointError",
     "default_robot_path",
     "load_robot",
