@@ -116,6 +116,12 @@ def test_inf_from_msgpack() -> None:
     assert exc.field == "points[0][1]"
 
 
+def test_huge_integer_coordinate() -> None:
+    exc = err(b'{"points": [[1' + b"0" * 400 + b', 0]]}')
+    assert exc.code == "invalid_waypoints" and exc.field == "points[0][0]"
+    assert exc.message.startswith("points[0][0] must be a finite number, got int 1000")
+
+
 def test_string_coordinate() -> None:
     exc = err({"points": [[1, "2"]]})
     assert exc.code == "invalid_waypoints" and exc.field == "points[0][1]"

@@ -214,10 +214,13 @@ def _coordinate(value: Any, field: str) -> float:
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise GoalError("invalid_waypoints",
                         f"{field} must be a finite number, got {describe(value)}", field)
-    out = float(value)
+    try:
+        out = float(value)
+    except OverflowError:  # a JSON integer beyond float's range
+        out = math.inf
     if not math.isfinite(out):
-        raise GoalError("invalid_waypoints", f"{field} must be a finite number, got {out!r}",
-                        field)
+        raise GoalError("invalid_waypoints",
+                        f"{field} must be a finite number, got {describe(value)}", field)
     if abs(out) > MAX_COORDINATE:
         raise GoalError(
             "invalid_waypoints",
