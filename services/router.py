@@ -8,17 +8,17 @@ exits 0.  It loads no plugins (no REST, no storages): it only routes.
 from __future__ import annotations
 
 import argparse
-import signal
+import logging
 import sys
-import threading
 from collections.abc import Sequence
-from types import FrameType
 
 import zenoh
 
+from twr.services.runtime.daemon import Daemon, add_daemon_args
 from twr.services.runtime.flags import DEFAULT_ROUTER, add_zenoh_args, config_from_args
 
 READY_MARK = "twr-router: listening on"
+LOG = logging.getLogger("twr.router")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -26,6 +26,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="twr-router",
         description="Zenoh router for the twr services (a Python session in router mode).",
     )
+    add_daemon_args(parser)
     add_zenoh_args(parser, default_mode="router")
     return parser
 
@@ -39,18 +40,9 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = parse_args(argv)
-    stop = threading.Event()
-
-    def on_signal(signum: int, _frame: FrameType | None) -> None:
-        stop.set()
-
-    previous = {
-        sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)
-    }
-    try:
-        conf = config_from_args(args)
+    with Daemon(LOG, args.log_level) as daemon:
         try:
-            session = zenoh.open(conf)
+            session = daemon.open_session(config_from_args(args))
         except zenoh.ZError as exc:
             print(f"twr-router: cannot open the router session: {exc}", file=sys.stderr)
             return 1
@@ -58,12 +50,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             where = ", ".join(args.zenoh_listen or []) or f"the endpoints of {args.zenoh_config}"
             print(f"{READY_MARK} {where} (zid {session.zid()}, mode {args.zenoh_mode})",
                   flush=True)
-            while not stop.wait(0.5):
+            while not daemon.stop.wait(0.5):
                 pass
             print("twr-router: stopping", flush=True)
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
     return 0
 
 

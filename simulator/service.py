@@ -11,9 +11,8 @@ events on ``{prefix}/{robot}/events``, and holds the liveliness token
 from __future__ import annotations
 
 import argparse
-import gc
+import logging
 import math
-import signal
 import sys
 import threading
 import time
@@ -25,6 +24,7 @@ import zenoh
 
 from twr.planner.robot import RobotParams, load_robot
 from twr.services import wire
+from twr.services.runtime.daemon import Daemon, add_daemon_args
 from twr.services.runtime.flags import add_zenoh_args, config_from_args
 from twr.services.wire.references import BadReferenceError, Segment, parse_reference
 
@@ -32,6 +32,7 @@ from .controller import Command, ControllerParams, WheelController
 from .world import SimRobot, World, WorldParams
 
 SOURCE = "simulator"
+LOG = logging.getLogger("twr.simulator")
 # [s] of wall time the loop may fall behind its time scale before it drops the backlog.  A
 # catch-up runs sim time faster than the planner's estimate of it (t + elapsed wall time),
 # so that new plans start late and preview windows run out (docs/WIRE.md ``late_refs``,
@@ -159,6 +160,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--watchdog-timeout", type=_positive,
                     default=ControllerParams.watchdog_timeout, metavar="S")
     ap.add_argument("--brake-gain", type=_positive, default=ControllerParams.brake_gain)
+    add_daemon_args(ap)
     add_zenoh_args(ap)
     return ap
 
@@ -228,8 +230,8 @@ class _Inbox:
                 sample = sub.try_recv()
 
 
-def run(args: argparse.Namespace, stop: threading.Event) -> int:
-    """Run the service until ``stop`` is set."""
+def run(args: argparse.Namespace, daemon: Daemon) -> int:
+    """Run the service until ``daemon.stop`` is set."""
     opts = options_from_args(args)
     robot = load_robot(args.robot_file)
     keys = [wire.Keys(rid, args.prefix) for rid in opts.robot_ids]
@@ -237,11 +239,7 @@ def run(args: argparse.Namespace, stop: threading.Event) -> int:
     json_enc = zenoh.Encoding(wire.JSON)
     sim = Simulation(robot, opts)
     try:
-        session = _open_session(config_from_args(args, retry_connect=True), stop)
-        if session is None:
-            print("twr-simulator: stopped before the router answered", flush=True)
-            return 0
-        with session:
+        with daemon.open_session(config_from_args(args, retry_connect=True)) as session:
             inbox = _Inbox(session, keys)
             pubs = [session.declare_publisher(k.state, encoding=msgpack_enc) for k in keys]
             tokens = [session.liveliness().declare_token(k.alive(SOURCE)) for k in keys]
@@ -260,34 +258,13 @@ def run(args: argparse.Namespace, stop: threading.Event) -> int:
             # collector's reach, its full collections (every ~10 s with 20 robots) scan only
             # what the loop allocates instead of pausing the loop and the reference
             # callbacks for 30-60 ms (measured with gc.callbacks in bench/fleet.py's run).
-            gc.freeze()
-            _loop(sim, opts, inbox, pubs, event, stop)
+            daemon.freeze()
+            _loop(sim, opts, inbox, pubs, event, daemon.stop)
             del inbox, tokens  # undeclared when the session closes
     finally:
         sim.close()
     print("twr-simulator: stopped", flush=True)
     return 0
-
-
-def _open_session(conf: zenoh.Config, stop: threading.Event) -> zenoh.Session | None:
-    """``zenoh.open`` in a helper thread, so that a signal still stops a service whose
-    router is not up (the open retries for ever and blocks the main thread otherwise)."""
-    box: dict[str, Any] = {}
-
-    def target() -> None:
-        try:
-            box["session"] = zenoh.open(conf)
-        except BaseException as exc:  # re-raised in the main thread
-            box["error"] = exc
-
-    opener = threading.Thread(target=target, name="zenoh-open", daemon=True)
-    opener.start()
-    while opener.is_alive():
-        if stop.wait(0.05):
-            return None
-    if "error" in box:
-        raise box["error"]
-    return box["session"]
 
 
 def _loop(
@@ -397,19 +374,9 @@ def _loop(
 def main(argv: list[str] | None = None) -> int:
     """Console entry point ``twr-simulator``."""
     args = build_parser().parse_args(argv)
-    # Zenoh callbacks need the GIL while the step loop runs (ZENOH-NOTES).
-    sys.setswitchinterval(0.001)
-    stop = threading.Event()
-
-    def on_signal(signum: int, frame: Any) -> None:
-        stop.set()
-
-    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        return run(args, stop)
-    finally:
-        for s, h in old.items():
-            signal.signal(s, h)
+    with Daemon(LOG, args.log_level) as daemon:
+        return run(args, daemon)
+    return 0  # stopped before the router answered (the daemon logged it)
 
 
 if __name__ == "__main__":

@@ -24,11 +24,9 @@ from __future__ import annotations
 
 import argparse
 import array
-import gc
 import logging
 import math
 import os
-import signal
 import sys
 import threading
 import time
@@ -42,6 +40,7 @@ import numpy as np
 from twr.planner.robot import RobotParams, load_robot
 from twr.services import wire
 from twr.services.monitor.store import ACTIVE, FINAL_OUTCOMES, PLAN_COLUMNS, MetricsStore, summarize
+from twr.services.runtime.daemon import Daemon, add_daemon_args
 
 LOG = logging.getLogger("twr.monitor")
 
@@ -952,7 +951,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--series-hz", type=float, default=100.0, help="R_p series rate (max)")
     p.add_argument("--flush-interval", type=float, default=1.0,
                    help="seconds between writes of the running plans' metrics")
-    p.add_argument("--log-level", default="INFO")
+    add_daemon_args(p)
     p.add_argument("--watch-refs", action="store_true",
                    help="also subscribe to every wheels/ref stream, to record when the monitor "
                    "itself saw each plan's first reference (wall_first_ref_seen)")
@@ -985,89 +984,55 @@ def export_main(argv: list[str]) -> int:
     return 0
 
 
-def _open_interruptible(zenoh: Any, conf: Any, stop: threading.Event) -> Any:
-    """zenoh.open in a helper thread: with connect/timeout_ms -1 it waits for the router
-    forever, and a signal must still stop the program."""
-    box: dict[str, Any] = {}
-    done = threading.Event()
-
-    def opener() -> None:
-        try:
-            box["session"] = zenoh.open(conf)
-        except BaseException as exc:  # reported in the main thread
-            box["error"] = exc
-        finally:
-            done.set()
-
-    threading.Thread(target=opener, name="zenoh-open", daemon=True).start()
-    while not done.wait(0.05):
-        if stop.is_set():
-            LOG.info("stopped before the Zenoh session was open")
-            return None
-    if "error" in box:
-        raise box["error"]
-    return box["session"]
-
-
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] == "export":
         return export_main(argv[1:])
     args = build_parser().parse_args(argv)
-    logging.basicConfig(
-        level=getattr(logging, str(args.log_level).upper(), logging.INFO),
-        format="%(asctime)s %(name)s %(levelname)s %(message)s",
-    )
-    import zenoh
-
     from twr.services.runtime.flags import config_from_args
 
-    try:
-        robot = load_robot(args.robot_file)
-    except Exception as exc:
-        LOG.error("%s", exc)
-        return 2
-    stop = threading.Event()
-
-    def on_signal(signum: int, _frame: Any) -> None:
-        LOG.info("signal %d: stopping", signum)
-        stop.set()
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
-
-    if args.nice > 0:
+    with Daemon(LOG, args.log_level) as daemon:
         try:
-            os.nice(args.nice)
-        except OSError as exc:
-            LOG.warning("cannot lower the monitor's priority (--nice %d): %s", args.nice, exc)
-    conf = config_from_args(args, retry_connect=True)
-    store = MetricsStore(args.db, synchronous="FULL")
-    core = MonitorCore(store, Limits.from_robot(robot), series_hz=args.series_hz)
-    session = _open_interruptible(zenoh, conf, stop)
-    if session is None:  # stopped while waiting for the router
-        store.close()
-        return 0
-    service = MonitorService(core, session, args.prefix, watch_refs=args.watch_refs)
-    gc.freeze()  # the long-lived heap, out of the full collections' scans (planner_service)
-    LOG.info("monitor up: db=%s prefix=%s robot=%s", args.db, args.prefix, robot.name)
-    last_flush = time.monotonic()
-    try:
-        while not stop.wait(0.05):
-            service.declare_robot_tokens()
-            if time.monotonic() - last_flush >= args.flush_interval:
-                core.flush()
-                last_flush = time.monotonic()
-    finally:
-        service.close()
-        try:
-            core.flush()
-        except Exception:
-            LOG.exception("final flush failed")
-        session.close()
-        store.close()
-        LOG.info("monitor stopped")
+            robot = load_robot(args.robot_file)
+        except Exception as exc:
+            LOG.error("%s", exc)
+            return 2
+        if args.nice > 0:
+            try:
+                os.nice(args.nice)
+            except OSError as exc:
+                LOG.warning("cannot lower the monitor's priority (--nice %d): %s", args.nice,
+                            exc)
+        conf = config_from_args(args, retry_connect=True)
+        with MetricsStore(args.db, synchronous="FULL") as store:
+            core = MonitorCore(store, Limits.from_robot(robot), series_hz=args.series_hz)
+            with daemon.open_session(conf) as session:
+                service = MonitorService(core, session, args.prefix, watch_refs=args.watch_refs)
+                daemon.freeze()
+                LOG.info("monitor up: db=%s prefix=%s robot=%s", args.db, args.prefix,
+                         robot.name)
+                try:
+                    _record(core, service, args.flush_interval, daemon.stop)
+                finally:
+                    service.close()
+                    try:
+                        core.flush()
+                    except Exception:
+                        LOG.exception("final flush failed")
+                    LOG.info("monitor stopped")
     return 0
+
+
+def _record(core: MonitorCore, service: MonitorService, flush_interval: float,
+            stop: threading.Event) -> None:
+    """Until ``stop``: liveliness tokens for new robots, the running plans flushed every
+    ``flush_interval`` seconds."""
+    last_flush = time.monotonic()
+    while not stop.wait(0.05):
+        service.declare_robot_tokens()
+        if time.monotonic() - last_flush >= flush_interval:
+            core.flush()
+            last_flush = time.monotonic()
 
 
 if __name__ == "__main__":

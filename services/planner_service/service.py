@@ -37,7 +37,6 @@ import argparse
 import bisect
 import collections
 import contextlib
-import gc
 import logging
 import math
 import multiprocessing
@@ -58,6 +57,7 @@ import zenoh
 
 from twr import planner
 from twr.planner.errors import PlannerError, WaypointError
+from twr.services.runtime.daemon import Daemon, add_daemon_args
 from twr.services.runtime.flags import add_zenoh_args, config_from_args
 from twr.services.wire import (
     DEFAULT_PREFIX,
@@ -1336,7 +1336,7 @@ def build_parser() -> argparse.ArgumentParser:
                         help="encoding of the trajectory messages: msgpack with packed float64 "
                         "samples (default), or JSON (lists; several times the CPU for the "
                         "planner and every subscriber, docs/WIRE.md)")
-    parser.add_argument("--log-level", default="INFO", help="logging level (default INFO)")
+    add_daemon_args(parser)
     add_zenoh_args(parser)
     return parser
 
@@ -1346,41 +1346,31 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if "/" in args.robots or not args.robots:
         parser.error("--robots must be one key chunk such as '*', 'r1' or 'r*'")
-    logging.basicConfig(level=getattr(logging, str(args.log_level).upper(), logging.INFO),
-                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
     log = logging.getLogger("twr.planner")
-    try:
-        robot = planner.load_robot(args.robot_file)
-    except PlannerError as exc:
-        log.error("bad robot file: %s", exc)
-        return 2
-    settings = Settings(prefix=args.prefix, robots=args.robots, ref_rate=args.ref_rate,
-                        preview=args.preview, publish_rate=args.publish_rate, lead=args.lead,
-                        max_duration=args.max_duration, doc_workers=max(0, args.doc_workers),
-                        trajectory_format=JSON if args.trajectory_format == "json" else MSGPACK)
-    stop = threading.Event()
-
-    def _on_signal(signum: int, _frame: object) -> None:
-        log.info("signal %d: shutting down", signum)
-        stop.set()
-
-    signal.signal(signal.SIGINT, _on_signal)
-    signal.signal(signal.SIGTERM, _on_signal)
-    sys.setswitchinterval(0.001)  # callbacks wait less for the GIL (ZENOH-NOTES.md)
-    conf = config_from_args(args, retry_connect=True)
-    pool = make_doc_pool(settings.doc_workers) if settings.doc_workers > 0 else None
-    # Everything imported so far (numpy, zenoh, the planner: most of the heap) lives as long
-    # as the process: out of the collector's reach, a full collection scans only what the
-    # plans allocate, instead of pausing every thread (the streaming too) for tens of ms.
-    gc.freeze()
-    try:
-        with (zenoh.open(conf) as session,
-              PlannerService(session, robot, settings, log, pool) as service):
-            gc.freeze()  # and the service's own: its Planner, the compiled kernels it loaded
-            service.run(stop)
-    finally:
-        if pool is not None:
-            pool.shutdown(wait=False, cancel_futures=True)
+    with Daemon(log, args.log_level) as daemon:
+        try:
+            robot = planner.load_robot(args.robot_file)
+        except PlannerError as exc:
+            log.error("bad robot file: %s", exc)
+            return 2
+        settings = Settings(prefix=args.prefix, robots=args.robots, ref_rate=args.ref_rate,
+                            preview=args.preview, publish_rate=args.publish_rate,
+                            lead=args.lead, max_duration=args.max_duration,
+                            doc_workers=max(0, args.doc_workers),
+                            trajectory_format=JSON if args.trajectory_format == "json"
+                            else MSGPACK)
+        conf = config_from_args(args, retry_connect=True)
+        # Forked before any thread exists (the session's, and the one that opens it).
+        pool = make_doc_pool(settings.doc_workers) if settings.doc_workers > 0 else None
+        daemon.freeze()  # numpy, zenoh, the planner: most of the heap
+        try:
+            with (daemon.open_session(conf) as session,
+                  PlannerService(session, robot, settings, log, pool) as service):
+                daemon.freeze()  # and the service's own: its Planner, the compiled kernels
+                service.run(daemon.stop)
+        finally:
+            if pool is not None:
+                pool.shutdown(wait=False, cancel_futures=True)
     log.info("planner stopped")
     return 0
 

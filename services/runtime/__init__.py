@@ -1,2 +1,3 @@
-"""The common runtime of every service: Zenoh flags and configs, the process set-up of a
-service's ``main`` and the generated secure configurations."""
+"""The common runtime of every service: Zenoh flags and configs (``flags``), the process of a
+service's ``main`` (``daemon``), the ring channels of the state streams (``rings``) and the
+generated secure configurations (``security``)."""
