@@ -72,6 +72,7 @@ from twr.services.wire import (
     pack_f8,
 )
 from twr.services.wire.goals import Goal, GoalError, decode_payload, goal_from_value
+from twr.services.wire.references import build_reference
 from twr.services.wire.stop import check_stop_payload
 
 SERVICE = "planner"
@@ -455,18 +456,9 @@ class PlannerService:
         qd, qdd, tau = self._ref_samples(ap, k0, k1)
         entry.seq += 1
         hold = k1 >= ap.n_last
-        msg = {
-            "robot": entry.name,
-            "plan_id": ap.plan_id,
-            "epoch": self.epoch,
-            "seq": entry.seq,
-            "t0": ap.t0 + k0 * s.dt,
-            "dt": s.dt,
-            "qd": qd,
-            "qdd": qdd,
-            "tau_ff": tau,
-            "hold": hold,
-        }
+        msg = build_reference(robot=entry.name, plan_id=ap.plan_id, epoch=self.epoch,
+                              seq=entry.seq, t0=ap.t0 + k0 * s.dt, dt=s.dt, qd=qd, qdd=qdd,
+                              tau_ff=tau, hold=hold)
         entry.pub_ref.put(encode(msg, MSGPACK))
         ap.next_k = k0
         ap.hold_sent = hold

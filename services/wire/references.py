@@ -2,8 +2,9 @@
 
 A message (docs/WIRE.md) holds ``qd``, ``qdd`` and ``tau_ff`` samples (pairs ``[right, left]``,
 as lists or packed float64) on a ``dt`` grid from sim time ``t0``; a later message replaces
-everything from its own ``t0`` on.  :func:`parse_reference` validates a decoded message,
-:class:`Timeline` keeps the references of one robot in sim time.  Plain Python floats: the
+everything from its own ``t0`` on.  :func:`build_reference` makes a message (the planner's),
+:func:`parse_reference` validates a decoded one, :class:`Timeline` keeps the references of
+one robot in sim time.  Plain Python floats: the
 simulator samples the timeline at every physics step.
 """
 
@@ -84,6 +85,26 @@ def _packed_pairs(raw: bytes | bytearray | memoryview, key: str, n: int | None) 
     if not all_finite(values):
         raise BadReferenceError(f"{key} holds a non-finite value", key)
     return list(zip(values[0::2], values[1::2], strict=True))
+
+
+def build_reference(*, robot: str, plan_id: str, epoch: str, seq: int, t0: float, dt: float,
+                    qd: Any, qdd: Any, tau_ff: Any, hold: bool) -> dict[str, Any]:
+    """A wheels/ref message: ``qd``, ``qdd``, ``tau_ff`` the same K samples as packed float64
+    pairs (``pack_f8``) or lists of ``[right, left]``, sample j at sim time ``t0 + j*dt``;
+    ``hold`` on the message that holds the plan's last sample; ``seq`` counts the messages
+    of the planner instance ``epoch`` for the robot."""
+    return {
+        "robot": robot,
+        "plan_id": plan_id,
+        "epoch": epoch,
+        "seq": seq,
+        "t0": t0,
+        "dt": dt,
+        "qd": qd,
+        "qdd": qdd,
+        "tau_ff": tau_ff,
+        "hold": hold,
+    }
 
 
 def parse_reference(msg: Any) -> Segment:
