@@ -31,7 +31,7 @@ from tests.procs import (
     wait_for,
 )
 from twr import planner
-from twr.services.planner_service.service import Settings
+from twr.services.planner_service.settings import Settings
 from twr.services.wire import decode
 
 pytestmark = pytest.mark.system
@@ -503,7 +503,7 @@ def test_lead_grows_with_reported_late_starts_and_decays() -> None:
     """The lead of new plans: --lead at least; 1.5 x (state age + planning time) under load;
     plus the allowance for the late starts the simulators report, which halves every
     LATE_HALF_LIFE; capped at MAX_LEAD; a stop gets half --lead at least."""
-    from twr.services.planner_service.service import LATE_HALF_LIFE, MAX_LEAD, LeadEstimator
+    from twr.services.planner_service.lead import LATE_HALF_LIFE, MAX_LEAD, LeadEstimator
 
     est = LeadEstimator(0.06)
     assert est.lead(100.0) == 0.06 and est.lead(100.0, urgent=True) == 0.03

@@ -21,29 +21,22 @@ Keys (``{prefix}`` defaults to ``twr``, ``<robots>`` to ``*``)::
 
 Streaming: the first window of an accepted plan is published from the request's callback
 as soon as the plan is ready; then one window every ``1/--publish-rate`` seconds from one
-streaming thread.  A window starts WINDOW_BACK (50 ms) before the estimated sim time (on
-the plan's ``dt`` grid, never before the plan's start) and holds ``--preview`` seconds of
-samples; the message that
-holds the plan's last sample has ``hold: true`` and ends the stream of that plan.  A stop
-request turns into a new plan (a new ``plan_id``) whose samples decelerate along the path;
-it is announced by a ``stopped`` event.
+streaming thread.  A window starts 50 ms (``streaming.WINDOW_BACK``) before the estimated
+sim time (on the plan's ``dt`` grid, never before the plan's start) and holds ``--preview``
+seconds of samples; the message that holds the plan's last sample has ``hold: true`` and
+ends the stream of that plan.  A stop request turns into a new plan (a new ``plan_id``)
+whose samples decelerate along the path; it is announced by a ``stopped`` event.
 
 Run: ``python -m twr.services.planner_service --connect tcp/127.0.0.1:7447`` (or ``twr-planner``).
 """
 
 from __future__ import annotations
 
-import argparse
-import bisect
-import collections
 import contextlib
 import logging
 import math
-import multiprocessing
-import os
 import queue
 import secrets
-import signal
 import sys
 import threading
 import time
@@ -52,15 +45,13 @@ from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
-import numpy as np
 import zenoh
 
 from twr import planner
-from twr.planner.errors import PlannerError, WaypointError
-from twr.services.runtime.daemon import Daemon, add_daemon_args
-from twr.services.runtime.flags import add_zenoh_args, config_from_args
+from twr.planner.errors import PlannerError
+from twr.services.runtime.daemon import Daemon
+from twr.services.runtime.flags import config_from_args
 from twr.services.wire import (
-    DEFAULT_PREFIX,
     JSON,
     MSGPACK,
     DecodeError,
@@ -69,158 +60,30 @@ from twr.services.wire import (
     decode,
     encode,
     error_body,
-    pack_f8,
 )
 from twr.services.wire.goals import Goal, GoalError, decode_payload, goal_from_value
 from twr.services.wire.references import build_reference
 from twr.services.wire.stop import check_stop_payload
 
+from .clock import MeasuredState, measured_state
+from .documents import DOC_METRICS_RATE, DocResult, DocumentQueue, build_document, make_doc_pool
+from .errors import RequestError, current_error
+from .lead import LeadEstimator
+from .planning import Planned, plan_goal
+from .settings import Settings, parse_args
+from .streaming import ActivePlan, last_index
+
 SERVICE = "planner"
 WILDCARD_CHARS = ("*", "$")
 FOLLOWUP_DELAY = 0.002  # [s] after a first reference, see PlannerService._later
-MAX_PLAN_DURATION = 300.0  # [s] longer plans are refused (their documents cost O(duration))
-AT_START = 1e-3  # [m] leading way-points this close to an idle robot are dropped
 STATE_PERIOD = 0.02  # [s] the state ring is drained (newest state per robot decoded) this often
 STATE_RING = 4096  # states buffered between two drains (20 robots at 60 Hz: ~24 per drain)
-REF_BLOCK = 1.0  # [s] of plan sampled at once for the streamed windows (see _ref_samples)
-PAIR_BYTES = 16  # one packed sample of a wheel pair: two little-endian float64
-DOC_RATE = 100.0  # [Hz] samples of the trajectory document
-# [Hz] grid of the document's eq. 25 metrics: within 2e-4 of the 2 kHz values on random
-# plans of both modes, at a quarter of the cost (at 2 kHz the metrics were 90 % of a
-# document: 30 ms of a core for a 17 s plan, 13 plans/s in the 20-robot fleet).
-DOC_METRICS_RATE = 500.0
-DOC_TIMEOUT = 60.0  # [s] a document the worker has not built by then is built here
-MAX_LEAD = 0.2  # [s] the adaptive lead of a new plan (PlannerService._lead) stays below this
-LEAD_MARGIN = 1.5  # the adaptive lead is this times the recent slowest transit (+ planning)
-LATE_HALF_LIFE = 30.0  # [s] of the allowance for late starts reported by the simulators
-# [s] a streamed window starts this far before the estimated sim time: when a simulator
-# falls behind real time the estimate runs ahead of it for a while, and windows that
-# started at the estimate skipped samples it still needed (state ``ref_gaps``).
-WINDOW_BACK = 0.05
-LATE_RETRIES = 3  # replans from a later switch when planning outlasted the lead
-SLOW_DECAY = 0.9  # per plan, of that recent slowest planning time
-TRANSIT_HALF_LIFE = 2.0  # [s] of the recent slowest state age (LeadEstimator)
-
-
-# ============================================================================ settings
-@dataclass(frozen=True)
-class Settings:
-    prefix: str = DEFAULT_PREFIX
-    robots: str = "*"
-    ref_rate: float = 200.0
-    preview: float = 0.4
-    publish_rate: float = 20.0  # each sample is in preview/period = 8 messages
-    lead: float = 0.06
-    max_duration: float = MAX_PLAN_DURATION
-    doc_workers: int = 1  # processes building trajectory documents; 0: the follow-up thread
-    trajectory_format: str = MSGPACK  # of the trajectory message: packed msgpack, or JSON
-
-    @property
-    def dt(self) -> float:
-        return 1.0 / self.ref_rate
-
-    @property
-    def window(self) -> int:
-        """Samples per wheels/ref message (at least one)."""
-        return max(1, round(self.preview * self.ref_rate))
-
-    def key(self, suffix: str) -> str:
-        return f"{self.prefix}/{self.robots}/{suffix}"
-
-
-# ============================================================================ state
-@dataclass
-class MeasuredState:
-    t: float
-    wall: float
-    time_scale: float
-    pose: tuple[float, float, float]
-    status: str | None
-    lag: float = 0.0  # [s of wall time] the simulator was behind its schedule at t
-    late_refs: int | None = None  # the simulator's count of plans that started late
-    late_last: float = 0.0  # [s] how late the latest of them was
-
-    def sim_now(self, wall_now: float) -> float:
-        # A simulator behind its schedule catches up (docs/WIRE.md ``lag``): the sim clock
-        # runs ahead of the plain extrapolation by that lag.
-        return self.t + (wall_now - self.wall + max(0.0, self.lag)) * self.time_scale
-
-
-class LeadEstimator:
-    """How far ahead of the estimated sim time a new plan starts, so that its first samples
-    are still ahead of the robot when they arrive (docs/WIRE.md ``late_refs``).  Times in s;
-    ``now`` is a monotonic clock.
-
-    It keeps three decaying maxima: planning wall times (SLOW_DECAY per plan), ages of the
-    states as they reach the planner (how long a message takes through the router, plus up
-    to a state period and a drain period; half-life TRANSIT_HALF_LIFE) and the late starts
-    that the simulators report (LATE_HALF_LIFE).
-    """
-
-    def __init__(self, floor: float) -> None:
-        self.floor = floor  # --lead
-        self.slow_planning = 0.0
-        self.slow_transit = 0.0
-        self.late_allowance = 0.0
-        self._transit_mark = 0.0
-        self._late_mark = 0.0
-
-    @staticmethod
-    def _decayed(value: float, since: float, half_life: float) -> float:
-        return value * 0.5 ** (max(since, 0.0) / half_life)
-
-    def planned_in(self, seconds: float) -> None:
-        """A plan took ``seconds`` of wall time (waits for the CPU and the GIL included)."""
-        self.slow_planning = max(seconds, SLOW_DECAY * self.slow_planning)
-
-    def transited(self, age: float, now: float) -> None:
-        """The oldest of the newest states taken in one drain was ``age`` old."""
-        kept = self._decayed(self.slow_transit, now - self._transit_mark, TRANSIT_HALF_LIFE)
-        self.slow_transit = max(min(max(age, 0.0), MAX_LEAD), kept)
-        self._transit_mark = now
-
-    def late_seen(self, late: float, now: float) -> float:
-        """A simulator reports that a plan started ``late`` after its t0: the references took
-        longer to reach it than the lead allowed for (the router or the simulator waited for
-        the CPU).  The lead grows by that much; returns the allowance."""
-        kept = self._decayed(self.late_allowance, now - self._late_mark, LATE_HALF_LIFE)
-        self.late_allowance = max(min(max(late, 0.0), MAX_LEAD), kept)
-        self._late_mark = now
-        return self.late_allowance
-
-    def lead(self, now: float, planning: bool = True, urgent: bool = False) -> float:
-        """``planning`` (a replan: its switch time is chosen before planning): ``floor``, or
-        LEAD_MARGIN times (the slowest state age + the slowest planning time) when that is
-        more.  Otherwise (the start is chosen once the plan is ready, or a replan is checked
-        after planning): ``floor``, or LEAD_MARGIN times that age.  States and references are
-        slow alike when the router or the simulator wait for the CPU.  Both grow by the
-        allowance for late starts, up to MAX_LEAD (or ``floor`` if that is more).
-        ``urgent`` (a stop): half ``floor`` at least."""
-        late = self._decayed(self.late_allowance, now - self._late_mark, LATE_HALF_LIFE)
-        load = LEAD_MARGIN * (self.slow_transit + (self.slow_planning if planning else 0.0))
-        floor = self.floor * (0.5 if urgent else 1.0)
-        return max(floor, min(MAX_LEAD, max(floor, load) + late))
-
-
-@dataclass
-class ActivePlan:
-    plan_id: str
-    traj: Any  # planner.Trajectory
-    t0: float  # sim time of the trajectory's time 0
-    n_last: int  # index of the last sample on the dt grid
-    kind: str  # "goal" or "stop"
-    summary: dict[str, Any]
-    next_k: int = 0  # first index the next window may start at
-    hold_sent: bool = False
-    last_segment: int = -1
-    seg_starts: list[float] | None = None
-    announced: bool = False  # plan_accepted (or stopped) is out: later events may follow
-    # (k0, qd, qdd, tau) sampled ahead, packed (PAIR_BYTES per sample)
-    ref_cache: tuple[int, bytes, bytes, bytes] | None = None
 
 
 @dataclass
 class RobotEntry:
+    """One robot served: its publishers and token, newest state and streamed plan."""
+
     name: str
     keys: Keys
     pub_ref: Any
@@ -232,20 +95,6 @@ class RobotEntry:
     seq: int = 0
     counter: int = 0
     installed: str | None = None  # plan_id of the last plan streamed to the robot
-
-
-@dataclass
-class RequestError(Exception):
-    """An error to send back: ``error_body(code, message, field)``."""
-
-    code: str
-    message: str
-    field: str | None = None
-    event_type: str = "error"
-    encoding: str = JSON
-
-    def body(self) -> dict[str, Any]:
-        return error_body(self.code, self.message, self.field)
 
 
 @dataclass
@@ -437,7 +286,7 @@ class PlannerService:
         if prev is None or prev.hold_sent:
             return  # nothing streamed, or it ended with a hold that covers the wait
         s = self.settings
-        k_end = math.ceil((t_switch - prev.t0) / s.dt - 1e-9) - 1  # the last sample before
+        k_end = prev.last_before(t_switch, s.dt)
         # The last window streamed covers next_k .. next_k + window - 1: the windows after
         # it, up to the switch (one with the default preview, which is longer than MAX_LEAD;
         # more with a short --preview).
@@ -448,43 +297,15 @@ class PlannerService:
 
     def _publish_window(self, entry: RobotEntry, ap: ActivePlan, k0: int,
                         k_end: int | None = None) -> None:
-        """Publish samples ``k0 ..`` (at most one preview window, and at most up to
-        ``k_end``) of the active plan."""
-        s = self.settings
-        k0 = min(max(k0, 0), ap.n_last)
-        k1 = min(k0 + s.window - 1, ap.n_last, ap.n_last if k_end is None else k_end)
-        qd, qdd, tau = self._ref_samples(ap, k0, k1)
+        """Publish the active plan's window from sample ``k0`` (at most up to ``k_end``,
+        :meth:`ActivePlan.window`)."""
+        win = ap.window(k0, self.settings, k_end)
         entry.seq += 1
-        hold = k1 >= ap.n_last
         msg = build_reference(robot=entry.name, plan_id=ap.plan_id, epoch=self.epoch,
-                              seq=entry.seq, t0=ap.t0 + k0 * s.dt, dt=s.dt, qd=qd, qdd=qdd,
-                              tau_ff=tau, hold=hold)
+                              seq=entry.seq, t0=win.t0, dt=self.settings.dt, qd=win.qd,
+                              qdd=win.qdd, tau_ff=win.tau, hold=win.hold)
         entry.pub_ref.put(encode(msg, MSGPACK))
-        ap.next_k = k0
-        ap.hold_sent = hold
-
-    def _ref_samples(self, ap: ActivePlan, k0: int, k1: int) -> tuple[bytes, bytes, bytes]:
-        """(qd, qdd, tau) of samples ``k0..k1`` on the dt grid, packed (docs/WIRE.md: pairs
-        of little-endian float64).
-
-        The stream asks for overlapping windows ``--publish-rate`` times a second; one
-        ``sample`` call costs about the same for 50 or 200 samples, so the plan is sampled
-        and packed REF_BLOCK seconds at a time and the windows are byte slices of that
-        block.  The first window of a plan (on the way to the robot, the cache still empty)
-        is sampled alone."""
-        c = ap.ref_cache
-        if c is None or k0 < c[0] or k1 >= c[0] + len(c[1]) // PAIR_BYTES:
-            s = self.settings
-            n = s.window if c is None else max(s.window, round(REF_BLOCK * s.ref_rate))
-            kb = max(k1, min(k0 + n - 1, ap.n_last))
-            smp = ap.traj.sample(np.arange(k0, kb + 1, dtype=float) * s.dt)
-            c = (k0, pack_f8(smp.qd), pack_f8(smp.qdd), pack_f8(smp.tau))
-            ap.ref_cache = c
-        i, j = (k0 - c[0]) * PAIR_BYTES, (k1 - c[0] + 1) * PAIR_BYTES
-        return c[1][i:j], c[2][i:j], c[3][i:j]
-
-    def _planned_in(self, seconds: float) -> None:
-        self._leads.planned_in(seconds)
+        ap.sent(win)
 
     def _transited(self, age: float) -> None:
         self._leads.transited(age, time.monotonic())
@@ -509,9 +330,6 @@ class PlannerService:
         entry.counter += 1
         return f"{entry.name}-{self.epoch}-{entry.counter:06d}"
 
-    def _n_last(self, duration: float) -> int:
-        return max(0, math.ceil(duration / self.settings.dt - 1e-9))
-
     def _summary(self, entry: RobotEntry, plan_id: str, traj: Any, t0: float,
                  goal: Goal | None, doc: DocResult | None = None) -> dict[str, Any]:
         rbar_p: float | None = None
@@ -522,7 +340,7 @@ class PlannerService:
             try:
                 rbar_p = float(traj.metrics(DOC_METRICS_RATE).rbar_p)
             except Exception:
-                self.log.error("metrics() failed for %s:\n%s", plan_id, traj_error())
+                self.log.error("metrics() failed for %s:\n%s", plan_id, current_error())
         summary: dict[str, Any] = {
             "plan_id": plan_id,
             "robot": entry.name,
@@ -578,84 +396,21 @@ class PlannerService:
 
     def _plan_once(self, robot: str | None, goal: Goal, wall_received: float
                    ) -> Outcome | None:
-        s = self.settings
+        """One try of :meth:`_plan_goal`; None when the robot's plan changed meanwhile."""
         with self.lock:
             entry, state = self._robot_state(robot)
             current = entry.plan
             now = state.sim_now(time.time())
-        began = time.monotonic()
-        opts = goal.options()
-        points = [list(p) for p in goal.points]
-        started_from = current
-        replaces = None
-        t_rel = 0.0
-        if current is not None:
-            k_sw = math.ceil((now + self._lead() - current.t0) / s.dt - 1e-9)
-            t_rel = max(k_sw, 0) * s.dt
-            if t_rel >= current.traj.duration:
-                current = None  # finished: plan from the measured pose
-        try:
-            if current is not None:
-                tic = time.monotonic()
-                traj = self.core.replan(current.traj, t_rel, points, opts, append=goal.append)
-                # A replan that took longer than the lead allowed for (a spike: the lead
-                # follows recent planning times) would start late: plan again from a later
-                # switch, that much later again as the last try took (usually less: the
-                # planner caches its corners), until the start is far enough ahead.
-                for _ in range(LATE_RETRIES):
-                    took = min(time.monotonic() - tic, MAX_LEAD)
-                    later = state.sim_now(time.time()) + self._lead(planning=False)
-                    if current.t0 + t_rel >= later:
-                        break
-                    k_late = math.ceil((later + took - current.t0) / s.dt - 1e-9)
-                    if k_late * s.dt >= current.traj.duration:
-                        break
-                    t_rel = k_late * s.dt
-                    tic = time.monotonic()
-                    traj = self.core.replan(current.traj, t_rel, points, opts,
-                                            append=goal.append)
-                t0 = current.t0 + t_rel
-                replaces = current.plan_id
-            else:
-                x, y, yaw = state.pose
-                # Way-points within the measurement noise of the robot are where it is
-                # (a goal 1e-6 m away must not make it turn towards the noise).
-                while points and math.hypot(points[0][0] - x, points[0][1] - y) < AT_START:
-                    points.pop(0)
-                if not points:
-                    raise WaypointError(
-                        f"points: every way-point is within {AT_START * 1e3:g} mm of the "
-                        "robot's position: nothing to do", field="points")
-                start = planner.StartState(position=(x, y), heading=yaw, speed=0.0)
-                traj = self.core.plan(start, points, opts)
-                t0 = math.nan  # a robot at rest can start at any time: set at install
-        except PlannerError as exc:
-            raise RequestError(
-                getattr(exc, "code", "planner_error"), str(exc),
-                getattr(exc, "field", None), "plan_rejected",
-            ) from exc
-        except Exception as exc:
-            self.log.error(
-                "planner core failed (%s; points=%s, opts=%s, t_switch=%s, "
-                "current plan=%s, its start=%s, its waypoints=%s):\n%s",
-                "replan" if current is not None else "plan", points, opts,
-                t_rel if current is not None else None,
-                current.plan_id if current is not None else None,
-                _safe(lambda: current.traj.state_at(0.0)) if current else state.pose,
-                _safe(lambda: current.traj.waypoints) if current else None,
-                traceback.format_exc(),
-            )
-            raise RequestError(
-                "internal_error", f"internal error in the planner: "
-                f"{type(exc).__name__}: {exc}", None,
-            ) from exc
-        self._planned_in(time.monotonic() - began)
-        if not traj.duration <= s.max_duration:
-            raise RequestError(
-                "plan_too_long",
-                f"points: the plan would last {float(traj.duration):.1f} s, more than the "
-                f"limit of {s.max_duration:g} s (split the goal)", "points", "plan_rejected",
-            )
+        planned = plan_goal(self.core, goal, state, current, now, self.settings, self._leads,
+                            self.log)
+        return self._install(robot, goal, planned, current, wall_received)
+
+    def _install(self, robot: str | None, goal: Goal, planned: Planned,
+                 started_from: ActivePlan | None, wall_received: float) -> Outcome | None:
+        """Install an executed plan (the plan it replaces streamed up to its start) and
+        publish its first window; None when the robot's plan is no longer ``started_from``."""
+        s = self.settings
+        traj, t0 = planned.traj, planned.t0
         with self.lock:
             entry, state = self._robot_state(robot)
             if goal.execute and entry.plan is not started_from:
@@ -670,13 +425,13 @@ class PlannerService:
             if not goal.execute:
                 return Outcome(summary={}, traj=traj, timing=timing,
                                plan=ActivePlan(plan_id, traj, t0, 0, "goal", {}))
-            ap = ActivePlan(plan_id, traj, t0, self._n_last(traj.duration), "goal", {})
+            ap = ActivePlan(plan_id, traj, t0, last_index(traj.duration, s.dt), "goal", {})
             self._bridge(entry, entry.plan, t0)
             entry.plan = ap
             entry.installed = plan_id
             self._publish_window(entry, ap, 0)
             timing["wall_first_ref"] = time.time()
-        return Outcome(summary={}, plan=ap, traj=traj, replaces=replaces, timing=timing)
+        return Outcome(summary={}, plan=ap, traj=traj, replaces=planned.replaces, timing=timing)
 
     def _finish(self, robot: str, goal: Goal, out: Outcome, encoding: str,
                 doc: DocResult | None = None) -> dict[str, Any]:
@@ -778,7 +533,7 @@ class PlannerService:
         except Exception:
             self.log.error("goal follow-up failed:\n%s", traceback.format_exc())
             self._event(robot, "error", error_body(
-                "internal_error", f"internal error: {traj_error()}", None), encoding=encoding)
+                "internal_error", f"internal error: {current_error()}", None), encoding=encoding)
         finally:
             if out.plan is not None:
                 out.plan.announced = True
@@ -798,7 +553,7 @@ class PlannerService:
         except Exception:
             self.log.error("plan query follow-up failed:\n%s", traceback.format_exc())
             self._reply_err(
-                query, error_body("internal_error", f"internal error: {traj_error()}"), encoding
+                query, error_body("internal_error", f"internal error: {current_error()}"), encoding
             )
         finally:
             if out.plan is not None:
@@ -846,22 +601,8 @@ class PlannerService:
             if robot is None or robot.startswith("_"):
                 return None
             msg, _ = decode(payload)
-            if not isinstance(msg, dict):
-                return None
-            pose = msg.get("pose") or (0.0, 0.0, 0.0)
-            state = MeasuredState(
-                t=float(msg["t"]),
-                wall=float(msg.get("wall", time.time())),
-                time_scale=float(msg.get("time_scale", 1.0) or 0.0),
-                pose=(float(pose[0]), float(pose[1]), float(pose[2])),
-                status=msg.get("status"),
-                lag=float(msg.get("lag", 0.0) or 0.0),
-                late_refs=msg.get("late_refs") if isinstance(msg.get("late_refs"), int)
-                else None,
-                late_last=float(msg.get("late_last", 0.0) or 0.0),
-            )
-            if not all(math.isfinite(v) for v in (state.t, state.wall, state.time_scale,
-                                                   state.lag, state.late_last, *state.pose)):
+            state = measured_state(msg)
+            if state is None:
                 return None
             with self.lock:
                 entry = self._entry(robot)
@@ -895,7 +636,7 @@ class PlannerService:
             self.log.error("waypoints callback failed:\n%s", traceback.format_exc())
             if robot is not None:
                 self._event(robot, "error", error_body(
-                    "internal_error", f"internal error: {traj_error()}", None))
+                    "internal_error", f"internal error: {current_error()}", None))
 
     def _on_plan_query(self, query: zenoh.Query) -> None:
         wall_received = time.time()
@@ -917,7 +658,7 @@ class PlannerService:
         except Exception:
             self.log.error("plan query failed:\n%s", traceback.format_exc())
             self._reply_err(
-                query, error_body("internal_error", f"internal error: {traj_error()}"), encoding
+                query, error_body("internal_error", f"internal error: {current_error()}"), encoding
             )
 
     def _reply_err(self, query: zenoh.Query, body: dict[str, Any], encoding: str) -> None:
@@ -949,7 +690,8 @@ class PlannerService:
             self.log.error("stop callback failed:\n%s", traceback.format_exc())
             if robot is not None:
                 self._event(robot, "error", error_body(
-                    "internal_error", f"internal error: {traj_error()}", None), encoding=encoding)
+                    "internal_error", f"internal error: {current_error()}", None),
+                    encoding=encoding)
         if problem is not None and robot is not None:
             body = problem.body()
             body["stop"] = "applied"
@@ -983,7 +725,7 @@ class PlannerService:
                         raise RequestError(exc.code, str(exc), exc.field, "error") from exc
                     plan_id = self._new_plan_id(entry)
                     ap = ActivePlan(plan_id, halt, current.t0 + t_rel,
-                                    self._n_last(halt.duration), "stop", {}, announced=True)
+                                    last_index(halt.duration, s.dt), "stop", {}, announced=True)
                     self._bridge(entry, current, ap.t0)
                     entry.plan = ap
                     entry.installed = plan_id
@@ -1059,10 +801,9 @@ class PlannerService:
             now = entry.state.sim_now(time.time())
             t_rel = now - ap.t0
             if not ap.hold_sent:
-                k_now = math.floor((t_rel - WINDOW_BACK) / s.dt + 1e-9)
-                self._publish_window(entry, ap, max(ap.next_k, k_now))
+                self._publish_window(entry, ap, ap.stream_start(t_rel, s.dt))
             if t_rel >= 0.0 and ap.announced:
-                seg = self._segment_at(ap, min(t_rel, ap.traj.duration))
+                seg = ap.segment_at(min(t_rel, ap.traj.duration))
                 if seg != ap.last_segment and t_rel < ap.traj.duration:
                     ap.last_segment = seg
                     events.append(("segment_started", {"plan_id": ap.plan_id, "segment": seg},
@@ -1077,17 +818,6 @@ class PlannerService:
         for etype, body, t in events:
             self._event(name, etype, body, sim_t=t)
 
-    @staticmethod
-    def _segment_at(ap: ActivePlan, t_rel: float) -> int:
-        if ap.seg_starts is None:
-            try:
-                ap.seg_starts = [float(seg.t_start) for seg in ap.traj.segments]
-            except (AttributeError, TypeError, ValueError):
-                ap.seg_starts = []
-        if ap.seg_starts:
-            return max(0, bisect.bisect_right(ap.seg_starts, t_rel + 1e-12) - 1)
-        return int(np.asarray(ap.traj.sample(t_rel).segment).reshape(-1)[0])
-
     # ------------------------------------------------------------------ main loop
     def run(self, stop: threading.Event) -> None:
         while not stop.wait(0.5):
@@ -1098,246 +828,12 @@ class PlannerService:
                 self._thread.start()
 
 
-# ============================================================================ documents
-@dataclass
-class DocResult:
-    """A trajectory document built for one plan: its metrics and its encoded JSON; both
-    None when the plan was replaced before its turn came (nothing is published then)."""
-
-    metrics: dict[str, Any] | None
-    payload: bytes | None
-
-
-def build_document(traj: Any, plan_id: str, t0: float, timing: dict[str, float | None],
-                   fmt: str = MSGPACK) -> DocResult:
-    """The ``trajectory`` message of a plan (in the document worker, or in-process).
-
-    ``fmt`` MSGPACK (the default): msgpack whose ``samples`` arrays are packed float64
-    (docs/WIRE.md), built and decoded at the cost of a copy; JSON: the same document with
-    lists, several times dearer for both ends (float formatting and parsing dominate)."""
-    doc = traj.to_dict(sample_rate=DOC_RATE, metrics_rate=DOC_METRICS_RATE,
-                       packed=fmt == MSGPACK)
-    doc.update({"plan_id": plan_id, "t0": t0, "timing": timing})
-    return DocResult(doc.get("metrics"), encode(doc, fmt))
-
-
-def _doc_worker_init() -> None:
-    # Documents are best effort: the simulators, the planner's streaming and the planning
-    # itself come first on the CPU.  SCHED_IDLE (Linux) runs the worker only on a core that
-    # nothing else wants, and any other thread that wakes up preempts it at once; at nice 10
-    # it still took time slices from the simulator and the Zenoh threads, which delayed
-    # references by tens of ms under load.  The planner stops its workers itself.
-    with contextlib.suppress(OSError):
-        os.nice(10)
-    if hasattr(os, "sched_setscheduler") and hasattr(os, "SCHED_IDLE"):
-        with contextlib.suppress(OSError):
-            os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_DFL)  # not the forked planner's handler
-    parent = os.getppid()
-
-    def orphaned() -> None:  # a planner killed with SIGKILL leaves no worker behind
-        while os.getppid() == parent:
-            time.sleep(0.5)
-        os._exit(0)
-
-    threading.Thread(target=orphaned, name="twr-docs-parent", daemon=True).start()
-
-
-class DocumentQueue:
-    """Builds trajectory documents (and the metrics of plan summaries) in worker processes.
-
-    A document costs O(plan duration) (samples at 100 Hz, metrics at 2 kHz, JSON): hundreds
-    of ms of one core, holding the GIL for most of it, for a plan of a few tens of seconds.
-    In the planner's process that stalls the streaming and the planning of every robot;
-    here it runs in ``workers`` processes at a lower priority.  One job per robot is built
-    at a time; a plan replaced by a newer one before its turn gets no document
-    (``DocResult(None, None)``): under load the newest plan of every robot wins.
-    Each job's ``then(result)`` runs in the service's follow-up thread via ``later``.
-    """
-
-    def __init__(self, workers: int, later: Any, superseded: Any,
-                 log: logging.Logger, pool: ProcessPoolExecutor | None = None,
-                 fmt: str = MSGPACK) -> None:
-        self._fmt = fmt
-        self._later = later
-        self._superseded = superseded
-        self.log = log
-        self._cond = threading.Condition()
-        self._pending: dict[str, list[tuple[Any, ...]]] = {}
-        self._order: collections.deque[str] = collections.deque()
-        self._busy: set[str] = set()
-        self._closed = False
-        self._pool: ProcessPoolExecutor | None = pool or make_doc_pool(workers, "spawn")
-        # Until a worker answers (a spawned one imports numpy and the planner first: seconds
-        # on a busy machine), documents are built here as before.
-        self._ready = self._pool.submit(int)
-        self._threads = [threading.Thread(target=self._loop, name=f"twr-docs-{i}", daemon=True)
-                         for i in range(workers)]
-        for t in self._threads:
-            t.start()
-
-    def add(self, robot: str, plan_id: str, traj: Any, t0: float,
-            timing: dict[str, float | None], args_of: Any, then: Any) -> bool:
-        """Queue a document; ``then(*args_of(result))`` follows.  False when closed."""
-        with self._cond:
-            if self._closed or self._pool is None:
-                return False
-            if robot not in self._pending:
-                self._pending[robot] = []
-                self._order.append(robot)
-            self._pending[robot].append((plan_id, traj, t0, dict(timing), args_of, then))
-            self._cond.notify()
-        return True
-
-    def _next(self) -> tuple[str, list[tuple[Any, ...]]] | None:
-        """The jobs of the first robot in line whose jobs nobody builds (under _cond)."""
-        for robot in self._order:
-            if robot not in self._busy:
-                self._order.remove(robot)
-                self._busy.add(robot)
-                return robot, self._pending.pop(robot)
-        return None
-
-    def _loop(self) -> None:
-        while True:
-            with self._cond:
-                picked = None
-                while not self._closed and (picked := self._next()) is None:
-                    self._cond.wait()
-                if picked is None:
-                    return
-            robot, jobs = picked
-            try:
-                for plan_id, traj, t0, timing, args_of, then in jobs:
-                    self._later(then, *args_of(self._build(robot, plan_id, traj, t0, timing)))
-            finally:
-                with self._cond:
-                    self._busy.discard(robot)
-                    self._cond.notify_all()
-
-    def _build(self, robot: str, plan_id: str, traj: Any, t0: float,
-               timing: dict[str, float | None]) -> DocResult:
-        if self._superseded(robot, plan_id):
-            return DocResult(None, None)
-        try:
-            pool = self._pool
-            if pool is None:
-                raise RuntimeError("document workers closed")
-            if self._ready.done():
-                return pool.submit(build_document, traj, plan_id, t0, timing,
-                                   self._fmt).result(
-                    DOC_TIMEOUT)
-        except Exception:
-            self.log.warning("document worker failed for %s; building it here:\n%s",
-                             plan_id, traceback.format_exc())
-        try:
-            return build_document(traj, plan_id, t0, timing, self._fmt)
-        except Exception:
-            self.log.error("cannot build the document of %s:\n%s", plan_id,
-                           traceback.format_exc())
-            return DocResult(None, None)
-
-    def close(self) -> None:
-        with self._cond:
-            self._closed = True
-            self._cond.notify_all()
-        for t in self._threads:
-            t.join(timeout=2.0)
-        if self._pool is not None:
-            self._pool.shutdown(wait=False, cancel_futures=True)
-            self._pool = None
-
-
-def make_doc_pool(workers: int, method: str = "fork") -> ProcessPoolExecutor:
-    """The document workers.  ``main`` forks them before it opens the Zenoh session (no
-    threads to copy yet; the children start at once with the planner already imported)."""
-    pool = ProcessPoolExecutor(max_workers=max(1, workers),
-                               mp_context=multiprocessing.get_context(method),
-                               initializer=_doc_worker_init)
-    if method == "fork":
-        # Fork every worker now, before any thread exists (ProcessPoolExecutor starts them
-        # on demand otherwise).
-        for fut in [pool.submit(time.sleep, 0.05) for _ in range(max(1, workers))]:
-            fut.result()
-    return pool
-
-
-def traj_error() -> str:
-    """One line describing the exception being handled."""
-    exc = sys.exc_info()[1]
-    return f"{type(exc).__name__}: {exc}" if exc is not None else "unknown"
-
-
-def _safe(fn: Any) -> Any:
-    try:
-        return fn()
-    except Exception as exc:
-        return f"<{type(exc).__name__}>"
-
-
 def _zenc(encoding: str) -> zenoh.Encoding:
     return zenoh.Encoding(MSGPACK) if encoding == MSGPACK else zenoh.Encoding.APPLICATION_JSON
 
 
-# ============================================================================ CLI
-def _positive(text: str) -> float:
-    value = float(text)
-    if not math.isfinite(value) or value <= 0.0:
-        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text}")
-    return value
-
-
-def _non_negative(text: str) -> float:
-    value = float(text)
-    if not math.isfinite(value) or value < 0.0:
-        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text}")
-    return value
-
-
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="twr-planner",
-        description="Trajectory planner service: goals on {prefix}/<robot>/waypoints or "
-        "plan, wheel references on {prefix}/<robot>/wheels/ref.",
-    )
-    parser.add_argument("--robot-file", default=None,
-                        help="robot parameter TOML (default: the shipped burger.toml)")
-    parser.add_argument("--prefix", default=DEFAULT_PREFIX,
-                        help=f"key prefix (default {DEFAULT_PREFIX})")
-    parser.add_argument("--robots", default="*", metavar="KEYEXPR",
-                        help="robot ids this instance serves, one key chunk (default '*')")
-    parser.add_argument("--ref-rate", type=_positive, default=200.0, metavar="HZ",
-                        help="reference sample rate (default 200 Hz, dt 0.005 s)")
-    parser.add_argument("--preview", type=_positive, default=0.4, metavar="SECONDS",
-                        help="preview window per wheels/ref message (default 0.4 s: the "
-                        "robot keeps references through a stall of the planner or the "
-                        "network of about 0.3 s)")
-    parser.add_argument("--publish-rate", type=_positive, default=20.0, metavar="HZ",
-                        help="wheels/ref messages per second per robot (default 20)")
-    parser.add_argument("--lead", type=_non_negative, default=0.06, metavar="SECONDS",
-                        help="a new plan starts at least this far ahead of the estimated sim "
-                        "time, more on a loaded machine (default 0.06 s)")
-    parser.add_argument("--max-duration", type=_positive, default=MAX_PLAN_DURATION,
-                        metavar="SECONDS", help="refuse plans longer than this (default "
-                        f"{MAX_PLAN_DURATION:g} s)")
-    parser.add_argument("--doc-workers", type=int, default=1, metavar="N",
-                        help="processes that build the trajectory documents (default 1; 0 = "
-                        "in the planner's own follow-up thread)")
-    parser.add_argument("--trajectory-format", choices=["msgpack", "json"], default="msgpack",
-                        help="encoding of the trajectory messages: msgpack with packed float64 "
-                        "samples (default), or JSON (lists; several times the CPU for the "
-                        "planner and every subscriber, docs/WIRE.md)")
-    add_daemon_args(parser)
-    add_zenoh_args(parser)
-    return parser
-
-
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    if "/" in args.robots or not args.robots:
-        parser.error("--robots must be one key chunk such as '*', 'r1' or 'r*'")
+    args = parse_args(argv)
     log = logging.getLogger("twr.planner")
     with Daemon(log, args.log_level) as daemon:
         try:
@@ -1345,12 +841,7 @@ def main(argv: list[str] | None = None) -> int:
         except PlannerError as exc:
             log.error("bad robot file: %s", exc)
             return 2
-        settings = Settings(prefix=args.prefix, robots=args.robots, ref_rate=args.ref_rate,
-                            preview=args.preview, publish_rate=args.publish_rate,
-                            lead=args.lead, max_duration=args.max_duration,
-                            doc_workers=max(0, args.doc_workers),
-                            trajectory_format=JSON if args.trajectory_format == "json"
-                            else MSGPACK)
+        settings = Settings.from_args(args)
         conf = config_from_args(args, retry_connect=True)
         # Forked before any thread exists (the session's, and the one that opens it).
         pool = make_doc_pool(settings.doc_workers) if settings.doc_workers > 0 else None
