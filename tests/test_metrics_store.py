@@ -18,7 +18,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from twr.planner.robot import load_robot
-from twr.services.monitor import service as mon
+from twr.planner.saturation import time_average
+from twr.services.monitor import main as monitor_main
+from twr.services.monitor import metrics as mon
+from twr.services.monitor.core import MonitorCore
 from twr.services.monitor.store import MetricsStore, percentile, summarize
 
 REPO = Path(__file__).resolve().parents[1]
@@ -46,7 +49,7 @@ def test_limits_from_robot_file() -> None:
 def test_constant_rp_gives_exactly_that_value() -> None:
     t = np.linspace(0.0, 3.7, 371)
     for value in (0.0, 0.25, 0.6660000001, 1.0):
-        assert mon.trapezoid_mean(t, np.full_like(t, value)) == pytest.approx(value, abs=1e-15)
+        assert time_average(t, np.full_like(t, value)) == pytest.approx(value, abs=1e-15)
 
 
 def test_piecewise_linear_profile_matches_closed_form() -> None:
@@ -54,7 +57,7 @@ def test_piecewise_linear_profile_matches_closed_form() -> None:
     # integral = 0.5 + 2 + (1 + 0.2) / 2 = 3.1, mean = 3.1 / 4 = 0.775.
     t = np.linspace(0.0, 4.0, 401)  # the breakpoints are samples: the trapezoid is exact
     y = np.interp(t, [0, 1, 3, 4], [0.0, 1.0, 1.0, 0.2])
-    assert mon.trapezoid_mean(t, y) == pytest.approx(0.775, rel=1e-12)
+    assert time_average(t, y) == pytest.approx(0.775, rel=1e-12)
 
 
 def test_smooth_profile_converges_to_closed_form() -> None:
@@ -62,13 +65,13 @@ def test_smooth_profile_converges_to_closed_form() -> None:
     T = 2.0
     t = np.linspace(0.0, T, 2001)
     y = 0.5 + 0.4 * np.sin(np.pi * t / T)
-    assert mon.trapezoid_mean(t, y) == pytest.approx(0.5 + 0.8 / math.pi, abs=1e-6)
+    assert time_average(t, y) == pytest.approx(0.5 + 0.8 / math.pi, abs=1e-6)
 
 
 def test_trapezoid_non_uniform_sampling() -> None:
     t = np.array([0.0, 0.1, 0.15, 0.9, 1.0])
     y = 2.0 * t  # mean of 2t on [0, 1] is 1
-    assert mon.trapezoid_mean(t, y) == pytest.approx(1.0, rel=1e-12)
+    assert time_average(t, y) == pytest.approx(1.0, rel=1e-12)
 
 
 @settings(max_examples=50, deadline=None)
@@ -76,11 +79,11 @@ def test_trapezoid_non_uniform_sampling() -> None:
     st.lists(st.floats(0.0, 2.0), min_size=2, max_size=40),
     st.lists(st.floats(1e-3, 0.5), min_size=1, max_size=40),
 )
-def test_trapezoid_mean_is_bounded_by_extremes(values: list[float], dts: list[float]) -> None:
+def test_time_average_is_bounded_by_extremes(values: list[float], dts: list[float]) -> None:
     n = min(len(values), len(dts) + 1)
     y = np.asarray(values[:n])
     t = np.concatenate([[0.0], np.cumsum(dts[: n - 1])])
-    m = mon.trapezoid_mean(t, y)
+    m = time_average(t, y)
     assert y.min() - 1e-12 <= m <= y.max() + 1e-12
 
 
@@ -207,7 +210,7 @@ def test_csv_export(tmp_path: Path) -> None:
         store.upsert_plan(_record("r1-1", goal=[1.0, 2.0, 0.5], duration=3.0))
         store.upsert_plan(_record("r1-2", duration=1.5))
     out = tmp_path / "plans.csv"
-    rc = mon.main(["export", "--db", str(db), "--out", str(out)])
+    rc = monitor_main(["export", "--db", str(db), "--out", str(out)])
     assert rc == 0
     rows = list(csv.DictReader(io.StringIO(out.read_text())))
     assert [r["plan_id"] for r in rows] == ["r1-1", "r1-2"]
@@ -261,8 +264,8 @@ def test_kill9_keeps_all_committed_plans(tmp_path: Path) -> None:
 
 
 # ---------------------------------------------------------------------- the core, no Zenoh
-def _core(tmp_path: Path) -> mon.MonitorCore:
-    return mon.MonitorCore(MetricsStore(tmp_path / "core.db"), LIMITS)
+def _core(tmp_path: Path) -> MonitorCore:
+    return MonitorCore(MetricsStore(tmp_path / "core.db"), LIMITS)
 
 
 def _traj(plan_id: str, t0: float, duration: float = 1.0) -> dict[str, object]:

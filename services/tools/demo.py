@@ -23,6 +23,7 @@ import numpy as np
 import zenoh
 
 from twr.planner import load_robot
+from twr.planner.saturation import time_average, wheel_ratios
 from twr.planner.scenario import CASES, load_case, parse_scenario, run_scenario
 from twr.services.runtime.flags import make_config
 from twr.services.tools.launcher import Stack, StackOptions
@@ -84,8 +85,7 @@ def measured_rbar_p(states: list[dict[str, Any]], qd_max: np.ndarray, tau_max: n
     t = np.array([s["t"] for s in rows])
     qd = np.array([s["qd"] for s in rows])
     tau = np.array([s["tau"] for s in rows])
-    rp = np.maximum(np.max(np.abs(qd) / qd_max, axis=1), np.max(np.abs(tau) / tau_max, axis=1))
-    return float(np.trapezoid(rp, t) / (t[-1] - t[0]))
+    return float(time_average(t, wheel_ratios(qd, tau, qd_max, tau_max)[2]))
 
 
 def run_demo(args: argparse.Namespace) -> int:
