@@ -175,9 +175,10 @@ class WireRecorder:
     """
 
     def __init__(self, keep_refs: int = 50) -> None:
-        from twr.services.wire import decode
+        from twr.services.wire import decode, robot_of
 
         self._decode = decode
+        self._robot_of = robot_of
         self._keep_refs = keep_refs
         self.lock = threading.Lock()
         self.states: dict[str, list[dict]] = {}
@@ -199,7 +200,7 @@ class WireRecorder:
                 self.events.append(msg)
 
     def on_ref(self, sample: zenoh.Sample) -> None:
-        robot = str(sample.key_expr).split("/")[1]
+        robot = self._robot_of(str(sample.key_expr))
         with self.lock:
             refs = self.refs.setdefault(robot, [])
             refs.append(sample.payload.to_bytes())

@@ -90,9 +90,7 @@ class MonitorService:
         )
 
     def _robot_of(self, key: str) -> str:
-        if not key.startswith(self.prefix + "/"):
-            raise ValueError(f"key {key!r} is not under prefix {self.prefix!r}")
-        return key[len(self.prefix) + 1:].split("/", 1)[0]
+        return wire.robot_of(key, self.prefix)
 
     def _handle(self, channel: str, handler: Any, sample: Any) -> None:
         key = str(sample.key_expr)

@@ -60,6 +60,8 @@ from twr.services.wire import (
     decode,
     encode,
     error_body,
+    is_one_robot,
+    robot_of,
 )
 from twr.services.wire.goals import Goal, GoalError, decode_payload, goal_from_value
 from twr.services.wire.references import build_reference
@@ -74,7 +76,6 @@ from .settings import Settings, parse_args
 from .streaming import ActivePlan, last_index
 
 SERVICE = "planner"
-WILDCARD_CHARS = ("*", "$")
 FOLLOWUP_DELAY = 0.002  # [s] after a first reference, see PlannerService._later
 STATE_PERIOD = 0.02  # [s] the state ring is drained (newest state per robot decoded) this often
 STATE_RING = 4096  # states buffered between two drains (20 robots at 60 Hz: ~24 per drain)
@@ -211,14 +212,14 @@ class PlannerService:
     def _robot_from_key(self, key: str) -> str | None:
         """Robot id from a concrete key; ``None`` when the robot chunk is a wildcard (then
         the instance's own ``--robots`` is used when it names one robot)."""
-        parts = str(key).split("/")
-        chunk = parts[1] if len(parts) >= 3 and parts[0] == self.settings.prefix else None
-        if chunk and not any(c in chunk for c in WILDCARD_CHARS):
+        try:
+            chunk = robot_of(key, self.settings.prefix)
+        except ValueError:
+            chunk = None
+        if chunk is not None and is_one_robot(chunk):
             return chunk
         own = self.settings.robots
-        if not any(c in own for c in WILDCARD_CHARS) and "/" not in own:
-            return own
-        return None
+        return own if is_one_robot(own) else None
 
     def _entry(self, name: str) -> RobotEntry:
         """Existing entry, or a new one (publishers and liveliness token declared)."""

@@ -627,6 +627,8 @@ SERVICES = ("planner", "simulator", "monitor")
 
 
 def cmd_status(args: argparse.Namespace) -> int:
+    from twr.services.wire import robot_of
+
     timeout = _timeout(args)
     robot = args.robot or "*"
     with _Session(args) as z:
@@ -635,17 +637,17 @@ def cmd_status(args: argparse.Namespace) -> int:
                   if r.ok is not None]
         if args.robot:  # this robot, and the service instances (_planner, _monitor)
             tokens = [t for t in tokens
-                      if t.split("/")[1] == args.robot or t.split("/")[1].startswith("_")]
+                      if (r := robot_of(t, args.prefix)) == args.robot or r.startswith("_")]
         summaries: dict[str, Any] = {}
         if any(t.endswith("/alive/monitor") for t in tokens):
             for key, ok, value in query(z, f"{args.prefix}/{robot}/metrics", timeout=timeout):
                 if ok and isinstance(value, dict):
-                    summaries[str(value.get("robot") or key.split("/")[1])] = value
+                    summaries[str(value.get("robot") or robot_of(key, args.prefix))] = value
     alive: dict[str, set[str]] = {}  # robot (or _instance) -> services
     for key in tokens:
         parts = key.split("/")
         if len(parts) >= 4 and parts[2] == "alive":
-            alive.setdefault(parts[1], set()).add(parts[3])
+            alive.setdefault(robot_of(key, args.prefix), set()).add(parts[3])
     if not alive:
         raise CliError(f"no service is alive under {args.prefix}/{robot}", code="no_services",
                        exit_code=EXIT_UNREACHABLE, hint=NOT_RUNNING_HINT)
