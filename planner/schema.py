@@ -48,6 +48,10 @@ if TYPE_CHECKING:
 SCHEMA = "twr.trajectory"
 VERSION = 1
 PACKED_DTYPE = "<f8"  # packed arrays: little-endian IEEE-754 float64
+# [s] the longest plan the planner service accepts and 'twr plan' exports (their default
+# --max-duration): a document's samples and metrics, and the monitor's record of a plan,
+# cost memory and time in proportion to its duration.
+MAX_DURATION = 300.0
 
 
 def to_dict(

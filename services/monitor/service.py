@@ -27,6 +27,7 @@ from twr.planner.robot import load_robot
 from twr.services import wire
 from twr.services.runtime.daemon import Daemon, add_daemon_args
 from twr.services.runtime.flags import add_zenoh_args, config_from_args
+from twr.services.runtime.rings import STATE_DRAIN_PERIOD, STATE_RING
 
 from .core import MonitorCore
 from .metrics import Limits
@@ -36,11 +37,6 @@ LOG = logging.getLogger("twr.monitor")
 
 DEFAULT_DB = "./twr-metrics.db"
 TRAJECTORY_MAX_BYTES = 64 << 20  # a 200 000-sample document is about 40 MiB of JSON
-# States queue in a ring channel (filled without Python) that a thread drains every
-# STATE_DRAIN_PERIOD: 20 robots at 60 Hz are 1200 states/s, and a Python callback per state
-# took the GIL from the other threads each time.  The ring holds about 13 s of that fleet.
-STATE_RING = 16384
-STATE_DRAIN_PERIOD = 0.02  # [s]
 DEFAULT_NICE = 10  # the monitor records; the simulator and the planner come first on the CPU
 
 

@@ -51,6 +51,7 @@ from twr import planner
 from twr.planner.errors import PlannerError
 from twr.services.runtime.daemon import Daemon
 from twr.services.runtime.flags import config_from_args
+from twr.services.runtime.rings import STATE_DRAIN_PERIOD, STATE_RING
 from twr.services.wire import (
     JSON,
     MSGPACK,
@@ -77,8 +78,6 @@ from .streaming import ActivePlan, last_index
 
 SERVICE = "planner"
 FOLLOWUP_DELAY = 0.002  # [s] after a first reference, see PlannerService._later
-STATE_PERIOD = 0.02  # [s] the state ring is drained (newest state per robot decoded) this often
-STATE_RING = 4096  # states buffered between two drains (20 robots at 60 Hz: ~24 per drain)
 
 
 @dataclass
@@ -155,9 +154,7 @@ class PlannerService:
     def start(self) -> None:
         s, z = self.settings, self.session
         self._declared.append(z.liveliness().declare_token(f"{s.prefix}/_planner/alive/planner"))
-        # States come at 60 Hz per robot (1200 messages/s for 20 robots): a Python
-        # callback per message would take the GIL from the planning and streaming threads
-        # each time.  A ring channel fills without Python; _state_loop drains it.
+        # A ring channel, not a callback per state (runtime/rings.py); _state_loop drains it.
         self._state_sub = z.declare_subscriber(s.key("state"),
                                                zenoh.handlers.RingChannel(STATE_RING))
         self._declared.append(self._state_sub)
@@ -564,7 +561,7 @@ class PlannerService:
 
     # ------------------------------------------------------------------ callbacks
     def _state_loop(self) -> None:
-        while not self._stop.wait(STATE_PERIOD):
+        while not self._stop.wait(STATE_DRAIN_PERIOD):
             try:
                 self._drain_states()
             except Exception:

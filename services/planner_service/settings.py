@@ -10,11 +10,10 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+from twr.planner.schema import MAX_DURATION
 from twr.services.runtime.daemon import add_daemon_args
 from twr.services.runtime.flags import add_zenoh_args
 from twr.services.wire import DEFAULT_PREFIX, JSON, MSGPACK
-
-MAX_PLAN_DURATION = 300.0  # [s] longer plans are refused (their documents cost O(duration))
 
 
 @dataclass(frozen=True)
@@ -28,7 +27,7 @@ class Settings:
     preview: float = 0.4  # [s] of samples per wheels/ref message
     publish_rate: float = 20.0  # each sample is in preview/period = 8 messages
     lead: float = 0.06  # [s] a new plan starts at least this far ahead of the sim clock
-    max_duration: float = MAX_PLAN_DURATION
+    max_duration: float = MAX_DURATION  # [s] longer plans are refused
     doc_workers: int = 1  # processes building trajectory documents; 0: the follow-up thread
     trajectory_format: str = MSGPACK  # of the trajectory message: packed msgpack, or JSON
 

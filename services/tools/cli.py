@@ -33,7 +33,6 @@ EXIT_REJECTED = 3
 EXIT_UNREACHABLE = 4
 
 DEFAULT_TIMEOUT = 5.0  # [s] Zenoh get timeout
-MAX_PLAN_DURATION = 600.0  # [s] default --max-duration of 'twr plan'
 MAX_RATE = 10_000.0  # [Hz] largest --rate of 'twr plan'
 NOT_RUNNING_HINT = (
     "hint: are the services running? start them with 'twr up' (and check --connect)"
@@ -716,6 +715,7 @@ def _zenoh_parent() -> argparse.ArgumentParser:
 
 def build_parser() -> argparse.ArgumentParser:
     from twr.planner.scenario import CASES
+    from twr.planner.schema import MAX_DURATION
 
     parser = argparse.ArgumentParser(
         prog="twr",
@@ -760,9 +760,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rate", type=float, default=100.0, metavar="HZ",
                    help="sample rate of the exported samples (default 100; 0: none; "
                    f"at most {MAX_RATE:g})")
-    p.add_argument("--max-duration", type=float, default=MAX_PLAN_DURATION, metavar="S",
+    p.add_argument("--max-duration", type=float, default=MAX_DURATION, metavar="S",
                    help="refuse plans longer than this many seconds (default "
-                   f"{MAX_PLAN_DURATION:g}); metrics and exports cost memory per second")
+                   f"{MAX_DURATION:g}); metrics and exports cost memory per second")
     p.add_argument("--robot", default=None, metavar="FILE.toml",
                    help="robot parameter file (default: the shipped burger.toml)")
     p.add_argument("--out", default=None, metavar="FILE",
