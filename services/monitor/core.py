@@ -265,7 +265,8 @@ class MonitorCore:
         tr = PlanTracker(plan_id, robot, series_dt=self.series_dt)
         if stored is not None:  # restart: keep what was stored about the plan
             tr.merge_info(
-                {k: stored[k] for k in ("mode", "client_id", "t0", "duration", "segments",
+                {k: stored[k] for k in ("mode", "mode_used", "fallback", "client_id", "t0",
+                                        "duration", "segments",
                                         "goal", "wall_received", "wall_accepted",
                                         "wall_first_ref", "wall_first_ref_seen",
                                         "rbar_p_planned", "R_v_max_planned",
@@ -360,8 +361,11 @@ class MonitorCore:
             path = PlannedPath.from_samples(msg["samples"])
         timing = msg.get("timing") if isinstance(msg.get("timing"), dict) else {}
         metrics = msg.get("metrics") if isinstance(msg.get("metrics"), dict) else {}
+        planned = msg.get("info") if isinstance(msg.get("info"), dict) else {}
         info = {
             "mode": _opt_str(msg.get("mode")),
+            "mode_used": _opt_str(planned.get("mode_used")),
+            "fallback": _opt_str(planned.get("fallback")),
             "t0": _opt_num(msg.get("t0")),
             "duration": _opt_num(msg.get("duration")),
             "wall_received": _opt_num(timing.get("wall_received")),
@@ -422,6 +426,8 @@ class MonitorCore:
                 tr.merge_info(
                     {
                         "mode": _opt_str(msg.get("mode")),
+                        "mode_used": _opt_str(msg.get("mode_used")),
+                        "fallback": _opt_str(msg.get("fallback")),
                         "client_id": _opt_str(msg.get("id")),
                         "t0": _opt_num(msg.get("t0")),
                         "duration": _opt_num(msg.get("duration")),

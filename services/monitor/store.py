@@ -9,7 +9,8 @@ Tables:
 * ``rp_series``   downsampled R_v / R_tau / R_p samples of a plan (sim time), for plots.
 * ``rejections``  rejected requests (``plan_rejected`` / ``error`` events), deduplicated.
 
-The database runs in WAL mode with ``synchronous=FULL``: every committed plan update
+A file written by an older monitor gets the columns it lacks when it is opened.  The
+database runs in WAL mode with ``synchronous=FULL``: every committed plan update
 survives a ``kill -9`` of the writer (and a power cut).  Every public method takes the
 store's lock, so a single connection can be shared by Zenoh callback threads.
 """
@@ -28,13 +29,15 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: mode_used, fallback
 
 # Column name -> SQL type of the ``plans`` table, in CSV order.
 PLAN_COLUMNS: dict[str, str] = {
     "plan_id": "TEXT NOT NULL",
     "robot": "TEXT NOT NULL",
-    "mode": "TEXT",
+    "mode": "TEXT",  # the mode asked for
+    "mode_used": "TEXT",  # the timing law the plan got (optimal mode may fall back to paper)
+    "fallback": "TEXT",  # why the plan is not all the mode's own timing (null: it is)
     "client_id": "TEXT",
     "t0": "REAL",
     "duration": "REAL",
@@ -123,10 +126,35 @@ class MetricsStore:
             self._db.execute(f"PRAGMA synchronous={synchronous.upper()}")
             self._db.execute("PRAGMA busy_timeout=10000")
             self._db.executescript(_schema_sql())
+            self._migrate()
+
+    def _migrate(self) -> None:
+        """Bring a file of an older schema up to this one: the PLAN_COLUMNS its ``plans``
+        table lacks are added (at the end of the table, NULL in the rows it has; the CSV and
+        the records name their columns, so the order does not matter).  One transaction:
+        two monitors that open the same file at once add each column once."""
+        self._db.execute("BEGIN IMMEDIATE")
+        try:
+            have = {row[1] for row in self._db.execute("PRAGMA table_info(plans)")}
+            for name, kind in PLAN_COLUMNS.items():
+                if name not in have:
+                    self._db.execute(f"ALTER TABLE plans ADD COLUMN {name} {kind}")
             self._db.execute(
-                "INSERT OR IGNORE INTO meta (key, value) VALUES ('schema_version', ?)",
-                (str(SCHEMA_VERSION),),
+                "INSERT INTO meta (key, value) VALUES ('schema_version', :v) "
+                "ON CONFLICT(key) DO UPDATE SET value = :v "
+                "WHERE CAST(meta.value AS INTEGER) < CAST(:v AS INTEGER)",
+                {"v": str(SCHEMA_VERSION)},
             )
+            self._db.execute("COMMIT")
+        except BaseException:
+            self._db.execute("ROLLBACK")
+            raise
+
+    def schema_version(self) -> int:
+        with self._lock:
+            row = self._db.execute(
+                "SELECT value FROM meta WHERE key = 'schema_version'").fetchone()
+        return int(row[0])
 
     # ------------------------------------------------------------------ lifecycle
     def close(self) -> None:

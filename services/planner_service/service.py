@@ -343,6 +343,10 @@ class PlannerService:
             "plan_id": plan_id,
             "robot": entry.name,
             "mode": traj.mode,
+            # The timing law the plan got: optimal mode falls back to the paper's where its
+            # retiming finds no feasible profile, and says why (planner/timing_laws.py).
+            "mode_used": traj.info.get("mode_used", traj.mode),
+            "fallback": traj.info.get("fallback"),
             "t0": t0,
             "duration": float(traj.duration),
             "rbar_p": rbar_p,

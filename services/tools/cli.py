@@ -464,11 +464,12 @@ def plan_summary_text(s: Any, *, dry_run: bool = False) -> str:
     goal = s.get("goal")
     goal_txt = (f", goal ({goal[0]:.3f}, {goal[1]:.3f}, yaw {goal[2]:.3f})"
                 if isinstance(goal, list) and len(goal) == 3 else "")
+    fallback = (f"; fell back to paper: {s['fallback']}" if s.get("fallback") else "")
     return (
         f"plan {s.get('plan_id', '?')} {state} for {s.get('robot', '?')}: "
         f"duration {_fmt(s.get('duration'))} s, Rbar_p {_pct(s.get('rbar_p'))}, "
         f"planning time {_fmt(s.get('planning_time_ms'))} ms, {s.get('segments', '?')} "
-        f"segments, t0 {_fmt(s.get('t0'))} s{goal_txt}"
+        f"segments, t0 {_fmt(s.get('t0'))} s{goal_txt}{fallback}"
     )
 
 
