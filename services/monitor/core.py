@@ -38,8 +38,6 @@ EVENT_STATUS = {
 }
 
 
-
-
 @dataclass
 class PlanTracker:
     """In-memory accumulation for one plan; :meth:`record` is its row of the store."""
