@@ -92,6 +92,7 @@ class Daemon:
                 box["error"] = exc
 
         thread = threading.Thread(target=opener, name="zenoh-open", daemon=True)
+        self.log.debug("opening the Zenoh session")
         thread.start()
         while thread.is_alive():
             if self.stop.wait(OPEN_POLL):
