@@ -38,7 +38,6 @@ EXIT_REJECTED = 3
 EXIT_UNREACHABLE = 4
 
 DEFAULT_TIMEOUT = 5.0  # [s] Zenoh get timeout
-MAX_PLAN_DURATION = 600.0  # [s] default --max-duration of 'twr plan'
 MAX_RATE = 10_000.0  # [Hz] largest --rate of 'twr plan'
 NOT_RUNNING_HINT = (
     "hint: are the services running? start them with 'twr up' (and check --connect)"
@@ -474,11 +473,12 @@ def plan_summary_text(s: Any, *, dry_run: bool = False) -> str:
     goal = s.get("goal")
     goal_txt = (f", goal ({goal[0]:.3f}, {goal[1]:.3f}, yaw {goal[2]:.3f})"
                 if isinstance(goal, list) and len(goal) == 3 else "")
+    fallback = (f"; fell back to paper: {s['fallback']}" if s.get("fallback") else "")
     return (
         f"plan {s.get('plan_id', '?')} {state} for {s.get('robot', '?')}: "
         f"duration {_fmt(s.get('duration'))} s, Rbar_p {_pct(s.get('rbar_p'))}, "
         f"planning time {_fmt(s.get('planning_time_ms'))} ms, {s.get('segments', '?')} "
-        f"segments, t0 {_fmt(s.get('t0'))} s{goal_txt}"
+        f"segments, t0 {_fmt(s.get('t0'))} s{goal_txt}{fallback}"
     )
 
 
@@ -636,6 +636,8 @@ SERVICES = ("planner", "simulator", "monitor")
 
 
 def cmd_status(args: argparse.Namespace) -> int:
+    from twr.services.wire import robot_of
+
     timeout = _timeout(args)
     robot = args.robot or "*"
     with _Session(args) as z:
@@ -644,17 +646,17 @@ def cmd_status(args: argparse.Namespace) -> int:
                   if r.ok is not None]
         if args.robot:  # this robot, and the service instances (_planner, _monitor)
             tokens = [t for t in tokens
-                      if t.split("/")[1] == args.robot or t.split("/")[1].startswith("_")]
+                      if (r := robot_of(t, args.prefix)) == args.robot or r.startswith("_")]
         summaries: dict[str, Any] = {}
         if any(t.endswith("/alive/monitor") for t in tokens):
             for key, ok, value in query(z, f"{args.prefix}/{robot}/metrics", timeout=timeout):
                 if ok and isinstance(value, dict):
-                    summaries[str(value.get("robot") or key.split("/")[1])] = value
+                    summaries[str(value.get("robot") or robot_of(key, args.prefix))] = value
     alive: dict[str, set[str]] = {}  # robot (or _instance) -> services
     for key in tokens:
         parts = key.split("/")
         if len(parts) >= 4 and parts[2] == "alive":
-            alive.setdefault(parts[1], set()).add(parts[3])
+            alive.setdefault(robot_of(key, args.prefix), set()).add(parts[3])
     if not alive:
         raise CliError(f"no service is alive under {args.prefix}/{robot}", code="no_services",
                        exit_code=EXIT_UNREACHABLE, hint=NOT_RUNNING_HINT)
@@ -723,6 +725,7 @@ def _zenoh_parent() -> argparse.ArgumentParser:
 
 def build_parser() -> argparse.ArgumentParser:
     from twr.planner.scenario import CASES
+    from twr.planner.schema import MAX_DURATION
 
     parser = argparse.ArgumentParser(
         prog="twr",
@@ -757,9 +760,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rate", type=float, default=100.0, metavar="HZ",
                    help="sample rate of the exported samples (default 100; 0: none; "
                    f"at most {MAX_RATE:g})")
-    p.add_argument("--max-duration", type=float, default=MAX_PLAN_DURATION, metavar="S",
+    p.add_argument("--max-duration", type=float, default=MAX_DURATION, metavar="S",
                    help="refuse plans longer than this many seconds (default "
-                   f"{MAX_PLAN_DURATION:g}); metrics and exports cost memory per second")
+                   f"{MAX_DURATION:g}); metrics and exports cost memory per second")
     p.add_argument("--robot", default=None, metavar="FILE.toml",
                    help="robot parameter file (default: the shipped burger.toml)")
     p.add_argument("--out", default=None, metavar="FILE",
