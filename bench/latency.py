@@ -39,6 +39,8 @@ import msgpack
 import numpy as np
 import zenoh
 
+from twr.services.wire import decode
+
 REPO = Path(__file__).resolve().parents[1]
 
 
@@ -98,7 +100,7 @@ class Waiter:
 
     def on_ref(self, sample: zenoh.Sample) -> None:
         t = time.perf_counter()
-        plan_id = msgpack.unpackb(sample.payload.to_bytes()).get("plan_id")
+        plan_id = decode(sample.payload.to_bytes())[0].get("plan_id")
         with self.cond:
             if plan_id not in self.seen_plans:
                 self.seen_plans.add(plan_id)
@@ -108,14 +110,14 @@ class Waiter:
                     self.cond.notify_all()
 
     def on_traj(self, sample: zenoh.Sample) -> None:
-        doc = json.loads(sample.payload.to_bytes())
+        doc, _ = decode(sample.payload.to_bytes())  # msgpack, or JSON (--trajectory-format)
         timing = doc.get("timing") or {}
         if timing.get("wall_first_ref") and timing.get("wall_received"):
             self.timings[doc.get("plan_id")] = (timing["wall_received"],
                                                 timing["wall_first_ref"])
 
     def on_event(self, sample: zenoh.Sample) -> None:
-        event = json.loads(sample.payload.to_bytes())
+        event, _ = decode(sample.payload.to_bytes())
         if event.get("type") == "plan_accepted" and event.get("planning_time_ms") is not None:
             self.planning[event["plan_id"]] = event["planning_time_ms"] * 1e-3
         if "error" in event:
@@ -207,6 +209,8 @@ class Case:
 
 def stats(name: str, values_s: list[float]) -> str:
     a = np.asarray(values_s) * 1e3
+    if not a.size:
+        return f"| {name:<30} | {0:>4} | {'-':>7} | {'-':>7} | {'-':>7} |"
     return (f"| {name:<30} | {len(a):>4} | {np.percentile(a, 50):7.3f} | "
             f"{np.percentile(a, 99):7.3f} | {a.max():7.3f} |")
 
@@ -291,7 +295,7 @@ def main(argv: list[str] | None = None) -> int:
                     stats(f"goal -> first ref ({name})", case.total),
                     stats("  put -> service callback", inbound),
                     stats("  in service: plan + 1st ref", service),
-                    stats("    of which core plan()/replan()",
+                    stats("    of which core (re)plan()",
                           [w.planning[p] for p in case.plan_ids[5:] if p in w.planning]),
                     stats("  ref put -> bench callback", outbound),
                 ]
