@@ -28,10 +28,8 @@ from twr.planner import Planner, PlanOptions, StartState, Trajectory, load_robot
 from twr.planner.model import DiffDriveModel
 from twr.planner.optimal import ChainPath, path_chains, reference_time
 from twr.planner.scenario import load_case, run_scenario
+from twr.planner.toppra_adapter import duration, toppra_profile
 from twr.planner.waypoints import polyline_from_turns
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from tests.toppra_adapter import duration, toppra_profile  # noqa: E402
 
 PAPER_FIG18 = {"t_ratio": 0.137, "rbar_tau_tvp": 0.625, "rbar_tau_opt": 1.0}
 PAPER_CASE_I_MS = 6.0

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -21,6 +23,7 @@ from twr.planner.reference import (
     torque_mvc,
 )
 from twr.planner.robot import load_robot
+from twr.planner.toppra_adapter import duration, toppra_profile
 
 HUGE = np.array([1e6, 1e6])
 
@@ -177,8 +180,6 @@ def test_grid_convergence_on_curve(model: DiffDriveModel) -> None:
 # ---------------------------------------------------------------------- 3. toppra, fv = 0
 def test_agrees_with_toppra_without_friction(model_nofriction: DiffDriveModel) -> None:
     pytest.importorskip("toppra")
-    from tests.toppra_adapter import duration, toppra_profile
-
     mdl = model_nofriction
     length = 1.0
     tau = mdl.tau_max
@@ -194,6 +195,14 @@ def test_agrees_with_toppra_without_friction(model_nofriction: DiffDriveModel) -
     sol = solve_time_optimal_path(coeffs, np.linspace(0.0, length, 4000), tau, mdl.qd_max, 0, 0)
     assert sol.feasible
     assert abs(T_toppra / sol.duration - 1.0) < 1e-3, (T_toppra, sol.duration)
+
+
+def test_the_planner_package_loads_neither_toppra_nor_its_adapter() -> None:
+    code = ("import sys, twr.planner; "
+            "print(sorted(m for m in sys.modules if 'toppra' in m))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=60, check=True)
+    assert out.stdout.strip() == "[]", out.stdout
 
 
 # ---------------------------------------------------------------------- 4. limits

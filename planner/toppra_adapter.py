@@ -1,10 +1,14 @@
-"""TOPP-RA (PyPI ``toppra``, a test-only dependency) on the wheel-space path of a planar path.
+"""TOPP-RA (PyPI ``toppra``) on the wheel-space path of a planar path, with this model's
+constraints: the comparison baseline of ``bench/optimal_bench.py`` and
+``bench/reference_convergence.py``.
 
 The wheel angles are q(s) with q'(s) = J^-1 zeta'(s) and q''(s) = J^-1 zeta''(s), and the
 torque constraint uses the model's inverse dynamics M qdd + Coriolis(qd) (+ fv qd): toppra
 then turns the friction term fv q' sd into a term in sd^2, which is why it exceeds the
-torque limit under the real model (MATH.md, pitfalls).  Used by tests/test_reference.py and
-bench/optimal_bench.py.
+torque limit under the real model (MATH.md, pitfalls).
+
+toppra is an optional dependency (extras ``test`` and ``bench``), imported at the first call;
+``twr.planner`` does not import this module.
 """
 
 from __future__ import annotations
@@ -13,7 +17,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from twr.planner.model import DiffDriveModel
+from .model import DiffDriveModel
 
 Twist = Callable[[np.ndarray], np.ndarray]
 
