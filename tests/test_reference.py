@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from scipy.optimize import brentq
 
 from twr.planner.model import DiffDriveModel
 from twr.planner.reference import (
@@ -22,6 +21,7 @@ from twr.planner.reference import (
     solve_time_optimal_path,
     torque_mvc,
 )
+from twr.planner.reference_paths import bump_curve, line, line_closed_form
 from twr.planner.robot import load_robot
 from twr.planner.toppra_adapter import duration, toppra_profile
 
@@ -36,45 +36,6 @@ def model() -> DiffDriveModel:
 @pytest.fixture(scope="module")
 def model_nofriction() -> DiffDriveModel:
     return DiffDriveModel(dataclasses.replace(load_robot(), viscous_friction=(0.0, 0.0)))
-
-
-# ---------------------------------------------------------------------- paths
-def line(length: float):
-    """Straight line, s in [0, 1]: zeta' = [length, 0], zeta'' = 0."""
-
-    def z1(s: np.ndarray) -> np.ndarray:
-        return np.tile([length, 0.0], (np.size(s), 1))
-
-    def z2(s: np.ndarray) -> np.ndarray:
-        return np.zeros((np.size(s), 2))
-
-    return z1, z2
-
-
-def bump_curve(kappa0: float, length: float):
-    """Arc-length path (|f'| = 1), curvature kappa(s) = kappa0 sin^2(pi s / length).
-
-    Curvature and its derivative vanish at both ends (clothoid-like entry and exit):
-        zeta' = [1, kappa],  zeta'' = [0, kappa'],  kappa' = kappa0 (pi/length) sin(2 pi s/length)
-    heading theta(s) = kappa0 (s/2 - length sin(2 pi s/length) / (4 pi)).
-    """
-    k = math.pi / length
-
-    def kappa(s):
-        return kappa0 * np.sin(k * s) ** 2
-
-    def z1(s: np.ndarray) -> np.ndarray:
-        s = np.asarray(s, dtype=float)
-        return np.stack((np.ones_like(s), kappa(s)), axis=-1)
-
-    def z2(s: np.ndarray) -> np.ndarray:
-        s = np.asarray(s, dtype=float)
-        return np.stack((np.zeros_like(s), kappa0 * k * np.sin(2.0 * k * s)), axis=-1)
-
-    def theta(s):
-        return kappa0 * (s / 2.0 - np.sin(2.0 * k * s) / (4.0 * k))
-
-    return z1, z2, theta
 
 
 def limits(model: DiffDriveModel) -> tuple[np.ndarray, np.ndarray]:
@@ -103,34 +64,6 @@ def check_limits(
 
 
 # ---------------------------------------------------------------------- 1. closed form
-def line_closed_form(m: float, c: float, tau: float, sd0: float, sd1: float) -> float:
-    """Bang-bang time on a line s in [0, 1], tau = m sdd + c sd, torque limit only.
-
-    Accelerating at +tau: sdd = (tau - c sd)/m, V = tau/c; in the phase plane
-        s_acc(v) = (m/c) (-v - V ln(1 - v/V)),   t_acc(v) = -(m/c) ln(1 - v/V)   (from rest).
-    Decelerating at -tau from v down to sd1: sdd = -(tau + c sd)/m,
-        D(v) = (m/c) ((v - sd1) - V ln((V + v)/(V + sd1))),  t_dec(v) = (m/c) ln((V + v)/(V + sd1)).
-    Switch speed v*: s_acc(v*) - s_acc(sd0) + D(v*) = 1.
-    """
-    V = tau / c
-    k = m / c
-
-    def s_acc(v):
-        return k * (-v - V * math.log1p(-v / V))
-
-    def dist_dec(v):
-        return k * ((v - sd1) - V * math.log((V + v) / (V + sd1)))
-
-    vs = brentq(
-        lambda v: s_acc(v) - s_acc(sd0) + dist_dec(v) - 1.0,
-        max(sd0, sd1),
-        V * (1.0 - 1e-15),
-        xtol=1e-16,
-        rtol=1e-15,
-    )
-    return -k * math.log1p(-vs / V) + k * math.log1p(-sd0 / V) + k * math.log((V + vs) / (V + sd1))
-
-
 @pytest.mark.parametrize("sd0, sd1", [(0.0, 0.0), (0.1, 0.05), (0.0, 0.2)])
 def test_straight_line_matches_closed_form(model: DiffDriveModel, sd0: float, sd1: float) -> None:
     z1, z2 = line(0.7)
