@@ -1,6 +1,8 @@
 """Helpers for system tests: real processes, real Zenoh on 127.0.0.1, no multicast.
 
-Only processes started here are stopped, by PID.
+Test files import every helper from here.  Those that the benchmarks need as well (free
+port, endpoint, configs, wait_for, alive_tokens) live in ``twr.services.tools.loopback`` and
+are re-exported.  Only processes started here are stopped, by PID.
 """
 
 from __future__ import annotations
@@ -8,7 +10,6 @@ from __future__ import annotations
 import contextlib
 import os
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -17,37 +18,39 @@ import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import zenoh
 
+from twr.services.tools.loopback import (
+    alive_tokens,
+    client_config,
+    endpoint,
+    free_port,
+    router_config,
+    wait_for,
+)
+from twr.services.wire import decode, encode
+
+__all__ = [
+    "NO_MULTICAST",
+    "REPO",
+    "Proc",
+    "ProcGroup",
+    "WireRecorder",
+    "alive_tokens",
+    "client_config",
+    "endpoint",
+    "free_port",
+    "get_json",
+    "proc_group",
+    "router_config",
+    "unpack_ref",
+    "wait_for",
+]
+
 REPO = Path(__file__).resolve().parents[1]
 NO_MULTICAST = ["--no-multicast-scouting"]
-
-
-def free_port() -> int:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
-
-
-def endpoint(port: int) -> str:
-    return f"tcp/127.0.0.1:{port}"
-
-
-def client_config(ep: str) -> zenoh.Config:
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"client"')
-    conf.insert_json5("connect/endpoints", f'["{ep}"]')
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    return conf
-
-
-def router_config(ep: str) -> zenoh.Config:
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"router"')
-    conf.insert_json5("listen/endpoints", f'["{ep}"]')
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    return conf
 
 
 @dataclass
@@ -125,31 +128,27 @@ def proc_group() -> Iterator[ProcGroup]:
         group.stop_all()
 
 
-def wait_for(predicate: Callable[[], bool], timeout: float, what: str, poll: float = 0.02) -> None:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():
-            return
-        time.sleep(poll)
-    raise TimeoutError(f"timed out after {timeout:.1f} s waiting for {what}")
+def get_json(session: zenoh.Session, key: str, payload: Any = None,
+             timeout: float = 5.0) -> Any:
+    """The decoded body of the first reply to a get on ``key`` (``payload`` sent as JSON).
 
-
-class Collector:
-    """Thread-safe list of decoded samples from a subscriber callback."""
-
-    def __init__(self, decode: Callable[[bytes], object]) -> None:
-        self._decode = decode
-        self._lock = threading.Lock()
-        self.items: list[tuple[str, object]] = []
-
-    def __call__(self, sample: zenoh.Sample) -> None:
-        value = self._decode(sample.payload.to_bytes())
-        with self._lock:
-            self.items.append((str(sample.key_expr), value))
-
-    def values(self) -> list[object]:
-        with self._lock:
-            return [v for _, v in self.items]
+    An error reply gives ``{"reply_err": <its decoded body>}`` (its text if it does not
+    decode), and no reply within ``timeout`` gives ``{"no_reply": key}``: a get that finds
+    no queryable returns a dict like any other, so a test can poll with it (``wait_for``),
+    and an assertion on the result shows what came back.
+    """
+    kwargs: dict[str, Any] = {"timeout": timeout}
+    if payload is not None:
+        kwargs["payload"] = encode(payload)
+    for reply in session.get(key, **kwargs):
+        if reply.ok is not None:
+            return decode(reply.ok.payload.to_bytes())[0]
+        raw = reply.err.payload.to_bytes()
+        try:
+            return {"reply_err": decode(raw)[0]}
+        except ValueError:
+            return {"reply_err": raw.decode(errors="replace")}
+    return {"no_reply": key}
 
 
 def unpack_ref(msg: object) -> object:
@@ -175,9 +174,6 @@ class WireRecorder:
     """
 
     def __init__(self, keep_refs: int = 50) -> None:
-        from twr.services.wire import decode
-
-        self._decode = decode
         self._keep_refs = keep_refs
         self.lock = threading.Lock()
         self.states: dict[str, list[dict]] = {}
@@ -186,17 +182,26 @@ class WireRecorder:
         self.refs: dict[str, list[bytes]] = {}
 
     def on_state(self, sample: zenoh.Sample) -> None:
-        msg, _ = self._decode(sample.payload.to_bytes())
+        msg, _ = decode(sample.payload.to_bytes())
         msg["_wall_seen"] = time.monotonic()
         with self.lock:
             self.states.setdefault(msg["robot"], []).append(msg)
             self.latest[msg["robot"]] = msg
 
     def on_event(self, sample: zenoh.Sample) -> None:
-        msg, _ = self._decode(sample.payload.to_bytes())
+        msg, _ = decode(sample.payload.to_bytes())
         if isinstance(msg, dict):
             with self.lock:
                 self.events.append(msg)
+
+    def subscribe(self, session: zenoh.Session, *, refs: bool = False) -> list[Any]:
+        """Subscribe ``session`` to every robot's states and events (and wheel references
+        with ``refs``); returns the subscribers."""
+        subs = [session.declare_subscriber("twr/*/state", self.on_state),
+                session.declare_subscriber("twr/*/events", self.on_event)]
+        if refs:
+            subs.append(session.declare_subscriber("twr/*/wheels/ref", self.on_ref))
+        return subs
 
     def on_ref(self, sample: zenoh.Sample) -> None:
         robot = str(sample.key_expr).split("/")[1]
