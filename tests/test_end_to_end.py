@@ -19,10 +19,18 @@ import numpy as np
 import pytest
 import zenoh
 
-from tests.procs import ProcGroup, WireRecorder, client_config, endpoint, free_port, wait_for
+from tests.procs import (
+    ProcGroup,
+    WireRecorder,
+    alive_tokens,
+    client_config,
+    endpoint,
+    free_port,
+    get_json,
+    wait_for,
+)
 from tests.test_compose import as_argv, compose_binary
 from twr.planner import load_robot
-from twr.services.wire import decode, encode
 
 pytestmark = pytest.mark.system
 
@@ -69,10 +77,8 @@ def stack(tmp_path_factory):
             procs = {name: group.start(name, argv) for name, argv in cmds.items()}
 
             def up() -> bool:
-                tokens = {str(r.ok.key_expr) for r in session.liveliness().get("twr/**",
-                          timeout=1.0) if r.ok is not None}
                 return {"twr/_planner/alive/planner", "twr/_monitor/alive/monitor",
-                        "twr/r3/alive/simulator"} <= tokens
+                        "twr/r3/alive/simulator"} <= alive_tokens(session)
 
             wait_for(up, 30.0, "planner, monitor and simulator liveliness")
             wait_for(lambda: rec.last_state("r1") is not None, 10.0, "states of r1")
@@ -86,17 +92,6 @@ def client_config_retry(ep: str) -> zenoh.Config:
     conf = client_config(ep)
     conf.insert_json5("connect/timeout_ms", "10000")
     return conf
-
-
-def get_json(session: zenoh.Session, key: str, payload: Any = None) -> Any:
-    kwargs = {"timeout": 5.0}
-    if payload is not None:
-        kwargs["payload"] = encode(payload)
-    for reply in session.get(key, **kwargs):
-        if reply.ok is not None:
-            return decode(reply.ok.payload.to_bytes())[0]
-        return {"reply_err": decode(reply.err.payload.to_bytes())[0]}
-    raise AssertionError(f"no reply on {key}")
 
 
 def get_json_list(session: zenoh.Session, key: str) -> list[dict[str, Any]]:
@@ -201,10 +196,7 @@ def test_killing_the_planner_mid_motion_trips_the_watchdog(stack) -> None:
     stack["group"].start("planner2", stack["cmds"]["planner"])
 
     def answers() -> bool:
-        try:
-            reply = get_json(session, "twr/r3/plan", {"points": [[0.0, 0.5]], "execute": False})
-        except AssertionError:  # no queryable yet
-            return False
-        return "plan_id" in reply
+        reply = get_json(session, "twr/r3/plan", {"points": [[0.0, 0.5]], "execute": False})
+        return "plan_id" in reply  # {"no_reply": ...} until the planner's queryable is up
 
     wait_for(answers, 20.0, "restarted planner answering")

@@ -33,13 +33,14 @@ from tests.procs import (
     Proc,
     ProcGroup,
     WireRecorder,
+    alive_tokens,
     client_config,
     endpoint,
     free_port,
+    get_json,
     wait_for,
 )
 from twr.planner import load_robot
-from twr.services.wire import decode, encode
 
 pytestmark = pytest.mark.system
 
@@ -49,18 +50,6 @@ TIME_SCALE = 3.0
 FINAL = ("reached", "stopped", "watchdog", "replaced", "cancelled")
 
 
-
-
-def get_json(session: zenoh.Session, key: str, payload: Any = None,
-             timeout: float = 5.0) -> Any:
-    kwargs: dict[str, Any] = {"timeout": timeout}
-    if payload is not None:
-        kwargs["payload"] = encode(payload)
-    for reply in session.get(key, **kwargs):
-        if reply.ok is not None:
-            return decode(reply.ok.payload.to_bytes())[0]
-        return {"reply_err": reply.err.payload.to_bytes().decode(errors="replace")}
-    return {"reply_err": "no reply"}
 
 
 class FaultStack:
@@ -103,7 +92,7 @@ def fs(tmp_path_factory) -> Iterator[dict[str, Any]]:
             session.declare_subscriber("twr/*/wheels/ref", wire.on_ref)
             for name in ("monitor", "simulator", "planner"):
                 stack.start(name)
-            wait_for(lambda: tokens(session) >= {
+            wait_for(lambda: alive_tokens(session) >= {
                 "twr/_planner/alive/planner", "twr/_monitor/alive/monitor",
                 "twr/r1/alive/simulator", "twr/r2/alive/simulator"}, 30.0, "services up")
             wait_for(lambda: answers(session, "r1") and answers(session, "r2"), 20.0,
@@ -114,11 +103,6 @@ def fs(tmp_path_factory) -> Iterator[dict[str, Any]]:
         raise
     finally:
         stack.group.stop_all()
-
-
-def tokens(session: zenoh.Session) -> set[str]:
-    return {str(r.ok.key_expr) for r in session.liveliness().get("twr/**", timeout=1.0)
-            if r.ok is not None}
 
 
 def answers(session: zenoh.Session, robot: str) -> bool:
@@ -160,7 +144,7 @@ def test_planner_kill9_watchdog_restart_and_stale_epoch(fs) -> None:
 
     stack.start("planner")
     t_restart = time.monotonic()
-    wait_for(lambda: "twr/r1/alive/planner" in tokens(session), 20.0, "planner token of r1")
+    wait_for(lambda: "twr/r1/alive/planner" in alive_tokens(session), 20.0, "planner token of r1")
     wait_for(lambda: answers(session, "r1"), 20.0, "restarted planner answering for r1")
     new = drive(fs, "r1", 0.0, 0.3)
     new_epoch = new["plan_id"].split("-")[1]
@@ -200,7 +184,7 @@ def test_simulator_kill9_cancels_the_plan(fs) -> None:
     assert ev["reason"] == "simulator_gone" and ev["source"] == "planner"
     # Goals are refused while the robot has no simulator.
     refused = get_json(session, "twr/r2/plan", {"points": [[0.5, 0.5]]})
-    assert "reply_err" in refused and "unknown_robot" in refused["reply_err"], refused
+    assert refused.get("reply_err", {}).get("error", {}).get("code") == "unknown_robot", refused
     stack.start("simulator")
     wait_for(lambda: answers(session, "r2"), 30.0, "r2 known again")
     drive(fs, "r2", 0.3, 0.0)
@@ -247,7 +231,7 @@ def test_monitor_kill9_keeps_committed_metrics(fs) -> None:
     assert committed[moving["plan_id"]]["outcome"] == "active"
     assert (committed[moving["plan_id"]]["samples"] or 0) > 0
     stack.start("monitor")
-    wait_for(lambda: "twr/_monitor/alive/monitor" in tokens(session), 20.0, "monitor back")
+    wait_for(lambda: "twr/_monitor/alive/monitor" in alive_tokens(session), 20.0, "monitor back")
     wait_for(lambda: wire.first(lambda e: e.get("type") == "goal_reached"
                                 and e.get("plan_id") == moving["plan_id"]), 30.0,
              "goal_reached of the in-flight plan")
@@ -278,7 +262,7 @@ def test_router_restart_services_reconnect(fs) -> None:
     stack.procs["router"].kill9()
     time.sleep(0.5)
     stack.start("router")
-    wait_for(lambda: tokens(session) >= {
+    wait_for(lambda: alive_tokens(session) >= {
         "twr/_planner/alive/planner", "twr/_monitor/alive/monitor",
         "twr/r1/alive/simulator", "twr/r2/alive/simulator"}, 30.0, "tokens after restart")
     wait_for(lambda: answers(session, "r1"), 20.0, "planner answering through the new router")

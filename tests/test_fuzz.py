@@ -29,7 +29,15 @@ import zenoh
 from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
 
-from tests.procs import WireRecorder, client_config, endpoint, free_port, wait_for
+from tests.procs import (
+    WireRecorder,
+    alive_tokens,
+    client_config,
+    endpoint,
+    free_port,
+    get_json,
+    wait_for,
+)
 from twr import planner
 from twr.planner.errors import PlannerError
 from twr.services.tools import cli
@@ -355,14 +363,12 @@ def test_bad_payloads_on_every_input_key(stack) -> None:
     for name, kb in after.items():
         assert kb - before[name] < RSS_SLACK_KB, f"{name} RSS grew {before[name]} -> {kb} kB"
     # Goals to unknown robots leave no trace in the services (no entries, no tokens).
-    ghosts = [str(r.ok.key_expr) for r in session.liveliness().get("twr/**", timeout=2.0)
-              if r.ok is not None and str(r.ok.key_expr).split("/")[1] in UNKNOWN_ROBOTS]
+    ghosts = [k for k in alive_tokens(session, timeout=2.0)
+              if k.split("/")[1] in UNKNOWN_ROBOTS]
     assert not ghosts, ghosts
     # A valid goal afterwards is planned and driven normally.
-    reply = list(session.get("twr/r1/plan", payload=encode({"points": [[0.3, 0.1]]}),
-                             timeout=10.0))
-    assert reply and reply[0].ok is not None, reply and reply[0].err.payload.to_bytes()
-    summary, _ = decode(reply[0].ok.payload.to_bytes())
+    summary = get_json(session, "twr/r1/plan", {"points": [[0.3, 0.1]]}, timeout=10.0)
+    assert "plan_id" in summary, summary
     wait_for(lambda: ev.find_event(type="goal_reached", plan_id=summary["plan_id"]),
              30.0, "goal_reached after the fuzz")
     time.sleep(0.2)

@@ -25,16 +25,17 @@ from pathlib import Path
 
 import pytest
 import zenoh
-from procs import (
+
+from tests.procs import (
     NO_MULTICAST,
     REPO,
+    alive_tokens,
     client_config,
     endpoint,
     free_port,
     proc_group,
     wait_for,
 )
-
 from twr.services.tools import launcher
 from twr.services.tools.launcher import SERVICES, Stack, StackError, StackOptions, service_ready
 
@@ -244,9 +245,7 @@ def test_router_routes_pubsub_and_queries() -> None:
             wait_for(lambda: got == ["hello"], 5, "the sample through the router")
             replies = list(b.get("test/q/*", timeout=5))
             assert [r.ok.payload.to_bytes() for r in replies if r.ok] == [b"42"]
-            alive = [str(r.ok.key_expr) for r in b.liveliness().get("test/alive/*", timeout=5)
-                     if r.ok]
-            assert alive == ["test/alive/a"]
+            assert alive_tokens(b, "test/alive/*", timeout=5) == {"test/alive/a"}
             token.undeclare()
             queryable.undeclare()
             sub.undeclare()
@@ -306,8 +305,7 @@ def test_launcher_ready_and_clean_shutdown(tmp_path: Path, which: str) -> None:
         # The tokens are visible to anyone on the router.
         if services:
             with zenoh.open(client_config(info["endpoints"][0])) as session:
-                keys = {str(r.ok.key_expr)
-                        for r in session.liveliness().get("twr/*/alive/*", timeout=5) if r.ok}
+                keys = alive_tokens(session, "twr/*/alive/*", timeout=5)
             for name in services:
                 assert service_ready(name, keys, "twr", ["r1", "r2"]), (name, keys)
         code = up.stop(signal.SIGTERM, timeout=30)

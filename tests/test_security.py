@@ -12,7 +12,6 @@ import shutil
 import stat
 import subprocess
 import sys
-import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -22,12 +21,11 @@ import msgpack
 import pytest
 import zenoh
 
-from tests.procs import free_port, wait_for
+from tests.procs import WireRecorder, free_port, get_json, wait_for
 from tests.test_compose import as_argv, compose_binary
 from twr.services.runtime import security
 from twr.services.runtime.flags import TX_QUEUE
 from twr.services.tools.launcher import Stack, StackOptions
-from twr.services.wire import decode, encode
 
 pytestmark = pytest.mark.system
 
@@ -54,39 +52,6 @@ def cannot_open(conf: zenoh.Config) -> bool:
     return False
 
 
-class Watch:
-    def __init__(self, session: zenoh.Session) -> None:
-        self.lock = threading.Lock()
-        self.states: list[dict[str, Any]] = []
-        self.events: list[dict[str, Any]] = []
-        session.declare_subscriber("twr/*/state", self._state)
-        session.declare_subscriber("twr/*/events", self._event)
-
-    def _state(self, sample: zenoh.Sample) -> None:
-        msg, _ = decode(sample.payload.to_bytes())
-        msg["_mono"] = time.monotonic()
-        with self.lock:
-            self.states.append(msg)
-
-    def _event(self, sample: zenoh.Sample) -> None:
-        msg, _ = decode(sample.payload.to_bytes())
-        with self.lock:
-            self.events.append(msg)
-
-    def last(self) -> dict[str, Any]:
-        with self.lock:
-            return self.states[-1]
-
-    def since(self, mono: float) -> list[dict[str, Any]]:
-        with self.lock:
-            return [s for s in self.states if s["_mono"] >= mono]
-
-    def reached(self, plan_id: str) -> bool:
-        with self.lock:
-            return any(e.get("type") == "goal_reached" and e.get("plan_id") == plan_id
-                       for e in self.events)
-
-
 @pytest.fixture
 def secure_stack(tmp_path: Path, request) -> Iterator[dict[str, Any]]:
     tls = getattr(request, "param", False)
@@ -104,18 +69,17 @@ def secure_stack(tmp_path: Path, request) -> Iterator[dict[str, Any]]:
         raise
 
 
-def drive_goal(session: zenoh.Session, watch: Watch, dx: float) -> dict[str, Any]:
-    x, y, _ = watch.last()["pose"]
-    replies = list(session.get("twr/r1/plan", payload=encode({"points": [[x + dx, y]]}),
-                               timeout=5.0))
-    assert replies and replies[0].ok is not None, replies and replies[0].err.payload.to_bytes()
-    plan, _ = decode(replies[0].ok.payload.to_bytes())
-    wait_for(lambda: watch.reached(plan["plan_id"]), 20.0, "goal_reached")
+def drive_goal(session: zenoh.Session, watch: WireRecorder, dx: float) -> dict[str, Any]:
+    x, y, _ = watch.last_state("r1")["pose"]
+    plan = get_json(session, "twr/r1/plan", {"points": [[x + dx, y]]})
+    assert "plan_id" in plan, plan
+    wait_for(lambda: watch.find_event(type="goal_reached", plan_id=plan["plan_id"]), 20.0,
+             "goal_reached")
     return plan
 
 
-def forged_ref(watch: Watch, tag: str) -> bytes:
-    now = watch.last()["t"]
+def forged_ref(watch: WireRecorder, tag: str) -> bytes:
+    now = watch.last_state("r1")["t"]
     n = 400  # 2 s of 4 rad/s on both wheels
     return msgpack.packb({"robot": "r1", "plan_id": tag, "epoch": tag, "seq": 1,
                           "t0": now, "dt": 0.005, "qd": [[4.0, 4.0]] * n,
@@ -177,8 +141,9 @@ def test_auth_and_access_control(secure_stack) -> None:
     assert cannot_open(session_config(ep, user="intruder", password=creds["cli"]))
     with zenoh.open(session_config(ep, sd.client("cli"))) as cli_s, \
             zenoh.open(session_config(ep, sd.client("cli"))) as observer:
-        watch = Watch(observer)
-        wait_for(lambda: watch.states, 10.0, "states seen with CLI credentials")
+        watch = WireRecorder()
+        watch.subscribe(observer)
+        wait_for(lambda: watch.last_state("r1"), 10.0, "states seen with CLI credentials")
         # The CLI user sends goals and reads metrics.
         plan = drive_goal(cli_s, watch, 0.25)
         metrics = list(cli_s.get("twr/r1/metrics", timeout=5.0))
@@ -194,7 +159,7 @@ def test_auth_and_access_control(secure_stack) -> None:
             time.sleep(0.05)
         cli_s.declare_queryable("twr/r9/plan", lambda q: q.reply("twr/r9/plan", b"{}"))
         time.sleep(1.0)
-        after = watch.since(t_forge)
+        after = watch.states_since("r1", t_forge)
         assert after and not [s for s in after if s.get("forged")], "forged state delivered"
         assert all(s["plan_id"] == plan["plan_id"] and abs(s["v"]) < 1e-3 for s in after), \
             [(s["plan_id"], s["v"]) for s in after[-3:]]
@@ -204,7 +169,8 @@ def test_auth_and_access_control(secure_stack) -> None:
             t_ok = time.monotonic()
             planner_s.put("twr/r1/wheels/ref", forged_ref(watch, "from-planner-user"))
             wait_for(lambda: any(s["plan_id"] == "from-planner-user"
-                                 for s in watch.since(t_ok)), 5.0, "planner user's reference")
+                                 for s in watch.states_since("r1", t_ok)), 5.0,
+                     "planner user's reference")
     # The twr CLI with the CLI user's config file, and without.
     base = [sys.executable, "-m", "twr.services.tools.cli", "metrics", "--robot", "r1",
             "--connect", ep, "--no-multicast-scouting"]
@@ -228,8 +194,9 @@ def test_tls_with_generated_certificates(secure_stack) -> None:
                                       password=creds["cli"]))
     assert cannot_open(session_config(ep, user="cli", password=creds["cli"]))
     with zenoh.open(session_config(ep, sd.client("cli"))) as cli_s:
-        watch = Watch(cli_s)
-        wait_for(lambda: watch.states, 10.0, "states over TLS")
+        watch = WireRecorder()
+        watch.subscribe(cli_s)
+        wait_for(lambda: watch.last_state("r1"), 10.0, "states over TLS")
         drive_goal(cli_s, watch, 0.2)
     # The listener really speaks TLS with the generated certificate.
     probe = subprocess.run(

@@ -23,9 +23,11 @@ import zenoh
 from tests.procs import (
     NO_MULTICAST,
     WireRecorder,
+    alive_tokens,
     client_config,
     endpoint,
     free_port,
+    get_json,
     proc_group,
     wait_for,
 )
@@ -37,11 +39,6 @@ TIME_SCALE = "1"
 TOLERANCE = 0.05  # [m] final position (the e2e test checks tracking accuracy itself)
 
 
-
-
-def tokens(session: zenoh.Session) -> set[str]:
-    replies = session.liveliness().get("twr/**", timeout=1.0)
-    return {str(r.ok.key_expr) for r in replies if r.ok is not None}
 
 
 def test_goals_and_metrics_cross_two_routers(tmp_path) -> None:
@@ -75,7 +72,7 @@ def test_goals_and_metrics_cross_two_routers(tmp_path) -> None:
                 def up() -> bool:
                     dead = [p.name for p in group.procs if not p.alive()]
                     assert not dead, f"{dead} exited:\n{group.logs()}"
-                    return want <= tokens(session)
+                    return want <= alive_tokens(session)
 
                 wait_for(up, 45.0, "both sides' planners, simulators and the monitor", 0.2)
 
@@ -125,13 +122,10 @@ def test_goals_and_metrics_cross_two_routers(tmp_path) -> None:
                          "monitor summaries of robots of both sides", 0.5)
                 for robot, plan in (("a1", acc_a[0]), ("b1", acc_b[0])):
                     def reached(r: str = robot, p: dict[str, Any] = plan) -> bool:
-                        replies = list(session.get(f"twr/{r}/metrics/plans", timeout=5.0))
-                        oks = [x.ok for x in replies if x.ok is not None]
-                        if not oks:
-                            return False
-                        plans, _ = decode(oks[0].payload.to_bytes())
-                        return any(x["plan_id"] == p["plan_id"] and x["outcome"] == "reached"
-                                   for x in plans)
+                        plans = get_json(session, f"twr/{r}/metrics/plans")
+                        return isinstance(plans, list) and any(
+                            x["plan_id"] == p["plan_id"] and x["outcome"] == "reached"
+                            for x in plans)
 
                     wait_for(reached, 10.0, f"monitor record of {robot}'s plan", 0.5)
         except BaseException:

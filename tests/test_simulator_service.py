@@ -3,15 +3,22 @@
 from __future__ import annotations
 
 import signal
-import threading
 import time
 from collections.abc import Iterator
 
 import numpy as np
 import pytest
 import zenoh
-from procs import endpoint, free_port, proc_group, router_config, wait_for
 
+from tests.procs import (
+    WireRecorder,
+    alive_tokens,
+    endpoint,
+    free_port,
+    proc_group,
+    router_config,
+    wait_for,
+)
 from twr.planner.model import DiffDriveModel
 from twr.planner.robot import load_robot
 from twr.services import wire
@@ -26,36 +33,23 @@ DT = 0.005
 
 
 class Rig:
-    """Router session + simulator process + collectors for states and events."""
+    """Router session + simulator process + a recorder of states and events."""
 
     def __init__(self, session: zenoh.Session) -> None:
         self.session = session
-        self.lock = threading.Lock()
-        self.states: list[tuple[float, dict]] = []
-        self.events: list[dict] = []
+        self.rec = WireRecorder()
+        self.lock = self.rec.lock
+        self.events = self.rec.events  # the recorder's list, guarded by ``lock``
         self.seq = 0  # one planner epoch: seq keeps increasing (the service drops repeats)
-        self.subs = [
-            session.declare_subscriber("twr/*/state", self._on_state),
-            session.declare_subscriber("twr/*/events", self._on_event),
-        ]
-
-    def _on_state(self, sample: zenoh.Sample) -> None:
-        msg, _ = wire.decode(sample.payload.to_bytes())
-        with self.lock:
-            self.states.append((time.monotonic(), msg))
-
-    def _on_event(self, sample: zenoh.Sample) -> None:
-        msg, _ = wire.decode(sample.payload.to_bytes())
-        with self.lock:
-            self.events.append(msg)
+        self.subs = self.rec.subscribe(session)
 
     def snapshot(self, robot: str = "r1") -> list[tuple[float, dict]]:
+        """(monotonic arrival, state) of every state of ``robot`` so far."""
         with self.lock:
-            return [(w, m) for w, m in self.states if m["robot"] == robot]
+            return [(m["_wall_seen"], m) for m in self.rec.states.get(robot, [])]
 
     def sim_now(self) -> float:
-        with self.lock:
-            last = self.states[-1][1]
+        last = self.rec.last_state("r1")
         return last["t"] + (time.time() - last["wall"]) * last["time_scale"]
 
     def wait_sim(self, t: float, timeout: float = 20.0) -> None:
@@ -128,8 +122,8 @@ def test_states_rate_and_liveliness(rig: Rig) -> None:
     assert set(m) >= {"robot", "t", "seq", "pose", "v", "omega", "qd", "tau", "qd_ref",
                       "plan_id", "status", "wall", "time_scale"}
     assert m["time_scale"] == SCALE and m["status"] == "idle"
-    replies = list(rig.session.liveliness().get("twr/r1/alive/simulator", timeout=2.0))
-    assert any(r.ok is not None for r in replies)
+    assert alive_tokens(rig.session, "twr/r1/alive/simulator", timeout=2.0) == {
+        "twr/r1/alive/simulator"}
 
 
 def test_follows_reference_then_watchdog_brakes(rig: Rig) -> None:
