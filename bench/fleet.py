@@ -1,8 +1,9 @@
 """Load and scale: a fleet of robots at real time, each with a new goal every 1-2 s.
 
-Starts, on 127.0.0.1 with multicast scouting off, a Python Zenoh router, the planner, the
-monitor (SQLite in a temporary folder) and ``--sim-procs`` simulator processes (default 1,
-as ``twr up``) sharing the robots ``r1..rN`` (real time, ``--time-scale 1``).  Then, for
+Starts, with the launcher's ``Stack`` on 127.0.0.1 with multicast scouting off, a Python
+Zenoh router, the planner, the monitor (SQLite in a temporary folder) and ``--sim-procs``
+simulator processes (default 1, as ``twr up``) sharing the robots ``r1..rN`` (real time,
+``--time-scale 1``); their output goes to one log file per process.  Then, for
 ``--seconds`` of wall time, every robot gets a random goal every 1-2 s (seeded; 1-3
 way-points in a 2 m x 2 m square around the robot's own origin; about a third appended to
 the current plan, the rest replace it), and the script measures:
@@ -24,14 +25,15 @@ The same run is made with one robot first (the baseline) and the two are printed
 side with their ratio.  Everything stops by itself; only the processes started here are
 stopped, by PID.
 
-    /work/venv/bin/python bench/fleet.py                 # 20 robots, 60 s (+ 1-robot baseline)
-    /work/venv/bin/python bench/fleet.py --quick         # 5 robots, 10 s: a smoke test
-    /work/venv/bin/python bench/fleet.py --robots 20 --seconds 30 --sim-procs 1 --no-baseline
+    python bench/fleet.py                 # 20 robots, 60 s (+ 1-robot baseline)
+    python bench/fleet.py --quick         # 5 robots, 10 s
+    python bench/fleet.py --robots 20 --seconds 30 --sim-procs 1 --no-baseline
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import heapq
 import json
 import os
@@ -47,16 +49,9 @@ from typing import Any
 import numpy as np
 import zenoh
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from tests.procs import (  # noqa: E402
-    NO_MULTICAST,
-    ProcGroup,
-    client_config,
-    endpoint,
-    free_port,
-    wait_for,
-)
-from twr.services import wire  # noqa: E402
+from twr.services import wire
+from twr.services.tools.launcher import Stack, StackOptions
+from twr.services.tools.loopback import client_config, endpoint, file_sink, free_port, wait_for
 
 CLK_TCK = os.sysconf("SC_CLK_TCK")
 AREA = 1.0  # goals lie in [-AREA, AREA]^2 around each robot's origin [m]
@@ -243,14 +238,30 @@ def run_fleet(n: int, seconds: float, seed: int, sim_procs: int, log_dir: Path,
     shards = split(ids, sim_procs)
     result = RunResult(robots=n, seconds=seconds, sim_procs=len(shards))
     obs = Observer()
-    (log_dir / f"fleet-{n}").mkdir(parents=True, exist_ok=True)
-    group = ProcGroup(log_dir / f"fleet-{n}")
-    common = ["--connect", ep, *NO_MULTICAST]
-    try:
-        group.python("router", "twr.services.router", "--listen", ep, *NO_MULTICAST)
-        conf = client_config(ep)
-        conf.insert_json5("connect/timeout_ms", "10000")
-        with zenoh.open(conf) as session:
+    run_dir = log_dir / f"fleet-{n}"
+    logs = file_sink(run_dir)
+    # One Stack: the router, the planner, the monitor and the first simulator; one more
+    # (on that router) per further simulator process.  Simulator k logs as simulator<k>.
+    main = StackOptions(
+        listen=[ep], multicast=False, robot_ids_list=shards[0], time_scale=1.0,
+        db=str(run_dir / "metrics.db"),
+        extra_args={"planner": ["--log-level", "WARNING", *planner_args]},
+    )
+    stacks = [(main, "simulator1")] + [
+        (StackOptions(router=False, connect=[ep], multicast=False, services=("simulator",),
+                      robot_ids_list=shard, time_scale=1.0), f"simulator{k + 1}")
+        for k, shard in enumerate(shards[1:], start=1)
+    ]
+    with contextlib.ExitStack() as running:
+        pids: dict[str, int] = {}
+        for opts, sim_name in stacks:
+            def sink(name: str, line: str, sim_name: str = sim_name) -> None:
+                logs(sim_name if name == "simulator" else name, line)
+
+            stack = running.enter_context(Stack(opts, sink))
+            pids.update({sim_name if k == "simulator" else k: pid
+                         for k, pid in stack.pids().items()})
+        with zenoh.open(client_config(ep)) as session:
             state_sub = session.declare_subscriber("twr/*/state",
                                                    zenoh.handlers.RingChannel(16384))
             drain_stop = threading.Event()
@@ -260,29 +271,8 @@ def run_fleet(n: int, seconds: float, seed: int, sim_procs: int, log_dir: Path,
             subs = [state_sub, session.declare_subscriber("twr/*/events", obs.on_event)]
             if check_refs:
                 subs.append(session.declare_subscriber("twr/*/wheels/ref", obs.on_ref))
-            group.python("planner", "twr.services.planner_service", *common, "--log-level",
-                         "WARNING", *planner_args)
-            group.python("monitor", "twr.services.monitor", *common, "--db",
-                         str(group.log_dir / "metrics.db"))
-            for k, shard in enumerate(shards):
-                argv = [*common, "--time-scale", "1"]
-                for rid in shard:
-                    argv += ["--robot-id", rid]
-                group.python(f"simulator{k + 1}", "twr.simulator", *argv)
-            want = {"twr/_planner/alive/planner", "twr/_monitor/alive/monitor",
-                    *(f"twr/{r}/alive/simulator" for r in ids)}
-
-            def up() -> bool:
-                dead = [p.name for p in group.procs if not p.alive()]
-                if dead:
-                    raise RuntimeError(f"{dead} exited during start-up:\n{group.logs()}")
-                replies = session.liveliness().get("twr/**", timeout=1.0)
-                return want <= {str(r.ok.key_expr) for r in replies if r.ok is not None}
-
-            wait_for(up, 60.0, "every service's liveliness token", poll=0.2)
             wait_for(lambda: len(obs.last_state) == n, 20.0, "states of every robot")
             time.sleep(1.0)  # the planner has seen every robot's state by now
-            pids = {p.name: p.popen.pid for p in group.procs}
             pids["bench"] = os.getpid()
 
             rngs = {rid: random.Random(f"{seed}-{rid}") for rid in ids}
@@ -336,8 +326,6 @@ def run_fleet(n: int, seconds: float, seed: int, sim_procs: int, log_dir: Path,
                 sub.undeclare()
             for pub in pubs.values():
                 pub.undeclare()
-    finally:
-        group.stop_all()
 
     accepted_ids: set[str] = set()
     accepted_ev: dict[str, dict[str, Any]] = {}
@@ -405,7 +393,7 @@ def run_fleet(n: int, seconds: float, seed: int, sim_procs: int, log_dir: Path,
               f"of which first messages of a plan: {obs.ref_first_missed}", flush=True)
     if verbose:
         print(f"  {n} robot(s): {result.goals_sent} goals, {result.accepted} accepted, "
-              f"{result.rejected} rejected, {result.errors} errors; logs in {group.log_dir}",
+              f"{result.rejected} rejected, {result.errors} errors; logs in {run_dir}",
               flush=True)
     return result
 
