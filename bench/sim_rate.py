@@ -1,25 +1,26 @@
 """State rate and real-time factor of the simulator service with 1 and 10 robots.
 
-Starts an in-process Zenoh router and ``python -m twr.simulator`` at ``--time-scale max``
-(and at real time), subscribes to every robot's state for a few seconds and prints, per run,
-the state messages per robot per wall second and the sim seconds per wall second.
+Opens a Zenoh router in this process, starts ``python -m twr.simulator`` on it with the
+launcher's ``Stack`` at real time and at ``--time-scale max``, subscribes to every robot's
+state for a few seconds and prints, per run, the state messages per robot per wall second
+and the sim seconds per wall second.
 
-    /work/venv/bin/python bench/sim_rate.py [--seconds 5] [--layout separate|shared]
+    python bench/sim_rate.py [--robots 1,10] [--seconds 5] [--layout separate|shared]
 """
 
 from __future__ import annotations
 
 import argparse
-import sys
 import threading
 import time
-from pathlib import Path
 
 import zenoh
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from tests.procs import endpoint, free_port, proc_group, router_config, wait_for  # noqa: E402
-from twr.services import wire  # noqa: E402
+from twr.services import wire
+from twr.services.tools.launcher import Stack, StackOptions
+from twr.services.tools.loopback import endpoint, free_port, router_config, wait_for
+
+TIME_SCALES = {"1": 1.0, "max": 0.0}  # the simulator's --time-scale: 0 is as fast as it can
 
 
 def measure(n: int, scale: str, seconds: float, layout: str) -> tuple[float, float]:
@@ -32,35 +33,40 @@ def measure(n: int, scale: str, seconds: float, layout: str) -> tuple[float, flo
         with lock:
             seen.setdefault(msg["robot"], []).append((time.monotonic(), msg["t"]))
 
-    with zenoh.open(router_config(ep)) as session, proc_group() as group:
+    opts = StackOptions(router=False, connect=[ep], multicast=False, services=("simulator",),
+                        robots=n, time_scale=TIME_SCALES[scale],
+                        extra_args={"simulator": ["--layout", layout]})
+    with zenoh.open(router_config(ep)) as session:
         sub = session.declare_subscriber("twr/*/state", on_state)
-        group.python("sim", "twr.simulator", "--robots", str(n), "--time-scale", scale,
-                     "--layout", layout, "--connect", ep, "--no-multicast-scouting")
-        wait_for(lambda: len(seen) == n, 30.0, "states of every robot")
-        time.sleep(0.5)
-        with lock:
-            for v in seen.values():
-                v.clear()
-        time.sleep(seconds)
-        with lock:
-            runs = [list(v) for v in seen.values()]
-        del sub
+        with Stack(opts, sink=lambda _name, _line: None):
+            wait_for(lambda: len(seen) == n, 30.0, "states of every robot")
+            time.sleep(0.5)
+            with lock:
+                for v in seen.values():
+                    v.clear()
+            time.sleep(seconds)
+            with lock:
+                runs = [list(v) for v in seen.values()]
+        sub.undeclare()
     rates = [(len(v) - 1) / (v[-1][0] - v[0][0]) for v in runs]
     rtf = [(v[-1][1] - v[0][1]) / (v[-1][0] - v[0][0]) for v in runs]
     return min(rates), min(rtf)
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--robots", default="1,10", metavar="LIST",
+                    help="comma-separated robot counts, one pair of runs each (default 1,10)")
     ap.add_argument("--seconds", type=float, default=5.0)
     ap.add_argument("--layout", choices=["separate", "shared"], default="separate")
-    a = ap.parse_args()
-    for n in (1, 10):
-        for scale in ("1", "max"):
+    a = ap.parse_args(argv)
+    for n in (int(x) for x in a.robots.split(",")):
+        for scale in TIME_SCALES:
             rate, rtf = measure(n, scale, a.seconds, a.layout)
             print(f"robots={n:2d} layout={a.layout} time_scale={scale:>3}: "
                   f"state {rate:7.1f} msg/s per robot (wall), real-time factor {rtf:6.2f}")
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())
