@@ -1,8 +1,9 @@
 """Latency of the planner service: way-point put -> first wheels/ref on the wire.
 
 One run, one Python Zenoh router on 127.0.0.1 (in this process), the planner service as a
-real process (``python -m twr.services.planner_service``) and an echo process (this file with
-``--echo``) that re-publishes every ``bench/ping`` as ``bench/pong``.  Measured from this
+real process on it (``python -m twr.services.planner_service``, started by the launcher's
+``Stack``) and an echo process (this file with ``--echo``) that re-publishes every
+``bench/ping`` as ``bench/pong``.  Measured from this
 process (the clock of the put and of the arriving sample is the same):
 
 * ``bare put->sub round trip``: put ``bench/ping`` -> echo process -> ``bench/pong``, the
@@ -16,7 +17,7 @@ process (the clock of the put and of the arriving sample is the same):
 
 Usage::
 
-    python bench/latency.py [--goals 200] [--robot-file FILE]
+    python bench/latency.py [--goals 200] [--interval 0.3] [--robot-file FILE]
 
 Prints a small table (ms, p50 / p99 / max).
 """
@@ -27,7 +28,6 @@ import argparse
 import json
 import os
 import signal
-import subprocess
 import sys
 import tempfile
 import threading
@@ -39,34 +39,25 @@ import msgpack
 import numpy as np
 import zenoh
 
+from twr.services.tools.launcher import Child, Stack, StackOptions
+from twr.services.tools.loopback import (
+    alive_tokens,
+    client_config,
+    endpoint,
+    file_sink,
+    free_port,
+    router_config,
+    wait_for,
+)
 from twr.services.wire import decode
-
-REPO = Path(__file__).resolve().parents[1]
-
-
-def _config(mode: str, endpoint: str) -> zenoh.Config:
-    conf = zenoh.Config()
-    conf.insert_json5("mode", json.dumps(mode))
-    key = "listen/endpoints" if mode == "router" else "connect/endpoints"
-    conf.insert_json5(key, json.dumps([endpoint]))
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    return conf
-
-
-def _free_port() -> int:
-    import socket
-
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
 
 
 # ---------------------------------------------------------------------------- echo process
-def run_echo(endpoint: str) -> int:
+def run_echo(ep: str) -> int:
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
-    with zenoh.open(_config("client", endpoint)) as session:
+    with zenoh.open(client_config(ep)) as session:
         pub = session.declare_publisher("bench/pong")
         sub = session.declare_subscriber("bench/ping", lambda s: pub.put(s.payload))
         token = session.liveliness().declare_token("bench/alive/echo")
@@ -172,15 +163,6 @@ def measure(session: zenoh.Session, w: Waiter, case: Case, goal: bytes, warm: bo
         case.total.append(arrived - t)
 
 
-def wait_token(session: zenoh.Session, key: str, timeout: float = 20.0) -> None:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if any(r.ok is not None for r in session.liveliness().get(key, timeout=1)):
-            return
-        time.sleep(0.05)
-    raise TimeoutError(f"no liveliness token {key}")
-
-
 @dataclass
 class Case:
     """Put -> first ref of one kind of goal, with the wall stamps to split it."""
@@ -227,34 +209,32 @@ def main(argv: list[str] | None = None) -> int:
     if args.echo:
         return run_echo(args.echo)
 
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    ep = endpoint(free_port())
     logdir = Path(tempfile.mkdtemp(prefix="twr-bench-"))
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
-    planner_argv = [sys.executable, "-m", "twr.services.planner_service", "--connect", endpoint,
-                    "--no-multicast-scouting", "--log-level", "WARNING"]
-    if args.robot_file:
-        planner_argv += ["--robot-file", args.robot_file]
-    echo_argv = [sys.executable, str(Path(__file__).resolve()), "--echo", endpoint]
-    procs: list[subprocess.Popen] = []
+    logs = file_sink(logdir)
+    planner = StackOptions(router=False, connect=[ep], multicast=False, services=("planner",),
+                           robot_file=args.robot_file,
+                           extra_args={"planner": ["--log-level", "WARNING"]})
+    stack = Stack(planner, logs)
+    echo = Child("echo", [sys.executable, str(Path(__file__).resolve()), "--echo", ep])
     stop = threading.Event()
     w = Waiter()
     rows: list[str] = []
     cases: tuple[tuple[str, Case], ...] = ()
-    with zenoh.open(_config("router", endpoint)) as session:
+    with zenoh.open(router_config(ep)) as session:
         try:
-            for name, cmd in (("planner", planner_argv), ("echo", echo_argv)):
-                with open(logdir / f"{name}.log", "wb") as log:
-                    procs.append(subprocess.Popen(cmd, cwd=REPO, env=env, stdout=log,
-                                                  stderr=subprocess.STDOUT,
-                                                  start_new_session=True))
             subs = [session.declare_subscriber("bench/pong", w.on_pong),
                     session.declare_subscriber("twr/r1/wheels/ref", w.on_ref),
                     session.declare_subscriber("twr/r1/trajectory", w.on_traj),
                     session.declare_subscriber("twr/r1/events", w.on_event)]
             feeder = threading.Thread(target=state_stream, args=(session, stop), daemon=True)
             feeder.start()
-            wait_token(session, "bench/alive/echo")
-            wait_token(session, "twr/r1/alive/planner")
+            echo.start(logs, dict(os.environ, PYTHONUNBUFFERED="1"), None)
+            stack.start()
+            wait_for(lambda: alive_tokens(session, "bench/alive/echo"), 20.0, "the echo",
+                     poll=0.05)
+            wait_for(lambda: alive_tokens(session, "twr/r1/alive/planner"), 20.0,
+                     "the planner's token of r1 (it has seen r1's state)", poll=0.05)
 
             # bare round trip, same router, same payload size as a goal
             bare = []
@@ -303,14 +283,9 @@ def main(argv: list[str] | None = None) -> int:
                 sub.undeclare()
         finally:
             stop.set()
-            for p in procs:
-                if p.poll() is None:
-                    os.kill(p.pid, signal.SIGTERM)
-            for p in procs:
-                try:
-                    p.wait(10)
-                except subprocess.TimeoutExpired:
-                    os.kill(p.pid, signal.SIGKILL)
+            stack.stop()
+            echo.terminate()
+            echo.wait(time.monotonic() + 10.0)
     print(f"latency through one Python router on 127.0.0.1 (logs in {logdir})")
     print("| case                           |    n |  p50 ms |  p99 ms |  max ms |")
     print("|--------------------------------|------|---------|---------|---------|")
