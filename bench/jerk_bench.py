@@ -1,7 +1,7 @@
 """Time cost of a wheel jerk limit (PlanOptions.wheel_jerk_max) on the paper's cases, in
 both timing modes.
 
-    python bench/jerk_bench.py
+    python bench/jerk_bench.py [--runs 30]
 
 Paper mode: the TVP's ramps become jerk-limited S-curves (planner/tvp.py plan_scurve).
 Optimal mode: the curves keep a constant speed and the lines get jerk-limited ramps along the
@@ -13,6 +13,7 @@ scenario (all its plan/replan calls) per mode and limit.
 
 from __future__ import annotations
 
+import argparse
 import statistics
 from dataclasses import replace
 
@@ -20,10 +21,13 @@ from twr.planner import PlanOptions, load_robot
 from twr.planner.scenario import load_case, run_scenario
 
 JERKS = (None, 300.0, 100.0, 30.0)  # rad/s^3
-RUNS = 30
 
 
-def main() -> int:
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--runs", type=int, default=30,
+                        help="timed runs of each scenario per mode and limit (default 30)")
+    args = parser.parse_args(argv)
     robot = load_robot()
     head = "".join(f"{'j=' + ('none' if j is None else f'{j:g}'):>16}" for j in JERKS)
     print(f"{'case':<9}{'mode':<9}{head}")
@@ -39,7 +43,7 @@ def main() -> int:
                 opts = replace(base, wheel_jerk_max=j)
                 rows[mode].append(run_scenario(robot, doc, opts).duration)
                 plan_ms.setdefault((mode, j), []).extend(
-                    1e3 * run_scenario(robot, doc, opts).planning_time for _ in range(RUNS)
+                    1e3 * run_scenario(robot, doc, opts).planning_time for _ in range(args.runs)
                 )
             cells = "".join(f"{t:>9.3f} s{100 * (t / rows[mode][0] - 1):>+5.1f}%"
                             for t in rows[mode])
