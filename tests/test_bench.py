@@ -1,0 +1,140 @@
+"""Smoke runs of every script in bench/, at small sizes.
+
+Each script runs as a subprocess (``sys.executable bench/<name>.py``), as a user runs it,
+and must exit 0 and print its table: the header and data rows whose cells are numbers.  The
+values themselves are not judged here (they depend on the machine); the scripts that start
+real processes (fleet, sim_rate, latency) run with their quickest settings.
+"""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from tests.procs import REPO
+
+pytestmark = pytest.mark.bench
+
+BENCH = REPO / "bench"
+NUM = r"-?\d+\.\d+"
+
+
+def run_bench(name: str, *args: str, timeout: float = 180.0) -> str:
+    """stdout of ``bench/<name>.py args``; fails with its output unless it exits 0."""
+    out = subprocess.run([sys.executable, str(BENCH / f"{name}.py"), *args], cwd=REPO,
+                         capture_output=True, text=True, timeout=timeout)
+    assert out.returncode == 0, (
+        f"bench/{name}.py exited {out.returncode}\n--- stdout\n{out.stdout[-4000:]}\n"
+        f"--- stderr\n{out.stderr[-4000:]}")
+    return out.stdout
+
+
+def lines(text: str, pattern: str) -> list[re.Match[str]]:
+    """The lines of ``text`` matching ``pattern`` entirely."""
+    return [m for line in text.splitlines() if (m := re.fullmatch(pattern, line.rstrip()))]
+
+
+def one(text: str, pattern: str) -> re.Match[str]:
+    found = lines(text, pattern)
+    assert found, f"no line matches {pattern!r} in:\n{text[-4000:]}"
+    return found[0]
+
+
+def test_every_bench_script_has_a_smoke_run() -> None:
+    scripts = {p.stem for p in BENCH.glob("*.py")}
+    smoked = {name[len("test_"):] for name in globals() if name.startswith("test_")}
+    assert scripts and scripts <= smoked, f"no smoke run for {sorted(scripts - smoked)}"
+
+
+def test_planner_bench() -> None:
+    out = run_bench("planner_bench", "--runs", "20")
+    one(out, r"what\s+p50 \[ms\]\s+p99 \[ms\]\s+paper/p50")
+    one(out, rf"Algorithm 1 replan, Case I\s+{NUM}\s+{NUM}\s+{NUM}x")
+    one(out, rf"  same, corner not cached\s+{NUM}\s+{NUM}\s+{NUM}x")
+    one(out, rf"sample 5000 points \({NUM} s traj\.\)\s+{NUM}\s+{NUM}")
+
+
+def test_corners_bench() -> None:
+    out = run_bench("corners_bench", "--chains", "1")
+    one(out, r"route\s+bound \[m\]\s+T base \[s\]\s+T best \[s\]\s+saved\s+plans\s+search ms")
+    for route in ("Case I", "Case II", "Case III", "chain 0"):
+        rows = lines(out, rf"{route}\s+({NUM})\s+{NUM}\s+{NUM}\s+{NUM}%\s+\d+\s+{NUM}")
+        assert [m.group(1) for m in rows] == ["0.02", "0.05", "0.10"], (route, out)
+    one(out, rf"bound 0\.05 m: median saving {NUM} %, max {NUM} %")
+
+
+def test_jerk_bench() -> None:
+    out = run_bench("jerk_bench", "--runs", "1")
+    one(out, r"case\s+mode\s+j=none\s+j=300\s+j=100\s+j=30")
+    cell = rf"\s+{NUM} s\s*[+-]{NUM}%"
+    for case in ("I", "II", "III"):
+        one(out, rf"Case {case}\s+paper({cell}){{4}}")
+        one(out, rf"Case {case}\s+optimal({cell}){{4}}")
+    one(out, rf"plan p50 optimal(\s+{NUM} ms){{4}}")
+
+
+def test_optimal_bench(tmp_path: Path) -> None:
+    out = run_bench("optimal_bench", "--chains", "1", "--runs", "1", "--ref-runs", "1",
+                    "--replan-runs", "5", "--out", str(tmp_path))
+    one(out, r"\| mode \| p50 \[ms\] \| p99 \[ms\] \| corner not cached: .*")
+    one(out, rf"\| optimal \| {NUM} \| {NUM} \| {NUM} \| {NUM} \| .*")
+    one(out, r"\| path \| T_ref \[s\] \| T_paper/T_ref \| T_opt/T_ref \| .*")
+    ratios = rf"{NUM} \| {NUM} \| {NUM} \| {NUM} % \| {NUM} % \| [yN]/[yN]"
+    for path in ("Case I", "Case II", "Case III", r"chain 0 \([^)]*\)"):
+        one(out, rf"\| {path} \| {ratios} \| .*")
+    one(out, r"Summary over 4 paths: .*")
+    one(out, rf"\| default robot \(speed and torque limits\) \| {NUM} \| {NUM} \| {NUM} \| .*")
+    assert (tmp_path / "optimal_bench.md").read_text(encoding="utf-8") in out
+    assert (tmp_path / "optimal_bench.png").stat().st_size > 0
+
+
+def test_reference_convergence() -> None:
+    out = run_bench("reference_convergence", "--max-nodes", "1000")
+    exp = r"[+-]\d\.\d+e[+-]\d\d"
+    one(out, r"== straight line 0\.7 m, torque limit only: T vs closed form")
+    rows = lines(out, rf"  sd0={NUM} sd1={NUM} T_closed={NUM}  rel\.err( +\d+:{exp})+")
+    assert len(rows) == 3, out
+    one(out, r"== curved paths .*")
+    assert len(lines(out, rf"  k0={NUM} S={NUM} T={NUM}  rel\. change per doubling( \d+:{exp})+"
+                     )) == 3, out
+    one(out, r"== toppra .* at fv = 0")
+    toppra = lines(out, rf"  k0={NUM} S={NUM}: toppra T={NUM} \(\d+ ms\), .*toppra/ref-1={exp}")
+    assert len(toppra) == 2, out
+    one(out, rf"  N=1000: {NUM} ms; max \|tau\|/tau_max nodes {NUM}, .*")
+
+
+@pytest.mark.system
+def test_sim_rate() -> None:
+    out = run_bench("sim_rate", "--robots", "1", "--seconds", "1")
+    rows = lines(out, rf"robots= 1 layout=separate time_scale=(  1|max): state\s+({NUM}) msg/s "
+                      rf"per robot \(wall\), real-time factor\s+({NUM})")
+    assert [m.group(1) for m in rows] == ["  1", "max"], out
+    assert all(float(m.group(2)) > 0 and float(m.group(3)) > 0 for m in rows), out
+
+
+@pytest.mark.system
+def test_fleet() -> None:
+    out = run_bench("fleet", "--robots", "2", "--seconds", "3")
+    one(out, r"\s+1 robot\(s\), 1 sim proc\(s\)\s+2 robot\(s\), 1 sim proc\(s\)\s+ratio")
+    accepted = one(out, rf"plans accepted\s+(\d+)\s+(\d+)\s+{NUM}")
+    assert int(accepted.group(1)) >= 1 and int(accepted.group(2)) >= 2, out
+    one(out, rf"planning core p50 \[ms\]\s+{NUM}\s+{NUM}\s+{NUM}")
+    one(out, rf"CPU planner \[% core\]\s+{NUM}\s+{NUM}\s+{NUM}")
+    one(out, r"deadline misses at 2 robots: \d+ \((none|SOME)\)")
+
+
+@pytest.mark.system
+def test_latency() -> None:
+    out = run_bench("latency", "--goals", "5", "--interval", "0.1")
+    one(out, r"\| case +\| +n \| +p50 ms \| +p99 ms \| +max ms \|")
+    row = rf" +\| +(\d+) \| +{NUM} \| +{NUM} \| +{NUM} \|"
+    for case in ("bare put->sub round trip", r"goal -> first ref \(idle\)",
+                 r"goal -> first ref \(moving\)"):
+        assert one(out, rf"\| {case}{row}").group(1) == "5", out
+    # The split comes from the trajectory documents: at least one of them decoded.
+    service = lines(out, rf"\|   in service: plan \+ 1st ref{row}")
+    assert len(service) == 2 and int(service[0].group(1)) >= 1, out
