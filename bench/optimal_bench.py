@@ -1,7 +1,8 @@
 """Benchmark of the "optimal" timing mode against paper mode, the exact reference solver and
 toppra, on the same paths: Cases I-III (executed with their replans) and seeded random chains.
 
-    /work/venv/bin/python bench/optimal_bench.py [--chains 20] [--runs 30] [--out out]
+    python bench/optimal_bench.py [--chains 20] [--runs 30] [--ref-runs 5] [--replan-runs 1000]
+        [--out out]
 
 Writes ``<out>/optimal_bench.md`` (tables) and ``<out>/optimal_bench.png`` (plots) and prints
 the markdown.  Per row: T_ref (planner/reference.py on a dense grid), T_paper/T_ref,
