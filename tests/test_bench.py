@@ -8,6 +8,7 @@ real processes (fleet, sim_rate, latency) run with their quickest settings.
 
 from __future__ import annotations
 
+import os
 import re
 import subprocess
 import sys
@@ -23,10 +24,12 @@ BENCH = REPO / "bench"
 NUM = r"-?\d+\.\d+"
 
 
-def run_bench(name: str, *args: str, timeout: float = 180.0) -> str:
-    """stdout of ``bench/<name>.py args``; fails with its output unless it exits 0."""
+def run_bench(tmp: Path, name: str, *args: str, timeout: float = 180.0) -> str:
+    """stdout of ``bench/<name>.py args``; fails with its output unless it exits 0.  The
+    script's temporary folders (its logs) go under ``tmp``."""
     out = subprocess.run([sys.executable, str(BENCH / f"{name}.py"), *args], cwd=REPO,
-                         capture_output=True, text=True, timeout=timeout)
+                         env={**os.environ, "TMPDIR": str(tmp)}, capture_output=True,
+                         text=True, timeout=timeout)
     assert out.returncode == 0, (
         f"bench/{name}.py exited {out.returncode}\n--- stdout\n{out.stdout[-4000:]}\n"
         f"--- stderr\n{out.stderr[-4000:]}")
@@ -50,16 +53,16 @@ def test_every_bench_script_has_a_smoke_run() -> None:
     assert scripts and scripts <= smoked, f"no smoke run for {sorted(scripts - smoked)}"
 
 
-def test_planner_bench() -> None:
-    out = run_bench("planner_bench", "--runs", "20")
+def test_planner_bench(tmp_path: Path) -> None:
+    out = run_bench(tmp_path, "planner_bench", "--runs", "20")
     one(out, r"what\s+p50 \[ms\]\s+p99 \[ms\]\s+paper/p50")
     one(out, rf"Algorithm 1 replan, Case I\s+{NUM}\s+{NUM}\s+{NUM}x")
     one(out, rf"  same, corner not cached\s+{NUM}\s+{NUM}\s+{NUM}x")
     one(out, rf"sample 5000 points \({NUM} s traj\.\)\s+{NUM}\s+{NUM}")
 
 
-def test_corners_bench() -> None:
-    out = run_bench("corners_bench", "--chains", "1")
+def test_corners_bench(tmp_path: Path) -> None:
+    out = run_bench(tmp_path, "corners_bench", "--chains", "1")
     one(out, r"route\s+bound \[m\]\s+T base \[s\]\s+T best \[s\]\s+saved\s+plans\s+search ms")
     for route in ("Case I", "Case II", "Case III", "chain 0"):
         rows = lines(out, rf"{route}\s+({NUM})\s+{NUM}\s+{NUM}\s+{NUM}%\s+\d+\s+{NUM}")
@@ -67,8 +70,8 @@ def test_corners_bench() -> None:
     one(out, rf"bound 0\.05 m: median saving {NUM} %, max {NUM} %")
 
 
-def test_jerk_bench() -> None:
-    out = run_bench("jerk_bench", "--runs", "1")
+def test_jerk_bench(tmp_path: Path) -> None:
+    out = run_bench(tmp_path, "jerk_bench", "--runs", "1")
     one(out, r"case\s+mode\s+j=none\s+j=300\s+j=100\s+j=30")
     cell = rf"\s+{NUM} s\s*[+-]{NUM}%"
     for case in ("I", "II", "III"):
@@ -78,7 +81,7 @@ def test_jerk_bench() -> None:
 
 
 def test_optimal_bench(tmp_path: Path) -> None:
-    out = run_bench("optimal_bench", "--chains", "1", "--runs", "1", "--ref-runs", "1",
+    out = run_bench(tmp_path, "optimal_bench", "--chains", "1", "--runs", "1", "--ref-runs", "1",
                     "--replan-runs", "5", "--out", str(tmp_path))
     one(out, r"\| mode \| p50 \[ms\] \| p99 \[ms\] \| corner not cached: .*")
     one(out, rf"\| optimal \| {NUM} \| {NUM} \| {NUM} \| {NUM} \| .*")
@@ -92,8 +95,8 @@ def test_optimal_bench(tmp_path: Path) -> None:
     assert (tmp_path / "optimal_bench.png").stat().st_size > 0
 
 
-def test_reference_convergence() -> None:
-    out = run_bench("reference_convergence", "--max-nodes", "1000")
+def test_reference_convergence(tmp_path: Path) -> None:
+    out = run_bench(tmp_path, "reference_convergence", "--max-nodes", "1000")
     exp = r"[+-]\d\.\d+e[+-]\d\d"
     one(out, r"== straight line 0\.7 m, torque limit only: T vs closed form")
     rows = lines(out, rf"  sd0={NUM} sd1={NUM} T_closed={NUM}  rel\.err( +\d+:{exp})+")
@@ -108,8 +111,8 @@ def test_reference_convergence() -> None:
 
 
 @pytest.mark.system
-def test_sim_rate() -> None:
-    out = run_bench("sim_rate", "--robots", "1", "--seconds", "1")
+def test_sim_rate(tmp_path: Path) -> None:
+    out = run_bench(tmp_path, "sim_rate", "--robots", "1", "--seconds", "1")
     rows = lines(out, rf"robots= 1 layout=separate time_scale=(  1|max): state\s+({NUM}) msg/s "
                       rf"per robot \(wall\), real-time factor\s+({NUM})")
     assert [m.group(1) for m in rows] == ["  1", "max"], out
@@ -117,8 +120,8 @@ def test_sim_rate() -> None:
 
 
 @pytest.mark.system
-def test_fleet() -> None:
-    out = run_bench("fleet", "--robots", "2", "--seconds", "3")
+def test_fleet(tmp_path: Path) -> None:
+    out = run_bench(tmp_path, "fleet", "--robots", "2", "--seconds", "3")
     one(out, r"\s+1 robot\(s\), 1 sim proc\(s\)\s+2 robot\(s\), 1 sim proc\(s\)\s+ratio")
     accepted = one(out, rf"plans accepted\s+(\d+)\s+(\d+)\s+{NUM}")
     assert int(accepted.group(1)) >= 1 and int(accepted.group(2)) >= 2, out
@@ -128,8 +131,8 @@ def test_fleet() -> None:
 
 
 @pytest.mark.system
-def test_latency() -> None:
-    out = run_bench("latency", "--goals", "5", "--interval", "0.1")
+def test_latency(tmp_path: Path) -> None:
+    out = run_bench(tmp_path, "latency", "--goals", "5", "--interval", "0.1")
     one(out, r"\| case +\| +n \| +p50 ms \| +p99 ms \| +max ms \|")
     row = rf" +\| +(\d+) \| +{NUM} \| +{NUM} \| +{NUM} \|"
     for case in ("bare put->sub round trip", r"goal -> first ref \(idle\)",
