@@ -141,7 +141,7 @@ def test_a_fallback_is_reported_by_reply_event_monitor_and_cli(stack) -> None:
     send = subprocess.run(
         [sys.executable, "-m", "twr.services.tools.cli", "send", "--robot", "r1", "--connect",
          ep, "--no-multicast-scouting", "--points", json.dumps(FALLBACK_POINTS),
-         "--plan-mode", "optimal", "--m", "7", "--dry-run"],
+         "--mode", "optimal", "--m", "7", "--dry-run"],
         capture_output=True, text=True, timeout=60, cwd=REPO,
     )
     assert send.returncode == 0, send.stderr
