@@ -353,7 +353,7 @@ def curve_terms(power: np.ndarray, s: np.ndarray, f: int, consts: np.ndarray,
     # Where a wheel's m_i(s) changes sign inside an interval, a constant sdd cannot meet the
     # torque bounds of both nodes above that wheel's sdd = 0 limit (at m_i = 0 it binds
     # whatever sdd is: there the MVC is that limit); the node MVC misses it.  Both nodes are
-    # capped there up front (a repair round used to find it).
+    # capped there up front (rather than left for a repair round to find).
     for k in range(n1):
         for w in range(2):
             if m[k, w] * m[k + 1, w] < 0.0:

@@ -139,8 +139,8 @@ class World:
             flags=pb.URDF_USE_INERTIA_FROM_FILE, physicsClientId=c,
         )
         # Damping is a property of the whole multibody in Bullet, set through the base.
-        # Measured: passing it in the same call as a wheel's friction sent that friction
-        # to the base link instead, so the two kinds of setting go in separate calls.
+        # Passed in the same call as a wheel's friction, it sends that friction to the base
+        # link instead, so the two kinds of setting go in separate calls.
         pb.changeDynamics(body, -1, linearDamping=0.0, angularDamping=0.0, physicsClientId=c)
         for link in (-1, RIGHT_WHEEL_LINK, LEFT_WHEEL_LINK):
             wheel = link >= 0

@@ -387,7 +387,7 @@ def test_start_without_heading_faces_the_first_waypoint(mode: str, pts: list) ->
     first = moving.sample(0.0)
     assert first.v[0] == pytest.approx(0.15) and first.yaw[0] == pytest.approx(facing)
     check_limits(moving)
-    # At rest, as before: no rotation in place without a heading, one with another heading.
+    # At rest: no rotation in place without a heading, one with another heading.
     assert PLANNER.plan(StartState((0.0, 0.0), None, 0.0), pts, opts).segment_kinds()[0] \
         == "line"
     assert PLANNER.plan(StartState((0.0, 0.0), facing + 1.0, 0.0), pts,

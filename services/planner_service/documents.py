@@ -100,7 +100,7 @@ class DocumentQueue:
         self._closed = False
         self._pool: ProcessPoolExecutor | None = pool or make_doc_pool(workers, "spawn")
         # Until a worker answers (a spawned one imports numpy and the planner first: seconds
-        # on a busy machine), documents are built here as before.
+        # on a busy machine), documents are built in this process.
         self._ready = self._pool.submit(int)
         self._threads = [threading.Thread(target=self._loop, name=f"twr-docs-{i}", daemon=True)
                          for i in range(workers)]

@@ -62,11 +62,11 @@ def config_from_args(args: argparse.Namespace, *, retry_connect: bool = False) -
 # Wheel references go at priority REAL_TIME, express (one message per batch): a streaming
 # tick of a 20-robot fleet puts 20 of them at once, and with Zenoh's defaults (2 batches in
 # the real-time queue of a link, a message dropped after 1 ms without a free batch) a link
-# whose sender thread waited for the CPU dropped some, on the planner's link and on the
-# router's towards every subscriber (measured: 9 % of them lost on the way to a subscriber of
-# every robot's references, and runs of lost windows left the robots without references).
-# A deeper queue and a longer wait keep them (a --config file that sets other values keeps
-# them; docker/router.json5 and the generated secure router config carry the same).
+# whose sender thread waits for the CPU drops some, on the planner's link and on the router's
+# towards every subscriber, and runs of lost windows leave robots without references
+# (docs/BENCHMARKS.md has the figures).  A deeper queue and a longer wait keep them (a
+# --config file that sets other values keeps them; docker/router.json5 and the generated
+# secure router config carry the same).
 TX_QUEUE = {
     "transport/link/tx/queue/size/real_time": "16",
     "transport/link/tx/queue/congestion_control/drop/wait_before_drop": "10000",  # [us]
