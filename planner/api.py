@@ -37,7 +37,10 @@ class Planner:
 
     def __init__(self, robot: RobotParams) -> None:
         self.robot = robot
-        self.model = DiffDriveModel(robot)
+        # Plans use each limit less its reserve (robot.reserve, the feedback's share); the
+        # trajectories' own model has the full limits, so their metrics are against those.
+        self.model = DiffDriveModel(robot.for_planning())
+        self.full_model = DiffDriveModel(robot)
         self.line_limits = line_limits(self.model)
         self.line_bounds = LineBounds.of(self.line_limits)
         self.curve_cache = CurveSpeedCache(self.model)
@@ -70,7 +73,7 @@ class Planner:
             options.mode,
             time.perf_counter() - t0,
             info,
-            self.model,
+            self.full_model,
         )
 
     def _segments(
@@ -84,12 +87,14 @@ class Planner:
         validated ``pts`` with validated ``options``; also its info and the points."""
         start.validate()
         top = self.line_limits.v_max
-        if options.v_final > top * (1.0 + 1e-9):
-            raise PathParameterError(
-                f"v_final = {options.v_final:g} m/s is above the robot's top speed on a line "
-                f"({top:.4g} m/s, from its wheel speed limit)",
-                field="v_final",
-            )
+        for name, value in (("start.speed", start.speed), ("v_final", options.v_final)):
+            if value > top * (1.0 + 1e-9):
+                raise PathParameterError(
+                    f"{name} = {value:g} m/s is above the robot's top speed on a line for "
+                    f"plans ({top:.4g} m/s: its wheel speed limit less the "
+                    f"{100 * self.robot.reserve.wheel_speed:g} % reserve)",
+                    field=name,
+                )
         route = self._route(np.asarray(start.position, dtype=float), start, pts, options)
         law = TIMING_LAWS[options.mode]
         segs, info = fold(
@@ -208,14 +213,14 @@ class Planner:
             options.mode,
             time.perf_counter() - t0,
             info,
-            self.model,
+            self.full_model,
         )
 
     # ------------------------------------------------------------------ stop
     def stop(self, current: Trajectory, t: float) -> Trajectory:
         """Stop along ``current``'s path from its time ``t`` (time 0 of the result)."""
         t0 = time.perf_counter()
-        out = brake(current, t)
+        out = brake(current, t, self.model)
         return Trajectory(
             out.robot,
             out.segments,
@@ -223,7 +228,7 @@ class Planner:
             current.mode,
             time.perf_counter() - t0,
             out.info,
-            self.model,
+            self.full_model,
         )
 
 

@@ -47,9 +47,10 @@ def braking_rate(model: DiffDriveModel, segment, s0: float, sd0: float) -> float
     return -worst
 
 
-def brake(traj: Trajectory, t: float) -> Trajectory:
-    """A trajectory starting at traj's time t that stops along traj's path."""
-    model = traj.model
+def brake(traj: Trajectory, t: float, model: DiffDriveModel | None = None) -> Trajectory:
+    """A trajectory starting at traj's time t that stops along traj's path, within the
+    limits of ``model`` (default: traj's robot)."""
+    model = model or traj.model
     t = min(max(float(t), 0.0), traj.duration)
     k = int(traj.locate(np.array([t]))[0])
     seg = traj.segments[k]

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 import tomllib
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -18,6 +18,7 @@ from typing import Any
 from .errors import RobotParamsError
 
 DEFAULT_ROBOT_FILE = "burger.toml"
+MAX_RESERVE = 0.5  # a plan keeps at least half of every limit
 
 
 @dataclass(frozen=True)
@@ -30,6 +31,20 @@ class Geometry:
     com_height: float = -0.02
     caster_offset: float = -0.081
     wheel_width: float = 0.018
+
+
+@dataclass(frozen=True)
+class Reserve:
+    """Share of each limit that plans leave unused, for the feedback that tracks them.
+
+    A controller that follows a plan (the simulator's wheel controller, the ROS 2 bridge's
+    tracking law) corrects errors with more speed and torque than the plan asks for; a plan at
+    100 % of a limit leaves it none, and the correction is clipped (or the limit exceeded).
+    Plans use ``(1 - share)`` of each limit; controllers clip at the full limit.
+    """
+
+    wheel_speed: float = 0.03
+    wheel_torque: float = 0.05
 
 
 @dataclass(frozen=True)
@@ -52,6 +67,7 @@ class RobotParams:
     wheel_speed_max: tuple[float, float] = (6.67, 6.67)  # qd_max
     wheel_torque_max: tuple[float, float] = (0.022, 0.022)  # tau_max
     geometry: Geometry = field(default_factory=Geometry)
+    reserve: Reserve = field(default_factory=Reserve)
 
     def __post_init__(self) -> None:
         self.validate()
@@ -99,6 +115,13 @@ class RobotParams:
                     )
         for f in fields(Geometry):
             _check_number(f"geometry.{f.name}", getattr(self.geometry, f.name))
+        for f in fields(Reserve):
+            name = f"reserve.{f.name}"
+            value = getattr(self.reserve, f.name)
+            _check_number(name, value)
+            if not 0.0 <= value <= MAX_RESERVE:
+                raise RobotParamsError(f"{name} must be in [0, {MAX_RESERVE:g}] (a share of the "
+                                       f"limit), got {value!r}", field=name)
 
     # ------------------------------------------------------------------ derived
     @property
@@ -120,6 +143,16 @@ class RobotParams:
     def linear_speed_max(self) -> float:
         """Top straight-line speed R min(qd_max) [m/s]."""
         return self.wheel_radius * min(self.wheel_speed_max)
+
+    def for_planning(self) -> RobotParams:
+        """The robot as plans see it: each limit less its reserve (and no reserve left)."""
+        kv, kt = 1.0 - self.reserve.wheel_speed, 1.0 - self.reserve.wheel_torque
+        return replace(
+            self,
+            wheel_speed_max=tuple(kv * v for v in self.wheel_speed_max),
+            wheel_torque_max=tuple(kt * v for v in self.wheel_torque_max),
+            reserve=Reserve(0.0, 0.0),
+        )
 
     # ------------------------------------------------------------------ I/O helpers
     def to_dict(self) -> dict[str, Any]:
@@ -146,24 +179,26 @@ class RobotParams:
             raise RobotParamsError(
                 f"unknown robot parameter(s): {', '.join(unknown)}", field=unknown[0]
             )
-        geometry = flat.pop("geometry", {})
-        if isinstance(geometry, Geometry):
-            geo = geometry
-        else:
-            if not isinstance(geometry, dict):
-                raise RobotParamsError("geometry must be a table", field="geometry")
-            gknown = {f.name for f in fields(Geometry)}
-            gunknown = sorted(set(geometry) - gknown)
-            if gunknown:
-                raise RobotParamsError(
-                    f"unknown geometry parameter(s): {', '.join(gunknown)}",
-                    field=f"geometry.{gunknown[0]}",
-                )
-            geo = Geometry(**geometry)
+        tables = {name: _table(kind, flat.pop(name, {}), name)
+                  for name, kind in (("geometry", Geometry), ("reserve", Reserve))}
         for key in ("viscous_friction", "wheel_speed_max", "wheel_torque_max"):
             if key in flat and isinstance(flat[key], list | tuple):
                 flat[key] = tuple(flat[key])
-        return cls(**flat, geometry=geo)
+        return cls(**flat, **tables)
+
+
+def _table(kind: type, value: Any, name: str) -> Any:
+    """A sub-table of the robot file (``[geometry]``, ``[reserve]``) as its dataclass."""
+    if isinstance(value, kind):
+        return value
+    if not isinstance(value, dict):
+        raise RobotParamsError(f"{name} must be a table", field=name)
+    known = {f.name for f in fields(kind)}
+    unknown = sorted(set(value) - known)
+    if unknown:
+        raise RobotParamsError(f"unknown {name} parameter(s): {', '.join(unknown)}",
+                               field=f"{name}.{unknown[0]}")
+    return kind(**value)
 
 
 def _check_number(name: str, value: Any, field: str | None = None) -> None:

@@ -6,6 +6,7 @@ sampled wheel speeds, never read from the planner.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -27,10 +28,13 @@ from twr.planner import (
 )
 from twr.planner.curve_speed import curve_speed, first_violation_speed
 from twr.planner.path import Bezier5
+from twr.planner.robot import Reserve
 from twr.planner.spline import CubicSpline
 from twr.planner.waypoints import polyline_from_turns
 
-ROBOT = load_robot()
+# The algorithms at the robot's own limits: the reserve only scales the limits plans see
+# (RobotParams.for_planning), which tests/test_reserve.py checks.
+ROBOT = dataclasses.replace(load_robot(), reserve=Reserve(0.0, 0.0))
 MODEL = DiffDriveModel(ROBOT)
 PLANNER = Planner(ROBOT)
 RATE = 4000.0
@@ -402,11 +406,9 @@ def test_absurd_speeds_are_refused_not_overflowed() -> None:
 
 
 def test_module_functions_reuse_one_planner_per_robot() -> None:
-    import dataclasses
-
     from twr import planner as core
 
-    robot = load_robot()  # equal to ROBOT, another object
+    robot = dataclasses.replace(load_robot(), reserve=Reserve(0.0, 0.0))  # = ROBOT, another object
     shared = core.planner_for(robot)
     assert shared is core.planner_for(ROBOT)
     assert core.planner_for(dataclasses.replace(ROBOT, name="other")) is not shared
