@@ -48,6 +48,20 @@ class Reserve:
 
 
 @dataclass(frozen=True)
+class CmdVel:
+    """How the robot's base takes velocity commands (ROS ``cmd_vel``), where it has a
+    firmware of its own between the command and the wheels (a TurtleBot3's OpenCR board):
+    commands are cut to ``resolution`` (towards zero), clamped to ``linear_max`` [m/s] and
+    ``angular_max`` [rad/s], then each wheel's rim speed to ``wheel_linear_max`` [m/s] on its
+    own (which bends the path when one wheel is clamped).  A plan must never ask for more."""
+
+    linear_max: float
+    angular_max: float
+    wheel_linear_max: float
+    resolution: float = 0.0
+
+
+@dataclass(frozen=True)
 class RobotParams:
     """Physical parameters of a differential-drive robot (SI units).
 
@@ -68,6 +82,7 @@ class RobotParams:
     wheel_torque_max: tuple[float, float] = (0.022, 0.022)  # tau_max
     geometry: Geometry = field(default_factory=Geometry)
     reserve: Reserve = field(default_factory=Reserve)
+    cmd_vel: CmdVel | None = None  # None: the controller drives the wheels itself
 
     def __post_init__(self) -> None:
         self.validate()
@@ -122,6 +137,15 @@ class RobotParams:
             if not 0.0 <= value <= MAX_RESERVE:
                 raise RobotParamsError(f"{name} must be in [0, {MAX_RESERVE:g}] (a share of the "
                                        f"limit), got {value!r}", field=name)
+        if self.cmd_vel is not None:
+            for f in fields(CmdVel):
+                name = f"cmd_vel.{f.name}"
+                value = getattr(self.cmd_vel, f.name)
+                _check_number(name, value)
+                if f.name == "resolution" and value < 0.0:
+                    raise RobotParamsError(f"{name} must be >= 0, got {value!r}", field=name)
+                if f.name != "resolution" and value <= 0.0:
+                    raise RobotParamsError(f"{name} must be > 0, got {value!r}", field=name)
 
     # ------------------------------------------------------------------ derived
     @property
@@ -181,6 +205,8 @@ class RobotParams:
             )
         tables = {name: _table(kind, flat.pop(name, {}), name)
                   for name, kind in (("geometry", Geometry), ("reserve", Reserve))}
+        cmd_vel = flat.pop("cmd_vel", None)
+        tables["cmd_vel"] = None if cmd_vel is None else _table(CmdVel, cmd_vel, "cmd_vel")
         for key in ("viscous_friction", "wheel_speed_max", "wheel_torque_max"):
             if key in flat and isinstance(flat[key], list | tuple):
                 flat[key] = tuple(flat[key])
@@ -188,7 +214,8 @@ class RobotParams:
 
 
 def _table(kind: type, value: Any, name: str) -> Any:
-    """A sub-table of the robot file (``[geometry]``, ``[reserve]``) as its dataclass."""
+    """A sub-table of the robot file (``[geometry]``, ``[reserve]``, ``[cmd_vel]``) as its
+    dataclass."""
     if isinstance(value, kind):
         return value
     if not isinstance(value, dict):
@@ -198,7 +225,10 @@ def _table(kind: type, value: Any, name: str) -> Any:
     if unknown:
         raise RobotParamsError(f"unknown {name} parameter(s): {', '.join(unknown)}",
                                field=f"{name}.{unknown[0]}")
-    return kind(**value)
+    try:
+        return kind(**value)
+    except TypeError as exc:  # a required field missing
+        raise RobotParamsError(f"{name}: {exc}", field=name) from exc
 
 
 def _check_number(name: str, value: Any, field: str | None = None) -> None:
@@ -215,9 +245,26 @@ def default_robot_path() -> Path:
     return Path(str(resources.files(__package__) / "robots" / DEFAULT_ROBOT_FILE))
 
 
+def shipped_robots() -> list[str]:
+    """Names of the robot files shipped with the planner (``robots/<name>.toml``)."""
+    return sorted(p.stem for p in default_robot_path().parent.glob("*.toml"))
+
+
+def robot_path(name_or_path: str | Path | None = None) -> Path:
+    """The file of a shipped robot by name (``turtlebot3_burger``), or a path as it is; the
+    default robot's file for None."""
+    if name_or_path is None:
+        return default_robot_path()
+    text = str(name_or_path)
+    if text in shipped_robots():
+        return default_robot_path().parent / f"{text}.toml"
+    return Path(name_or_path)
+
+
 def load_robot(path: str | Path | None = None) -> RobotParams:
-    """Read and validate a robot TOML file (the default robot when ``path`` is None)."""
-    file = Path(path) if path is not None else default_robot_path()
+    """Read and validate a robot TOML file, or a shipped robot by name (:func:`shipped_robots`;
+    the default robot when ``path`` is None)."""
+    file = robot_path(path)
     try:
         text = file.read_text(encoding="utf-8")
     except OSError as exc:
