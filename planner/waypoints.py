@@ -13,6 +13,7 @@ import math
 from collections.abc import Sequence
 
 import numpy as np
+from shapely import LineString
 
 from .errors import WaypointError
 
@@ -91,6 +92,22 @@ def merge_repeated(arr: np.ndarray) -> np.ndarray:
     step = np.hypot(*np.diff(arr, axis=0).T)
     keep_mask = np.concatenate(([True], step > MERGE_DISTANCE))
     return arr[keep_mask]
+
+
+def simplify(points: np.ndarray, tolerance: float) -> np.ndarray:
+    """A dense polyline (a global planner's path: a pose every few centimetres) reduced to its
+    corners: Douglas-Peucker (shapely / GEOS), every input point within ``tolerance`` [m] of
+    the simplified polyline, the first and last points kept.  A corner per input pose would
+    make the robot crawl (a curve and a slow-down at each)."""
+    arr = np.asarray(points, dtype=float)
+    if not (isinstance(tolerance, int | float) and math.isfinite(tolerance) and tolerance >= 0):
+        raise WaypointError(f"simplify tolerance must be a finite number >= 0 [m], got "
+                            f"{tolerance!r}", field="simplify")
+    arr = merge_repeated(arr)
+    if len(arr) <= 2 or tolerance == 0.0:
+        return arr
+    line = LineString(arr).simplify(float(tolerance), preserve_topology=False)
+    return np.asarray(line.coords, dtype=float)
 
 
 def turn_angle(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> float:

@@ -568,3 +568,22 @@ def test_send_mode_optimal_to_a_real_planner(capsys: pytest.CaptureFixture[str])
         paper = send()
     assert optimal["mode"] == "optimal" and paper["mode"] == "paper"
     assert optimal["duration"] < paper["duration"]
+
+
+def test_simplify_reduces_a_dense_path_for_send_and_plan(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    dense = [[0.025 * i, 0.3 * math.sin(0.05 * i)] for i in range(400)]  # Nav2-like spacing
+    args = cli.build_parser().parse_args(
+        ["send", "--robot", "r1", "--points", json.dumps(dense), "--simplify", "0.01"])
+    body = cli.goal_body(args)
+    assert 2 < len(body["points"]) < 60
+    assert body["points"][0] == dense[0] and body["points"][-1] == dense[-1]
+    out = tmp_path / "t.json"
+    assert cli.main(["plan", "--waypoints", json.dumps(dense), "--simplify", "0.01",
+                     "--out", str(out)]) == 0
+    text = capsys.readouterr()
+    assert "simplified 400 points to" in text.err
+    traj = Trajectory.from_json(out.read_text())
+    assert len(traj.waypoints) == len(body["points"]) - 1  # the start is not a way-point
+    assert cli.main(["plan", "--case", "I", "--simplify", "0.01"]) == 2
+    assert "--simplify works with --waypoints only" in capsys.readouterr().err

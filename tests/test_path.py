@@ -10,9 +10,15 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial import Delaunay
 
-from twr.planner import Planner, PlanOptions, StartState, load_robot
+from twr.planner import Planner, PlanOptions, StartState, WaypointError, load_robot
 from twr.planner.path import Bezier5, Line, Rotation
-from twr.planner.waypoints import lane_change, point_to_point, polyline_from_turns, turn_angle
+from twr.planner.waypoints import (
+    lane_change,
+    point_to_point,
+    polyline_from_turns,
+    simplify,
+    turn_angle,
+)
 
 ROBOT = load_robot()
 PLANNER = Planner(ROBOT)
@@ -153,3 +159,30 @@ def test_pose_agrees_with_the_vectorised_evaluation() -> None:
             ss = np.array([s])
             want = (*g.position(ss)[0], float(g.heading(ss)[0]), float(g.zeta(ss)[0][0, 0]))
             np.testing.assert_allclose(g.pose(s), want, rtol=1e-13, atol=1e-13)
+
+
+def _distance_to_polyline(p: np.ndarray, poly: np.ndarray) -> float:
+    """Brute force: the smallest distance from p to any segment of poly."""
+    a, b = poly[:-1], poly[1:]
+    ab = b - a
+    t = np.clip(np.einsum("ij,ij->i", p - a, ab) / np.maximum(np.einsum("ij,ij->i", ab, ab),
+                                                               1e-300), 0.0, 1.0)
+    return float(np.min(np.hypot(*(a + t[:, None] * ab - p).T)))
+
+
+@pytest.mark.parametrize("tol", [0.005, 0.02, 0.1])
+def test_simplify_keeps_a_dense_path_within_its_tolerance(tol: float) -> None:
+    rng = np.random.default_rng(5)
+    s = np.arange(0.0, 10.0, 0.025)  # a pose every 2.5 cm, as Nav2's planners give
+    dense = np.column_stack((s, 0.4 * np.sin(0.8 * s) + 0.001 * rng.standard_normal(len(s))))
+    out = simplify(dense, tol)
+    assert len(out) < len(dense) / 5
+    assert np.array_equal(out[0], dense[0]) and np.array_equal(out[-1], dense[-1])
+    assert max(_distance_to_polyline(p, out) for p in dense) <= tol * (1 + 1e-9)
+    assert len(simplify(dense, 0.0)) == len(dense)
+
+
+def test_simplify_refuses_a_bad_tolerance() -> None:
+    for bad in (-0.1, float("nan"), "0.1"):
+        with pytest.raises(WaypointError, match="simplify tolerance"):
+            simplify(np.zeros((3, 2)) + [[0, 0], [1, 0], [2, 1]], bad)

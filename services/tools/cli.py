@@ -169,7 +169,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
     if not args.max_duration > 0.0 or not math.isfinite(args.max_duration):
         raise CliError(f"--max-duration must be a finite number > 0, got {args.max_duration!r}",
                        code="invalid_argument", field="max-duration")
-    for opt in ("start_heading", "start_speed", "max_deviation"):
+    for opt in ("start_heading", "start_speed", "max_deviation", "simplify"):
         _finite(getattr(args, opt), "--" + opt.replace("_", "-"))
     goal = _goal_values(args)
     robot = planner.load_robot(args.robot)
@@ -177,8 +177,8 @@ def cmd_plan(args: argparse.Namespace) -> int:
     case: str | None = None
     paper_rbar_p: float | None = None
     if args.waypoints is not None:
-        points = _points(_json_or_file(args.waypoints, "--waypoints"), "--waypoints",
-                         min_points=2)
+        points = _simplified(_points(_json_or_file(args.waypoints, "--waypoints"),
+                                     "--waypoints", min_points=2), args.simplify)
         start = planner.StartState(
             (points[0][0], points[0][1]), args.start_heading, args.start_speed or 0.0
         )
@@ -204,9 +204,11 @@ def cmd_plan(args: argparse.Namespace) -> int:
                 exit_code=EXIT_REJECTED, field="waypoints",
             )
     else:
-        if args.max_deviation is not None:
-            raise CliError("--max-deviation works with --waypoints only",
-                           code="invalid_argument", field="max-deviation")
+        for flag in ("max_deviation", "simplify"):
+            if getattr(args, flag) is not None:
+                name = flag.replace("_", "-")
+                raise CliError(f"--{name} works with --waypoints only",
+                               code="invalid_argument", field=name)
         if args.case is not None:
             case = args.case
             path, option = case_path(case), "--case"
@@ -431,6 +433,26 @@ def _timeout(args: argparse.Namespace) -> float:
 
 
 # ---------------------------------------------------------------------- twr send / stop
+SIMPLIFY_HELP = ("reduce a dense path (a pose every few cm, as Nav2 plans) to its corners, "
+                 "every point within M of the result (Douglas-Peucker)")
+
+
+def _simplified(points: list[list[float]], tolerance: float | None) -> list[list[float]]:
+    """``--simplify TOL``: a dense path (a pose every few centimetres) reduced to its corners,
+    every given point within TOL of the result (twr.planner.waypoints.simplify)."""
+    if tolerance is None:
+        return points
+    from twr.planner.waypoints import simplify
+
+    if not tolerance >= 0.0:
+        raise CliError(f"--simplify must be a finite number >= 0 [m], got {tolerance!r}",
+                       code="invalid_argument", field="simplify")
+    out = simplify(points, tolerance).tolist()
+    print(f"simplified {len(points)} points to {len(out)} within {tolerance:g} m",
+          file=sys.stderr)
+    return out
+
+
 def goal_body(args: argparse.Namespace) -> dict[str, Any]:
     """The goal message of ``twr send`` (docs/WIRE.md)."""
     points = _points(_json_or_file(args.points, "--points"), "--points")
@@ -438,6 +460,7 @@ def goal_body(args: argparse.Namespace) -> dict[str, Any]:
         if not all(math.isfinite(v) for v in p):
             raise CliError(f"--points[{i}] must be finite numbers, got {p!r}",
                            code="invalid_waypoints", field=f"points[{i}]")
+    points = _simplified(points, args.simplify)
     body: dict[str, Any] = {"points": points, **_goal_values(args),
                             "append": bool(args.append), "execute": not args.dry_run}
     if args.id is not None:
@@ -757,6 +780,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-deviation", type=float, default=None, metavar="M",
                    help="choose r per corner for the least time within this distance of the "
                    "way-point polyline (--waypoints only)")
+    p.add_argument("--simplify", type=float, default=None, metavar="M",
+                   help=SIMPLIFY_HELP + " (--waypoints only; the start is kept)")
     p.add_argument("--rate", type=float, default=100.0, metavar="HZ",
                    help="sample rate of the exported samples (default 100; 0: none; "
                    f"at most {MAX_RATE:g})")
@@ -788,6 +813,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="append to the way-points of the current plan")
     p.add_argument("--id", default=None, help="client id echoed in the summary")
     p.add_argument("--dry-run", action="store_true", help="plan only, do not execute")
+    p.add_argument("--simplify", type=float, default=None, metavar="M", help=SIMPLIFY_HELP)
     p.set_defaults(func=cmd_send)
 
     # stop
