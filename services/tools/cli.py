@@ -847,6 +847,8 @@ def build_parser() -> argparse.ArgumentParser:
     # up (options come from twr.services.tools.launcher, parsed separately: see main)
     sub.add_parser("up", add_help=False, help="start the router and the services "
                    "(twr up --help for its options)")
+    sub.add_parser("record", add_help=False, help="record a run as a rosbag2 (MCAP): ROS "
+                   "topics and the plans' metrics (twr record --help)")
     sub.add_parser("demo", add_help=False, help="start everything, drive Cases I-III "
                    "through the wire, print metrics, write plots (twr demo --help)")
     return parser
@@ -873,6 +875,10 @@ def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] == "up":
         return run_up(argv[1:])
+    if argv and argv[0] == "record":
+        from twr.services.tools.record import main as record_main
+
+        return record_main(argv[1:])
     if argv and argv[0] == "demo":
         from twr.services.tools.demo import main as demo_main
 
