@@ -141,3 +141,15 @@ def test_latency(tmp_path: Path) -> None:
     # The split comes from the trajectory documents: at least one of them decoded.
     service = lines(out, rf"\|   in service: plan \+ 1st ref{row}")
     assert len(service) == 2 and int(service[0].group(1)) >= 1, out
+
+
+@pytest.mark.system
+def test_reserve_bench(tmp_path: Path) -> None:
+    out = run_bench(tmp_path, "reserve_bench", "--reserves", "0:0,0.03:0.05", "--modes",
+                    "optimal", "--cases", "I", "--time-scale", "2")
+    one(out, r"reserve v / tau\s+mode\s+case\s+T plan \[s\]\s+T / T\(0\)\s+violations"
+             r"\s+max track \[mm\]\s+final \[mm\]\s+outcome")
+    base = one(out, rf"0 / 0 %\s+optimal\s+I\s+{NUM}\s+(1\.0000)\s+\d+\s+{NUM}\s+{NUM}"
+                    r"\s+reached")
+    cost = one(out, rf"3 / 5 %\s+optimal\s+I\s+{NUM}\s+({NUM})\s+\d+\s+{NUM}\s+{NUM}\s+reached")
+    assert base and float(cost.group(1)) > 1.0, out  # a reserve costs time

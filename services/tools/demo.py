@@ -3,6 +3,7 @@ paper's Cases I, II and III through the wire (one robot per case, each way-point
 its arrival time), prints a metrics table and writes plots.
 
     twr demo [--out out/demo] [--time-scale 1.0] [--listen tcp/127.0.0.1:7447]
+             [--mode paper|optimal] [--robot-file FILE|NAME]
 
 Way-points go out exactly as a user would send them: a Zenoh get on
 ``twr/<robot>/plan`` with ``{"points": [...], "append": true}`` for the later ones.
@@ -22,7 +23,8 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from twr.planner import load_robot
+from twr.planner import MODES, load_robot
+from twr.planner.robot import robot_path
 from twr.planner.saturation import time_average, wheel_ratios
 from twr.planner.scenario import CASES, load_case, parse_scenario, run_scenario
 from twr.services.runtime.flags import make_config
@@ -43,16 +45,56 @@ class CaseRun:
     t_first: float | None = None  # sim time of the first state after the first goal
 
 
+@dataclass(frozen=True)
+class DemoOptions:
+    """What one demo run drives; the defaults are those of ``twr demo``."""
+
+    cases: tuple[str, ...] = CASES
+    out: str = "out/demo"
+    listen: str = "tcp/127.0.0.1:7447"
+    time_scale: float = 1.0
+    timeout: float = 60.0  # [s] to wait for the goals to be reached
+    mode: str | None = None  # the timing law of every goal (None: each scenario's own)
+    robot_file: str | None = None  # the robot of every service (None: the default robot)
+
+
+@dataclass
+class DemoResult:
+    runs: list[CaseRun]
+    summaries: dict[str, dict[str, Any]]  # the monitor's summary per robot
+    robot: Any  # RobotParams
+
+
 def build_parser() -> argparse.ArgumentParser:
+    d = DemoOptions()
     p = argparse.ArgumentParser(prog="twr demo", description=__doc__.splitlines()[0])
-    p.add_argument("--out", default="out/demo", help="folder for the database and the plots")
-    p.add_argument("--listen", default="tcp/127.0.0.1:7447", help="router endpoint")
-    p.add_argument("--time-scale", type=float, default=1.0,
+    p.add_argument("--out", default=d.out, help="folder for the database and the plots")
+    p.add_argument("--listen", default=d.listen, help="router endpoint")
+    p.add_argument("--time-scale", type=float, default=d.time_scale,
                    help="simulated seconds per wall second (default 1: real time)")
-    p.add_argument("--cases", nargs="+", type=str.upper, choices=CASES, default=list(CASES))
-    p.add_argument("--timeout", type=float, default=60.0, help="seconds to wait per run")
+    p.add_argument("--cases", nargs="+", type=str.upper, choices=CASES, default=list(d.cases))
+    p.add_argument("--timeout", type=float, default=d.timeout, help="seconds to wait per run")
+    p.add_argument("--mode", choices=MODES, default=d.mode,
+                   help="timing law of every goal (default: each case's own, paper)")
+    p.add_argument("--robot-file", default=d.robot_file, metavar="FILE|NAME",
+                   help="robot of the planner, the simulator and the monitor (default: the "
+                   "shipped burger)")
     p.add_argument("--no-plots", action="store_true", help="skip the figures")
     return p
+
+
+def options_from_args(args: argparse.Namespace) -> DemoOptions:
+    return DemoOptions(cases=tuple(args.cases), out=args.out, listen=args.listen,
+                       time_scale=args.time_scale, timeout=args.timeout, mode=args.mode,
+                       robot_file=args.robot_file)
+
+
+def case_doc(case: str, mode: str | None) -> dict[str, Any]:
+    """A case's scenario, with every goal's timing law set to ``mode`` when one is given."""
+    doc = load_case(case)
+    if mode is not None:
+        doc["options"] = {**(doc.get("options") or {}), "mode": mode}
+    return doc
 
 
 def _send(session: zenoh.Session, key: str, goal: dict[str, Any]) -> dict[str, Any]:
@@ -89,18 +131,19 @@ def measured_rbar_p(states: list[dict[str, Any]], qd_max: np.ndarray, tau_max: n
     return float(time_average(t, wheel_ratios(qd, tau, qd_max, tau_max)[2]))
 
 
-def run_demo(args: argparse.Namespace) -> int:
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    robot = load_robot()
-    runs = [CaseRun(c, f"r{i + 1}", load_case(c)) for i, c in enumerate(args.cases)]
+def run_cases(opts: DemoOptions) -> DemoResult:
+    """Start the stack, drive the cases through the wire (one robot each), collect what the
+    robots did and the monitor's summaries; the stack is stopped on return."""
+    robot = load_robot(opts.robot_file)
+    runs = [CaseRun(c, f"r{i + 1}", case_doc(c, opts.mode)) for i, c in enumerate(opts.cases)]
     by_robot = {r.robot: r for r in runs}
-    opts = StackOptions(
-        listen=[args.listen], robots=len(runs), db=str(out / "twr-metrics.db"),
-        multicast=False, time_scale=args.time_scale,
+    stack_opts = StackOptions(
+        listen=[opts.listen], robots=len(runs), db=str(Path(opts.out) / "twr-metrics.db"),
+        multicast=False, time_scale=opts.time_scale,
+        robot_file=None if opts.robot_file is None else str(robot_path(opts.robot_file)),
     )
     summaries: dict[str, dict[str, Any]] = {}
-    with Stack(opts) as stack:
+    with Stack(stack_opts) as stack:
         conf = make_config(mode="client", connect=stack.endpoints, multicast=False)
         with zenoh.open(conf) as session:
 
@@ -120,13 +163,13 @@ def run_demo(args: argparse.Namespace) -> int:
 
             subs = [session.declare_subscriber("twr/*/state", on_state),
                     session.declare_subscriber("twr/*/events", on_event)]
-            threads = [threading.Thread(target=_drive, args=(session, r, args.time_scale))
+            threads = [threading.Thread(target=_drive, args=(session, r, opts.time_scale))
                        for r in runs]
             for th in threads:
                 th.start()
             for th in threads:
                 th.join()
-            deadline = time.monotonic() + args.timeout
+            deadline = time.monotonic() + opts.timeout
             for r in runs:
                 r.reached.wait(max(deadline - time.monotonic(), 0.1))
             time.sleep(1.5)  # let the monitor close its records
@@ -136,7 +179,14 @@ def run_demo(args: argparse.Namespace) -> int:
                         summaries[r.robot] = decode(reply.ok.payload.to_bytes())[0]
             for sub in subs:
                 sub.undeclare()
-    return report(runs, summaries, robot, out, plots=not args.no_plots)
+    return DemoResult(runs, summaries, robot)
+
+
+def run_demo(opts: DemoOptions, plots: bool = True) -> int:
+    out = Path(opts.out)
+    out.mkdir(parents=True, exist_ok=True)
+    result = run_cases(opts)
+    return report(result.runs, result.summaries, result.robot, out, plots=plots)
 
 
 def report(runs: list[CaseRun], summaries: dict[str, dict[str, Any]], robot, out: Path,
@@ -205,7 +255,8 @@ def _mm(x: Any) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    return run_demo(build_parser().parse_args(argv))
+    args = build_parser().parse_args(argv)
+    return run_demo(options_from_args(args), plots=not args.no_plots)
 
 
 if __name__ == "__main__":
