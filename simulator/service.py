@@ -16,93 +16,25 @@ import math
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
+from collections.abc import Iterator
 from typing import Any
 
 import zenoh
 
+from twr.planner.errors import RobotParamsError
 from twr.planner.robot import RobotParams, load_robot
 from twr.services import wire
 from twr.services.runtime.daemon import Daemon, add_daemon_args
 from twr.services.runtime.flags import add_zenoh_args, config_from_args
 from twr.services.wire.references import BadReferenceError, Segment, parse_reference
 
-from .controller import Command, ControllerParams, WheelController
-from .world import SimRobot, World, WorldParams
+from .controller import Command, ControllerParams
+from .events import SOURCE, EventSender, event_sender
+from .pacing import Pacer
+from .simulation import SimOptions, Simulation
+from .world import SimRobot
 
-SOURCE = "simulator"
 LOG = logging.getLogger("twr.simulator")
-# [s] of wall time the loop may fall behind its time scale before it drops the backlog.  A
-# catch-up runs sim time faster than the planner's estimate of it (t + elapsed wall time),
-# so that new plans start late and preview windows run out (docs/WIRE.md ``late_refs``,
-# ``ref_gaps``): short catch-ups only.
-MAX_LAG = 0.01
-
-
-@dataclass(frozen=True)
-class SimOptions:
-    """Everything the simulation loop needs besides Zenoh."""
-
-    robot_ids: tuple[str, ...] = ("r1",)
-    physics_rate: float = 240.0
-    state_rate: float = 60.0  # every 4th step at 240 Hz physics (docs/WIRE.md)
-    time_scale: float = 1.0  # sim s per wall s; 0 = as fast as possible
-    layout: str = "separate"  # one physics client per robot, or "shared" (one world)
-    gui: bool = False
-    controller: ControllerParams = field(default_factory=ControllerParams)
-
-
-class Simulation:
-    """The worlds and one controller per robot; no I/O.  Sim time is ``steps * dt``."""
-
-    def __init__(self, robot: RobotParams, opts: SimOptions) -> None:
-        self.opts = opts
-        self.dt = 1.0 / opts.physics_rate
-        wp = WorldParams(physics_rate=opts.physics_rate, gui=opts.gui)
-        n = len(opts.robot_ids)
-        self.worlds: list[World] = []
-        try:
-            if opts.layout == "shared" or opts.gui:
-                self.worlds.append(World(robot, n, wp))
-            else:
-                for _ in range(n):
-                    self.worlds.append(World(robot, 1, wp))
-        except BaseException:
-            self.close()
-            raise
-        self.bodies: list[SimRobot] = [r for w in self.worlds for r in w.robots]
-        self.controllers = [
-            WheelController(robot.wheel_torque_max, opts.controller, robot.viscous_friction)
-            for _ in range(n)
-        ]
-        self.commands: list[Command | None] = [None] * n
-        self.measured: list[tuple[float, float]] = [(0.0, 0.0)] * n  # qd at t, per robot
-        self.steps = 0
-
-    @property
-    def t(self) -> float:
-        return self.steps * self.dt
-
-    def control(self) -> None:
-        """Compute and apply every robot's torque for the step starting at ``t``."""
-        t = self.t
-        for i, (body, ctl) in enumerate(zip(self.bodies, self.controllers, strict=True)):
-            qd = body.wheel_speeds()
-            cmd = ctl.step(t, qd)
-            body.set_torques(cmd.tau[0], cmd.tau[1])
-            self.commands[i] = cmd
-            self.measured[i] = qd
-
-    def advance(self) -> None:
-        """Step every world by ``dt``."""
-        for w in self.worlds:
-            w.step()
-        self.steps += 1
-
-    def close(self) -> None:
-        for w in self.worlds:
-            w.close()
 
 
 def state_message(
@@ -230,25 +162,18 @@ class _Inbox:
                 sample = sub.try_recv()
 
 
-def run(args: argparse.Namespace, daemon: Daemon) -> int:
+def run(args: argparse.Namespace, opts: SimOptions, robot: RobotParams, daemon: Daemon) -> int:
     """Run the service until ``daemon.stop`` is set."""
-    opts = options_from_args(args)
-    robot = load_robot(args.robot_file)
+    conf = config_from_args(args, retry_connect=True)
     keys = [wire.Keys(rid, args.prefix) for rid in opts.robot_ids]
     msgpack_enc = zenoh.Encoding(wire.MSGPACK)
-    json_enc = zenoh.Encoding(wire.JSON)
     sim = Simulation(robot, opts)
     try:
-        with daemon.open_session(config_from_args(args, retry_connect=True)) as session:
+        with daemon.open_session(conf) as session:
             inbox = _Inbox(session, keys)
             pubs = [session.declare_publisher(k.state, encoding=msgpack_enc) for k in keys]
             tokens = [session.liveliness().declare_token(k.alive(SOURCE)) for k in keys]
-
-            def event(i: int, body: dict[str, Any]) -> None:
-                msg = {"robot": keys[i].robot, "source": SOURCE, "t": sim.t,
-                       "wall": time.time(), **body}
-                session.put(keys[i].events, wire.encode(msg), encoding=json_enc)
-
+            event = event_sender(session, keys, lambda: sim.t)
             print(
                 f"twr-simulator: {len(keys)} robot(s) {list(opts.robot_ids)}, "
                 f"{opts.physics_rate:g} Hz physics, layout {opts.layout}, "
@@ -269,7 +194,7 @@ def run(args: argparse.Namespace, daemon: Daemon) -> int:
 
 def _loop(
     sim: Simulation, opts: SimOptions, inbox: _Inbox, pubs: list[Any],
-    event: Callable[[int, dict[str, Any]], None], stop: threading.Event,
+    event: EventSender, stop: threading.Event,
 ) -> None:
     """Step, control and publish until ``stop`` is set, paced to ``opts.time_scale``."""
     stride = max(1, int(opts.physics_rate / opts.state_rate + 1e-9))
@@ -280,11 +205,7 @@ def _loop(
     # Planner instances superseded by a newer one (a restart): their references are refused,
     # so that a frozen-then-resumed old planner cannot cut the new planner's timeline.
     retired: list[dict[Any, bool]] = [{} for _ in range(n)]  # epoch -> reported
-    scale = opts.time_scale
-    shown_scale = scale or 1.0
-    wall0 = time.monotonic()
-    rate_mark = (wall0, 0)
-    scale_known = False
+    pacer = Pacer(dt, opts.time_scale)
     controllers, bodies, commands, measured = (
         sim.controllers, sim.bodies, sim.commands, sim.measured
     )
@@ -323,16 +244,12 @@ def _loop(
         k = sim.steps
         if k % stride == 0:
             t = k * dt
-            # How far (wall s) the loop is behind its schedule for t: it catches up, so the
-            # sim clock will run that much ahead of a plain extrapolation (docs/WIRE.md) --
-            # at most MAX_LAG: a larger backlog is dropped, not caught up.
-            lag = (min(max(0.0, time.monotonic() - (wall0 + t / scale)), MAX_LAG)
-                   if scale > 0.0 else 0.0)
+            lag = pacer.lag(t)
             for i in range(n):
                 cmd = commands[i]
                 assert cmd is not None
                 msg = state_message(opts.robot_ids[i], t, seqs[i], bodies[i], measured[i], cmd,
-                                    shown_scale)
+                                    pacer.shown_scale)
                 msg["lag"] = lag
                 msg["late_refs"] = controllers[i].late_refs
                 msg["late_max"] = controllers[i].late_max
@@ -355,27 +272,21 @@ def _loop(
                     "qd": [qd[0], qd[1]],
                 })
         sim.advance()
-        now = time.monotonic()
-        if scale > 0.0:
-            delay = wall0 + sim.steps * dt / scale - now
-            if delay > 0.0:
-                time.sleep(delay)
-            elif delay < -MAX_LAG:
-                # Too slow for the requested scale: drop the backlog instead of racing.
-                wall0 -= delay + MAX_LAG
-        elif now - rate_mark[0] >= (0.2 if scale_known else 0.02):
-            # As fast as possible: report the measured scale so that receivers can still
-            # extrapolate the sim clock (a first estimate after 20 ms, then every 0.2 s).
-            shown_scale = (sim.steps - rate_mark[1]) * dt / (now - rate_mark[0])
-            rate_mark = (now, sim.steps)
-            scale_known = True
+        pacer.wait(sim.steps)
 
 
 def main(argv: list[str] | None = None) -> int:
     """Console entry point ``twr-simulator``."""
-    args = build_parser().parse_args(argv)
-    with Daemon(LOG, args.log_level) as daemon:
-        return run(args, daemon)
+    ap = build_parser()
+    args = ap.parse_args(argv)
+    opts = options_from_args(args)
+    try:
+        robot = load_robot(args.robot_file)
+        with Daemon(LOG, args.log_level) as daemon:
+            return run(args, opts, robot, daemon)
+    except RobotParamsError as exc:  # a bad robot file
+        print(f"twr-simulator: {exc.code} (field {exc.field}): {exc}", file=sys.stderr)
+        return 2
     return 0  # stopped before the router answered (the daemon logged it)
 
 
