@@ -3,9 +3,11 @@
 Per robot (docs/WIRE.md): subscribes ``{prefix}/{robot}/wheels/ref``, publishes
 ``{prefix}/{robot}/state`` (msgpack, >= --state-rate Hz of sim time) and watchdog / error
 events on ``{prefix}/{robot}/events``, and holds the liveliness token
-``{prefix}/{robot}/alive/simulator``.
+``{prefix}/{robot}/alive/simulator``.  With ``--ros2`` the robots are TurtleBot3-like ROS 2
+robots instead (:mod:`.ros2_robot`: cmd_vel in, odom and joint_states out).
 
     python -m twr.simulator --robots 2 --connect tcp/127.0.0.1:7447 --time-scale max
+    python -m twr.simulator --ros2 --robot-file turtlebot3_burger --connect tcp/127.0.0.1:7447
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ from twr.services.runtime.daemon import Daemon, add_daemon_args
 from twr.services.runtime.flags import add_zenoh_args, config_from_args
 from twr.services.wire.references import BadReferenceError, Segment, parse_reference
 
+from . import ros2_robot
 from .controller import Command, ControllerParams
 from .events import SOURCE, EventSender, event_sender
 from .pacing import Pacer
@@ -92,6 +95,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--watchdog-timeout", type=_positive,
                     default=ControllerParams.watchdog_timeout, metavar="S")
     ap.add_argument("--brake-gain", type=_positive, default=ControllerParams.brake_gain)
+    ros2_robot.add_ros2_args(ap)
     add_daemon_args(ap)
     add_zenoh_args(ap)
     return ap
@@ -110,6 +114,7 @@ def options_from_args(args: argparse.Namespace) -> SimOptions:
         controller=ControllerParams(
             kv=args.kv, watchdog_timeout=args.watchdog_timeout, brake_gain=args.brake_gain
         ),
+        cmd_vel=args.ros2,
     )
 
 
@@ -162,9 +167,12 @@ class _Inbox:
                 sample = sub.try_recv()
 
 
-def run(args: argparse.Namespace, opts: SimOptions, robot: RobotParams, daemon: Daemon) -> int:
+def run(args: argparse.Namespace, opts: SimOptions, ros: ros2_robot.RosOptions | None,
+        robot: RobotParams, daemon: Daemon) -> int:
     """Run the service until ``daemon.stop`` is set."""
     conf = config_from_args(args, retry_connect=True)
+    if ros is not None:
+        return ros2_robot.run(opts, ros, robot, args.prefix, conf, daemon)
     keys = [wire.Keys(rid, args.prefix) for rid in opts.robot_ids]
     msgpack_enc = zenoh.Encoding(wire.MSGPACK)
     sim = Simulation(robot, opts)
@@ -281,10 +289,14 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     opts = options_from_args(args)
     try:
+        ros = ros2_robot.ros2_options(args, opts.robot_ids)
+    except ValueError as exc:
+        ap.error(str(exc))
+    try:
         robot = load_robot(args.robot_file)
         with Daemon(LOG, args.log_level) as daemon:
-            return run(args, opts, robot, daemon)
-    except RobotParamsError as exc:  # a bad robot file
+            return run(args, opts, ros, robot, daemon)
+    except RobotParamsError as exc:  # a bad robot file, or one that ROS mode cannot drive
         print(f"twr-simulator: {exc.code} (field {exc.field}): {exc}", file=sys.stderr)
         return 2
     return 0  # stopped before the router answered (the daemon logged it)

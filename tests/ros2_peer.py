@@ -3,7 +3,11 @@ that nobody here wrote), run as its own process.
 
     python tests/ros2_peer.py --port P [--sub /r1/cmd_vel=geometry_msgs/msg/Twist ...]
         [--goal X,Y,YAW ...] [--goal-topic /r1/goal_pose] [--goal-frame odom]
-        [--path X,Y;X,Y;... ] [--path-topic /r1/goal_path] [--period 0.2] [--seconds 5]
+        [--path X,Y;X,Y;... ] [--path-topic /r1/goal_path]
+        [--twist V,W] [--twist-topic /r1/cmd_vel] [--twist-type twist|stamped]
+        [--period 0.2] [--seconds 5]
+
+``--twist`` publishes that velocity command every ``--period`` until the end (a teleop).
 
 Prints one JSON line per event (``{"ev": "ready"}``, ``{"ev": "got", "topic", ...}``,
 ``{"ev": "published", ...}``).  Offline: the SDK reads the message definitions that the ROS 2
@@ -44,6 +48,11 @@ def summary(msg: object) -> dict:
     if hasattr(msg, "poses"):
         pts = [[p.pose.position.x, p.pose.position.y] for p in msg.poses]
         return {"frame": msg.header.frame_id, "n": len(pts), "first": pts[:1], "last": pts[-1:]}
+    if hasattr(msg, "child_frame_id"):  # nav_msgs/Odometry
+        p, tw = msg.pose.pose.position, msg.twist.twist
+        return {"frame": msg.header.frame_id, "child": msg.child_frame_id, "x": p.x, "y": p.y,
+                "v": tw.linear.x, "omega": tw.angular.z,
+                "stamp": msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec}
     tw = getattr(msg, "twist", msg)
     if hasattr(tw, "linear"):
         return {"v": tw.linear.x, "omega": tw.angular.z}
@@ -59,6 +68,9 @@ def main() -> int:
     ap.add_argument("--goal-frame", default="odom")
     ap.add_argument("--path", default=None, metavar="X,Y;X,Y;...")
     ap.add_argument("--path-topic", default="/r1/goal_path")
+    ap.add_argument("--twist", default=None, metavar="V,W")
+    ap.add_argument("--twist-topic", default="/r1/cmd_vel")
+    ap.add_argument("--twist-type", choices=["twist", "stamped"], default="twist")
     ap.add_argument("--period", type=float, default=0.2)
     ap.add_argument("--repeat", type=int, default=1, help="times each goal is published")
     ap.add_argument("--seconds", type=float, default=5.0)
@@ -92,7 +104,13 @@ def main() -> int:
             orientation=S["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=math.sin(yaw / 2),
                                                            w=math.cos(yaw / 2)))
 
-    goal_pub = path_pub = None
+    goal_pub = path_pub = twist_pub = None
+    if args.twist:
+        twist_type = ("geometry_msgs/msg/TwistStamped" if args.twist_type == "stamped"
+                      else "geometry_msgs/msg/Twist")
+        twist_pub = ROS2Publisher(args.twist_topic, twist_type, router_port=args.port,
+                                  node_name="sdk_teleop")
+        entities.append(twist_pub)
     if args.goal:
         goal_pub = ROS2Publisher(args.goal_topic, "geometry_msgs/msg/PoseStamped",
                                  router_port=args.port, node_name="sdk_goal")
@@ -117,6 +135,23 @@ def main() -> int:
                                                     pose=pose(x, y, 0.0)) for x, y in pts]
         path_pub.publish(header=header(args.goal_frame), poses=poses)
         emit(ev="published", topic=args.path_topic, n=len(poses))
+    if twist_pub is not None:
+        v, w = (float(x) for x in args.twist.split(","))
+        twist = S["geometry_msgs/msg/Twist"](
+            linear=S["geometry_msgs/msg/Vector3"](x=v, y=0.0, z=0.0),
+            angular=S["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=w))
+        sent = 0
+        while time.monotonic() < t_end:
+            if args.twist_type == "stamped":
+                twist_pub.publish(header=header("base_footprint"), twist=twist)
+            else:
+                twist_pub.publish(linear=twist.linear, angular=twist.angular)
+            sent += 1
+            if sent == 1:
+                emit(ev="published", topic=args.twist_topic, v=v, omega=w)
+            if stop.wait(args.period):
+                break
+        emit(ev="twists", topic=args.twist_topic, count=sent)
     stop.wait(max(0.0, t_end - time.monotonic()))
     for e in entities:
         e.close()
