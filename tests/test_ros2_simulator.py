@@ -5,6 +5,8 @@ RosNode (services/ros2/node.py) and ROBOTIS's zenoh-ros2-sdk (tests/ros2_peer.py
 from __future__ import annotations
 
 import math
+import subprocess
+import sys
 import threading
 import time
 from collections.abc import Iterator
@@ -250,3 +252,28 @@ def test_zenoh_ros2_sdk_drives_the_robot_and_reads_its_odometry(rig: Rig) -> Non
     assert np.median(stamps) == pytest.approx(0.05, abs=1e-6)
     assert math.hypot(got[-1]["x"], got[-1]["y"]) > 0.1
     assert "Traceback" not in rig.sims[1].log()
+
+
+def test_ros_mode_refuses_what_it_cannot_simulate() -> None:
+    nowhere = endpoint(free_port())  # never reached: each refusal comes before the session
+    cases = {
+        "no_firmware_table": (["--ros2", "--connect", nowhere],
+                              "invalid_robot (field cmd_vel)"),
+        "time_scale": ([*COMMON, "--time-scale", "2"], "--time-scale must be 1"),
+        "ros_flag_alone": (["--odom-rate", "10"], "--odom-rate needs --ros2"),
+        "one_namespace": ([*COMMON, "--robots", "2", "--ros-namespace", "/tb3"],
+                          "put {robot} in it"),
+    }
+    procs = {name: subprocess.Popen([sys.executable, "-m", "twr.simulator", *argv],
+                                    stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+             for name, (argv, _) in cases.items()}
+    try:
+        for name, proc in procs.items():
+            out, _ = proc.communicate(timeout=60)
+            assert proc.returncode == 2, (name, out)
+            assert cases[name][1] in out, (name, out)
+    finally:
+        for proc in procs.values():
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait(5)
