@@ -130,11 +130,14 @@ def step_response(v: float, omega: float = 0.0, seconds: float = 0.4,
     return np.array(ts), np.array(qds), np.array(taus), fw
 
 
-@pytest.mark.parametrize(("v", "rise_ms", "overshoot"), [
-    (0.05, 11.1, 0.102),  # 1.5 rad/s: the PI never saturates (0.164 N m at most)
-    (0.2, 19.3, 0.031),  # 6.1 rad/s: the first three steps at the torque limit
+@pytest.mark.parametrize(("v", "rise_ms", "overshoot", "saturated"), [
+    # The TurtleBot3's torque limit is its tyres' traction (0.11 N m): even a small step
+    # saturates it for a couple of steps, a large one for twelve and then without overshoot.
+    (0.05, 15.4, 0.027, 2),  # 1.5 rad/s
+    (0.2, 44.8, 0.0, 12),  # 6.1 rad/s
 ])
-def test_velocity_loop_step_response(v: float, rise_ms: float, overshoot: float) -> None:
+def test_velocity_loop_step_response(v: float, rise_ms: float, overshoot: float,
+                                     saturated: int) -> None:
     t, qd, tau, fw = step_response(v)
     target = fw.target[0]
     rise = _crossing(t, qd[:, 0], 0.9 * target) - _crossing(t, qd[:, 0], 0.1 * target)
@@ -144,8 +147,8 @@ def test_velocity_loop_step_response(v: float, rise_ms: float, overshoot: float)
     assert t[outside[-1] + 1] < 0.12  # within 2 % after 120 ms at most
     assert abs(qd[-1, 0] - target) < 1e-4 * target  # the integral removes the friction's error
     assert np.abs(tau).max() <= TAU_MAX
-    saturated = int(np.sum(np.isclose(np.abs(tau[:, 0]), TAU_MAX, rtol=0, atol=1e-15)))
-    assert saturated == (0 if v < 0.1 else 3)
+    at_limit = int(np.sum(np.isclose(np.abs(tau[:, 0]), TAU_MAX, rtol=0, atol=1e-15)))
+    assert at_limit == saturated
 
 
 def test_torque_saturates_and_the_integral_does_not_wind_up() -> None:

@@ -26,7 +26,10 @@ def test_shipped_robots() -> None:
 def test_turtlebot3_from_its_published_data() -> None:
     rpm = 57.0  # XL430-W250-T no-load speed at 11.1 V
     assert TB3.wheel_speed_max[0] == pytest.approx(rpm * 2 * math.pi / 60, rel=1e-3)
-    assert TB3.wheel_torque_max[0] == pytest.approx(1.4 / 5)  # 1/5 of the stall torque
+    # The traction of the tyres binds before 1/5 of the stall torque (1.4 N m / 5).
+    traction = 0.8 * 9.81 * (TB3.chassis_mass + 2 * TB3.wheel_mass) * 0.88 / 2 * 0.033
+    assert TB3.wheel_torque_max[0] == pytest.approx(traction, rel=0.05)
+    assert TB3.wheel_torque_max[0] < 1.4 / 5
     assert TB3.cmd_vel is not None and TB3.cmd_vel.resolution == 0.01
     assert TB3.cmd_vel.linear_max == pytest.approx(0.033 * 2 * math.pi * 61 / 60, rel=1e-3)
     assert TB3.cmd_vel.angular_max == pytest.approx(TB3.cmd_vel.linear_max / 0.080, rel=1e-3)

@@ -72,7 +72,7 @@ def test_a_zero_command_stops_the_robot(sim: Simulation) -> None:
     run(sim, 0.5)
     fw.command(0.0, 0.0)
     rows = run(sim, 1.0)
-    stopped = rows[rows[:, 0] >= rows[0, 0] + 0.25]  # measured: within 0.17 s
+    stopped = rows[rows[:, 0] >= rows[0, 0] + 0.25]  # measured: within 0.18 s
     assert np.abs(stopped[:, 1]).max() < 1e-3 and np.abs(stopped[:, 2]).max() < 1e-2
     assert np.abs(stopped[:, 3:]).max() < 0.01
     x0, y0, _, _, _ = sim.bodies[0].pose_twist()
@@ -89,8 +89,10 @@ def _rise(t: np.ndarray, y: np.ndarray, target: float) -> float:
 
 
 @pytest.mark.parametrize(("v", "rise_ms"), [
-    (0.05, 11.1),  # the loop's own response: no torque saturation, no wheel slip
-    (0.2, 23.2),  # torque-limited; the wheels slip on the floor for the first ~20 ms
+    # As the analytic model's (tests/test_firmware.py): the torque limit is the tyres'
+    # traction, below what makes them slip on PyBullet's floor.
+    (0.05, 15.3),
+    (0.2, 44.5),
 ])
 def test_step_response_in_pybullet(sim: Simulation, v: float, rise_ms: float) -> None:
     sim.firmwares[0].command(v, 0.0)
