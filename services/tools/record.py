@@ -194,7 +194,7 @@ def add_record_arguments(p: argparse.ArgumentParser) -> None:
                    help=f"the bag to write (a rosbag2 directory; default {d.out})")
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="stop after this many seconds (default: at SIGINT / SIGTERM)")
-    p.add_argument("--namespace", default=d.namespace, metavar="TEMPLATE",
+    p.add_argument("--ros-namespace", dest="namespace", default=d.namespace, metavar="TEMPLATE",
                    help=f"ROS namespace of a robot (default {d.namespace!r})")
     p.add_argument("--ros-domain", type=int, default=d.domain, metavar="ID")
     p.add_argument("--ros-distro", choices=DISTROS, default=d.distro)
