@@ -205,6 +205,36 @@ def test_launcher_flags_are_accepted(name: str) -> None:
         assert args.prefix == "twr"
 
 
+@pytest.mark.parametrize("name", launcher.ROS2_SERVICES)
+def test_ros2_stack_flags_are_accepted(name: str) -> None:
+    args = launcher.build_parser().parse_args(
+        ["--ros2", "--robots", "2", "--ros-domain", "7", "--ros-distro", "humble",
+         "--cmd-vel-type", "stamped", "--no-multicast-scouting"])
+    opts = launcher.options_from_args(args)
+    assert opts.services == launcher.ROS2_SERVICES and opts.robot_file == launcher.ROS2_ROBOT
+    argv = launcher.command_lines(opts)[name]
+    parsed = parse_flags(argv[2], argv[3:])
+    assert parsed.robot_file == launcher.ROS2_ROBOT
+    if name in ("bridge", "simulator"):
+        assert (parsed.ros_domain, parsed.ros_distro, parsed.cmd_vel_type) == (
+            7, "humble", "stamped")
+    if name == "bridge":
+        assert parsed.robot_id == ["r1", "r2"]
+    if name == "simulator":
+        assert parsed.ros2 is True and parsed.robots == 2
+
+
+def test_ros2_options() -> None:
+    args = launcher.build_parser().parse_args(["--ros2", "--no-sim"])
+    assert launcher.options_from_args(args).services == ("planner", "bridge", "monitor")
+    args = launcher.build_parser().parse_args(["--ros2", "--robot-file", "mine.toml"])
+    assert launcher.options_from_args(args).robot_file == "mine.toml"
+    assert launcher.service_ready("bridge", {"twr/r1/alive/bridge"}, "twr", ["r1"])
+    assert not launcher.service_ready("bridge", {"twr/r1/alive/bridge"}, "twr", ["r1", "r2"])
+    for bad in (["--no-sim"], ["--ros-domain", "3"], ["--cmd-vel-type", "stamped"]):
+        assert launcher.run_up(launcher.build_parser().parse_args(bad)) == 2
+
+
 def test_up_parser_defaults() -> None:
     args = launcher.build_parser().parse_args([])
     opts = launcher.options_from_args(args)

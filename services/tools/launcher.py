@@ -50,8 +50,14 @@ MODULES: dict[str, str] = {
     "planner": "twr.services.planner_service",
     "simulator": "twr.simulator",
     "monitor": "twr.services.monitor",
+    "bridge": "twr.services.ros2_bridge",
 }
 SERVICES: tuple[str, ...] = ("planner", "simulator", "monitor")
+# With --ros2: the robots are ROS 2 robots, reached through the bridge; the simulator (unless
+# --no-sim: a real robot) is the TurtleBot3-like one, which takes only ROS 2 cmd_vel.
+ROS2_SERVICES: tuple[str, ...] = ("planner", "bridge", "simulator", "monitor")
+ROS2_ROBOT = "turtlebot3_burger"  # the robot of --ros2 (the simulator needs its [cmd_vel])
+KNOWN_SERVICES = tuple(dict.fromkeys(SERVICES + ROS2_SERVICES))
 DEFAULT_DB = "./twr-metrics.db"
 TAIL_LINES = 30
 
@@ -92,6 +98,10 @@ class StackOptions:
     modules: dict[str, str] = field(default_factory=lambda: dict(MODULES))  # name -> module
     env: dict[str, str] | None = None
     cwd: str | None = None
+    ros2: bool = False  # ROS 2 robots: the bridge, and the simulator in its ROS 2 mode
+    ros_domain: int | None = None  # ROS_DOMAIN_ID of the bridge and the simulator
+    ros_distro: str | None = None
+    cmd_vel_type: str | None = None  # "twist" or "stamped"
 
     def endpoints(self) -> list[str]:
         """Where the services (and the launcher's watcher) connect."""
@@ -167,12 +177,28 @@ def command_lines(opts: StackOptions) -> dict[str, list[str]]:
                 argv += ["--time-scale", repr(float(opts.time_scale))]
             if opts.gui:
                 argv.append("--gui")
+            if opts.ros2:
+                argv += ["--ros2", *_ros_flags(opts)]
+        elif name == "bridge":
+            for rid in opts.robot_ids():
+                argv += ["--robot-id", rid]
+            argv += _ros_flags(opts)
         elif name == "monitor":
             argv += ["--db", os.path.abspath(opts.db)]
         elif name == "planner" and opts.planner_robots:
             argv += ["--robots", opts.planner_robots]
         argvs[name] = argv + list(opts.extra_args.get(name, []))
     return argvs
+
+
+def _ros_flags(opts: StackOptions) -> list[str]:
+    """The ROS 2 flags that the bridge and the simulator share."""
+    flags: list[str] = []
+    for flag, value in (("--ros-domain", opts.ros_domain), ("--ros-distro", opts.ros_distro),
+                        ("--cmd-vel-type", opts.cmd_vel_type)):
+        if value is not None:
+            flags += [flag, str(value)]
+    return flags
 
 
 def print_sink(lock: threading.Lock | None = None) -> LogSink:
@@ -276,8 +302,8 @@ class _Tokens:
 
 def service_ready(name: str, keys: set[str], prefix: str, robots: Sequence[str]) -> bool:
     """Whether the liveliness tokens in ``keys`` show ``name`` as up (see module doc)."""
-    if name == "simulator":
-        return all(f"{prefix}/{r}/alive/simulator" in keys for r in robots)
+    if name in ("simulator", "bridge"):
+        return all(f"{prefix}/{r}/alive/{name}" in keys for r in robots)
     suffix = f"/alive/{name}"
     return any(k.startswith(f"{prefix}/") and k.endswith(suffix) for k in keys)
 
@@ -331,9 +357,9 @@ class Stack:
 
     def start(self) -> None:
         opts = self.options
-        unknown = [s for s in opts.services if s not in SERVICES]
+        unknown = [s for s in opts.services if s not in KNOWN_SERVICES]
         if unknown:
-            raise StackError(f"unknown service(s) {unknown}; known: {list(SERVICES)}")
+            raise StackError(f"unknown service(s) {unknown}; known: {list(KNOWN_SERVICES)}")
         if opts.robots < 1:
             raise StackError("--robots must be at least 1")
         env = dict(os.environ if opts.env is None else opts.env)
@@ -517,8 +543,22 @@ def add_up_arguments(parser: argparse.ArgumentParser) -> None:
     up.add_argument("--gui", action="store_true", help="PyBullet GUI")
     up.add_argument("--db", default=DEFAULT_DB, metavar="PATH",
                     help=f"monitor's metrics database (default {DEFAULT_DB})")
-    up.add_argument("--services", default=",".join(SERVICES), metavar="LIST",
-                    help="comma-separated services to start (default: all)")
+    up.add_argument("--services", default=None, metavar="LIST",
+                    help=f"comma-separated services to start (default {','.join(SERVICES)}; "
+                    f"with --ros2 {','.join(ROS2_SERVICES)})")
+    ros = parser.add_argument_group("ROS 2 (docs/ROS2.md)")
+    ros.add_argument("--ros2", action="store_true",
+                     help="ROS 2 robots over rmw_zenoh: the bridge (twr-ros2-bridge) and the "
+                     f"TurtleBot3-like simulator (robot file {ROS2_ROBOT} unless --robot-file)")
+    ros.add_argument("--no-sim", action="store_true",
+                     help="with --ros2: no simulator, the robots are real")
+    ros.add_argument("--ros-domain", type=int, default=None, metavar="ID",
+                     help="ROS_DOMAIN_ID (default 0)")
+    ros.add_argument("--ros-distro", choices=("jazzy", "humble"), default=None,
+                     help="the robots' ROS 2 distribution (default jazzy)")
+    ros.add_argument("--cmd-vel-type", choices=("twist", "stamped"), default=None,
+                     help="cmd_vel as Twist (default) or TwistStamped (a TurtleBot3 on "
+                     "Jazzy)")
     up.add_argument("--ready-file", default=None, metavar="PATH",
                     help="write a JSON file (pids, endpoints) once every service is up")
     up.add_argument("--ready-timeout", type=float, default=60.0, metavar="S",
@@ -528,7 +568,12 @@ def add_up_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def options_from_args(args: argparse.Namespace) -> StackOptions:
-    services = tuple(s.strip() for s in args.services.split(",") if s.strip())
+    if args.services is not None:
+        services = tuple(s.strip() for s in args.services.split(",") if s.strip())
+    elif args.ros2:
+        services = tuple(s for s in ROS2_SERVICES if not (args.no_sim and s == "simulator"))
+    else:
+        services = SERVICES
     return StackOptions(
         listen=list(args.zenoh_listen or [DEFAULT_ROUTER]),
         connect=list(args.zenoh_connect) if args.zenoh_connect else None,
@@ -539,7 +584,7 @@ def options_from_args(args: argparse.Namespace) -> StackOptions:
         if args.robot_ids else None,
         planner_robots=args.planner_robots,
         prefix=args.prefix,
-        robot_file=args.robot_file,
+        robot_file=args.robot_file or (ROS2_ROBOT if args.ros2 else None),
         time_scale=args.time_scale,
         gui=args.gui,
         db=args.db,
@@ -552,6 +597,10 @@ def options_from_args(args: argparse.Namespace) -> StackOptions:
         multicast=not args.zenoh_no_multicast,
         ready_timeout=args.ready_timeout,
         stop_timeout=args.stop_timeout,
+        ros2=args.ros2,
+        ros_domain=args.ros_domain,
+        ros_distro=args.ros_distro,
+        cmd_vel_type=args.cmd_vel_type,
     )
 
 
@@ -587,10 +636,16 @@ def run_up(args: argparse.Namespace) -> int:
         print("twr up: --listen makes no sense with --no-router (use --connect)",
               file=sys.stderr)
         return 2
+    ros_only = [f for f, v in (("--no-sim", args.no_sim), ("--ros-domain", args.ros_domain),
+                               ("--ros-distro", args.ros_distro),
+                               ("--cmd-vel-type", args.cmd_vel_type)) if v]
+    if ros_only and not args.ros2:
+        print(f"twr up: {', '.join(ros_only)} needs --ros2", file=sys.stderr)
+        return 2
     opts = options_from_args(args)
-    unknown = [s for s in opts.services if s not in SERVICES]
+    unknown = [s for s in opts.services if s not in KNOWN_SERVICES]
     if unknown:
-        print(f"twr up: unknown service(s) {unknown}; known: {list(SERVICES)}",
+        print(f"twr up: unknown service(s) {unknown}; known: {list(KNOWN_SERVICES)}",
               file=sys.stderr)
         return 2
     if args.ready_file:
