@@ -153,15 +153,16 @@ def get_json(session: zenoh.Session, key: str, payload: Any = None,
 
 def unpack_ref(msg: object) -> object:
     """A wheels/ref message with its packed sample arrays (docs/WIRE.md: little-endian
-    float64 pairs) turned into lists of [right, left], as the list form of the wire has them;
-    anything else is returned unchanged."""
+    float64 pairs, and x, y, yaw triples for ``pose``) turned into lists of [right, left]
+    ([x, y, yaw]), as the list form of the wire has them; anything else is returned
+    unchanged."""
     if isinstance(msg, dict):
         import numpy as np
 
-        for key in ("qd", "qdd", "tau_ff"):
+        for key, width in (("qd", 2), ("qdd", 2), ("tau_ff", 2), ("pose", 3)):
             raw = msg.get(key)
             if isinstance(raw, bytes | bytearray):
-                msg[key] = np.frombuffer(raw, dtype="<f8").reshape(-1, 2).tolist()
+                msg[key] = np.frombuffer(raw, dtype="<f8").reshape(-1, width).tolist()
     return msg
 
 

@@ -214,6 +214,9 @@ def check_samples(msg: dict[str, Any], traj: Any, t0_plan: float) -> None:
     np.testing.assert_allclose(np.asarray(msg["qd"]), smp.qd, atol=1e-9, rtol=0)
     np.testing.assert_allclose(np.asarray(msg["qdd"]), smp.qdd, atol=1e-9, rtol=0)
     np.testing.assert_allclose(np.asarray(msg["tau_ff"]), smp.tau, atol=1e-9, rtol=0)
+    # The planned pose of each sample, for a controller that tracks the pose (the bridge's).
+    np.testing.assert_allclose(np.asarray(msg["pose"]),
+                               np.column_stack((smp.x, smp.y, smp.yaw)), atol=1e-9, rtol=0)
 
 
 # ============================================================================ tests

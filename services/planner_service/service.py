@@ -301,7 +301,7 @@ class PlannerService:
         entry.seq += 1
         msg = build_reference(robot=entry.name, plan_id=ap.plan_id, epoch=self.epoch,
                               seq=entry.seq, t0=win.t0, dt=self.settings.dt, qd=win.qd,
-                              qdd=win.qdd, tau_ff=win.tau, hold=win.hold)
+                              qdd=win.qdd, tau_ff=win.tau, hold=win.hold, pose=win.pose)
         entry.pub_ref.put(encode(msg, MSGPACK))
         ap.sent(win)
 

@@ -21,6 +21,7 @@ from .settings import Settings
 
 REF_BLOCK = 1.0  # [s] of plan sampled at once for the streamed windows (ActivePlan._samples)
 PAIR_BYTES = 16  # one packed sample of a wheel pair: two little-endian float64
+POSE_BYTES = 24  # one packed planned pose: x, y, yaw as little-endian float64
 # [s] a streamed window starts this far before the estimated sim time: when a simulator
 # falls behind real time the estimate runs ahead of it for a while, and windows that
 # started at the estimate skipped samples it still needed (state ``ref_gaps``).
@@ -34,7 +35,8 @@ def last_index(duration: float, dt: float) -> int:
 
 @dataclass(frozen=True)
 class Window:
-    """Samples ``k0..k1`` of a plan, packed pairs; ``t0`` the sim time of sample k0."""
+    """Samples ``k0..k1`` of a plan, packed pairs (``pose``: packed x, y, yaw triples);
+    ``t0`` the sim time of sample k0."""
 
     k0: int
     k1: int
@@ -42,6 +44,7 @@ class Window:
     qd: bytes
     qdd: bytes
     tau: bytes
+    pose: bytes
     hold: bool  # it holds the plan's last sample
 
 
@@ -61,16 +64,16 @@ class ActivePlan:
     last_segment: int = -1
     seg_starts: list[float] | None = None
     announced: bool = False  # plan_accepted (or stopped) is out: later events may follow
-    # (k0, qd, qdd, tau) sampled ahead, packed (PAIR_BYTES per sample)
-    ref_cache: tuple[int, bytes, bytes, bytes] | None = None
+    # (k0, qd, qdd, tau, pose) sampled ahead, packed (PAIR_BYTES, POSE_BYTES per sample)
+    ref_cache: tuple[int, bytes, bytes, bytes, bytes] | None = None
 
     def window(self, k0: int, s: Settings, k_end: int | None = None) -> Window:
         """The window from sample ``k0`` (clamped to the plan): at most one preview window,
         and at most up to sample ``k_end``."""
         k0 = min(max(k0, 0), self.n_last)
         k1 = min(k0 + s.window - 1, self.n_last, self.n_last if k_end is None else k_end)
-        qd, qdd, tau = self._samples(k0, k1, s)
-        return Window(k0, k1, self.t0 + k0 * s.dt, qd, qdd, tau, k1 >= self.n_last)
+        qd, qdd, tau, pose = self._samples(k0, k1, s)
+        return Window(k0, k1, self.t0 + k0 * s.dt, qd, qdd, tau, pose, k1 >= self.n_last)
 
     def sent(self, win: Window) -> None:
         """``win`` is on its way: the next window starts at its start or later."""
@@ -98,9 +101,9 @@ class ActivePlan:
             return max(0, bisect.bisect_right(self.seg_starts, t_rel + 1e-12) - 1)
         return int(np.asarray(self.traj.sample(t_rel).segment).reshape(-1)[0])
 
-    def _samples(self, k0: int, k1: int, s: Settings) -> tuple[bytes, bytes, bytes]:
-        """(qd, qdd, tau) of samples ``k0..k1`` on the dt grid, packed (docs/WIRE.md: pairs
-        of little-endian float64).
+    def _samples(self, k0: int, k1: int, s: Settings) -> tuple[bytes, bytes, bytes, bytes]:
+        """(qd, qdd, tau, pose) of samples ``k0..k1`` on the dt grid, packed (docs/WIRE.md:
+        pairs of little-endian float64; the planned poses as x, y, yaw triples).
 
         The stream asks for overlapping windows ``--publish-rate`` times a second; one
         ``sample`` call costs about the same for 50 or 200 samples, so the plan is sampled
@@ -112,7 +115,9 @@ class ActivePlan:
             n = s.window if c is None else max(s.window, round(REF_BLOCK * s.ref_rate))
             kb = max(k1, min(k0 + n - 1, self.n_last))
             smp = self.traj.sample(np.arange(k0, kb + 1, dtype=float) * s.dt)
-            c = (k0, pack_f8(smp.qd), pack_f8(smp.qdd), pack_f8(smp.tau))
+            c = (k0, pack_f8(smp.qd), pack_f8(smp.qdd), pack_f8(smp.tau),
+                 pack_f8(np.column_stack((smp.x, smp.y, smp.yaw))))
             self.ref_cache = c
         i, j = (k0 - c[0]) * PAIR_BYTES, (k1 - c[0] + 1) * PAIR_BYTES
-        return c[1][i:j], c[2][i:j], c[3][i:j]
+        pi, pj = (k0 - c[0]) * POSE_BYTES, (k1 - c[0] + 1) * POSE_BYTES
+        return c[1][i:j], c[2][i:j], c[3][i:j], c[4][pi:pj]

@@ -1,11 +1,12 @@
 """``wheels/ref``: the wheel references of a plan, and the timeline a consumer keeps of them.
 
 A message (docs/WIRE.md) holds ``qd``, ``qdd`` and ``tau_ff`` samples (pairs ``[right, left]``,
-as lists or packed float64) on a ``dt`` grid from sim time ``t0``; a later message replaces
-everything from its own ``t0`` on.  :func:`build_reference` makes a message (the planner's),
-:func:`parse_reference` validates a decoded one, :class:`Timeline` keeps the references of
-one robot in sim time.  Plain Python floats: the
-simulator samples the timeline at every physics step.
+as lists or packed float64) on a ``dt`` grid from sim time ``t0``, and optionally the planned
+``pose`` at each sample (``x, y, yaw`` triples, for a controller that tracks the pose, such as
+the ROS 2 bridge's); a later message replaces everything from its own ``t0`` on.
+:func:`build_reference` makes a message (the planner's), :func:`parse_reference` validates a
+decoded one, :class:`Timeline` keeps the references of one robot in sim time.  Plain Python
+floats: the simulator samples the timeline at every physics step.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from typing import Any
 from .codec import DecodeError, WireError, all_finite, unpack_f8
 
 Pair = tuple[float, float]
+Pose = tuple[float, float, float]
 
 
 class BadReferenceError(WireError):
@@ -39,6 +41,9 @@ class Segment:
     tau_ff: list[Pair]
     hold: bool
     plan_id: str | None
+    # The planned poses, flat (x0, y0, yaw0, x1, ...), or None: only a pose-tracking
+    # controller reads them (Segment.pose_at), the simulator never does.
+    pose: Any = None
     end: float = field(init=False)  # sim time up to which this segment is valid
 
     def __post_init__(self) -> None:
@@ -49,6 +54,23 @@ class Segment:
     @property
     def last_time(self) -> float:
         return self.t0 + (len(self.qd) - 1) * self.dt
+
+    def pose_at(self, t: float) -> Pose | None:
+        """The planned pose at ``t`` (linear between samples, the heading along the shorter
+        arc; the last sample's after it), None when the message had no ``pose``."""
+        p = self.pose
+        if p is None:
+            return None
+        x = max(0.0, (t - self.t0) / self.dt)
+        j = int(x)
+        if j >= len(self.qd) - 1:
+            i = 3 * (len(self.qd) - 1)
+            return p[i], p[i + 1], p[i + 2]
+        a = x - j
+        i = 3 * j
+        d_yaw = math.remainder(p[i + 5] - p[i + 2], 2.0 * math.pi)
+        return (p[i] + a * (p[i + 3] - p[i]), p[i + 1] + a * (p[i + 4] - p[i + 1]),
+                p[i + 2] + a * d_yaw)
 
 
 def _pairs(msg: dict[str, Any], key: str, n: int | None) -> list[Pair]:
@@ -87,13 +109,44 @@ def _packed_pairs(raw: bytes | bytearray | memoryview, key: str, n: int | None) 
     return list(zip(values[0::2], values[1::2], strict=True))
 
 
+def _poses(msg: dict[str, Any], n: int) -> Any:
+    """The flat (x, y, yaw) values of the optional ``pose`` field (K triples, packed float64
+    or lists ``[x, y, yaw]``), None when it is absent."""
+    raw = msg.get("pose")
+    if raw is None:
+        return None
+    if isinstance(raw, bytes | bytearray | memoryview):
+        try:
+            values = unpack_f8(raw, "pose", width=3)
+        except DecodeError as exc:
+            raise BadReferenceError(str(exc), "pose") from exc
+    elif isinstance(raw, list):
+        if any(not isinstance(row, list | tuple) or len(row) != 3 for row in raw):
+            raise BadReferenceError("pose samples must be triples [x, y, yaw]", "pose")
+        try:
+            values = [float(v) for row in raw for v in row]
+        except (TypeError, ValueError) as exc:
+            raise BadReferenceError("pose samples must be triples [x, y, yaw] of numbers",
+                                    "pose") from exc
+    else:
+        raise BadReferenceError("pose must be packed float64 triples or a list of "
+                                "[x, y, yaw]", "pose")
+    if len(values) != 3 * n:
+        raise BadReferenceError(f"pose has {len(values) // 3} samples, qd has {n}", "pose")
+    if not all_finite(values):
+        raise BadReferenceError("pose holds a non-finite value", "pose")
+    return values
+
+
 def build_reference(*, robot: str, plan_id: str, epoch: str, seq: int, t0: float, dt: float,
-                    qd: Any, qdd: Any, tau_ff: Any, hold: bool) -> dict[str, Any]:
+                    qd: Any, qdd: Any, tau_ff: Any, hold: bool, pose: Any = None
+                    ) -> dict[str, Any]:
     """A wheels/ref message: ``qd``, ``qdd``, ``tau_ff`` the same K samples as packed float64
     pairs (``pack_f8``) or lists of ``[right, left]``, sample j at sim time ``t0 + j*dt``;
     ``hold`` on the message that holds the plan's last sample; ``seq`` counts the messages
-    of the planner instance ``epoch`` for the robot."""
-    return {
+    of the planner instance ``epoch`` for the robot.  ``pose``, optional (left out when
+    None), the K planned poses as packed float64 triples ``x, y, yaw`` (or lists)."""
+    msg = {
         "robot": robot,
         "plan_id": plan_id,
         "epoch": epoch,
@@ -105,6 +158,9 @@ def build_reference(*, robot: str, plan_id: str, epoch: str, seq: int, t0: float
         "tau_ff": tau_ff,
         "hold": hold,
     }
+    if pose is not None:
+        msg["pose"] = pose
+    return msg
 
 
 def parse_reference(msg: Any) -> Segment:
@@ -126,7 +182,7 @@ def parse_reference(msg: Any) -> Segment:
     )
     plan_id = msg.get("plan_id")
     return Segment(t0, dt, qd, tau, bool(msg.get("hold", False)),
-                   None if plan_id is None else str(plan_id))
+                   None if plan_id is None else str(plan_id), _poses(msg, len(qd)))
 
 
 class Timeline:
@@ -147,6 +203,11 @@ class Timeline:
             self.segments[-1].hold = False
         self.segments.append(seg)
         self._starts.append(seg.t0)
+
+    def clear(self) -> None:
+        """Forget every segment (the plan was cancelled)."""
+        self.segments.clear()
+        self._starts.clear()
 
     def prune(self, t: float) -> None:
         """Forget segments wholly before ``t`` (keep the last one for holding)."""
