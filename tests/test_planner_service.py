@@ -360,6 +360,23 @@ def test_simulator_gone_cancels_the_plan(rig: Rig) -> None:
     assert len([m for m in rig.refs.snapshot() if m.get("plan_id") == acc["plan_id"]]) == n
 
 
+def test_bridge_gone_cancels_the_plan(rig: Rig) -> None:
+    """A bridge is a robot's endpoint as its simulator is (docs/WIRE.md ``alive``)."""
+    rig.reset()
+    token = rig.session.liveliness().declare_token("twr/r1/alive/bridge")
+    time.sleep(0.1)
+    wall = rig.put("twr/r1/waypoints", {"points": [[1.0, 0.0]]})
+    acc = event_of(rig, "plan_accepted", after=wall)
+    token.undeclare()
+    ev = event_of(rig, "plan_cancelled", after=wall)
+    assert ev["plan_id"] == acc["plan_id"] and ev["reason"] == "bridge_gone"
+    time.sleep(0.2)
+    n = len([m for m in rig.refs.snapshot() if m.get("plan_id") == acc["plan_id"]])
+    time.sleep(0.2)
+    assert len([m for m in rig.refs.snapshot() if m.get("plan_id") == acc["plan_id"]]) == n
+    assert "bridge of r1 gone" in rig.proc.log()
+
+
 @pytest.mark.parametrize(
     ("raw", "code", "field"),
     [

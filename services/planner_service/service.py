@@ -13,6 +13,7 @@ Keys (``{prefix}`` defaults to ``twr``, ``<robots>`` to ``*``)::
     {prefix}/<robots>/plan                qbl   a goal; reply = plan summary, or reply_err
     {prefix}/<robots>/stop                sub   minimum-time stop along the current path
     {prefix}/<robots>/alive/simulator     liveliness sub: simulator gone -> plan cancelled
+    {prefix}/<robots>/alive/bridge        the same for a bridge (a ROS 2 robot's endpoint)
     {prefix}/<robot>/wheels/ref           pub   msgpack preview windows (packed float64)
     {prefix}/<robot>/trajectory           pub   msgpack (packed samples) or JSON: the plan
     {prefix}/<robot>/events               pub   JSON (msgpack when the request was msgpack)
@@ -78,6 +79,9 @@ from .streaming import ActivePlan, last_index
 
 SERVICE = "planner"
 FOLLOWUP_DELAY = 0.002  # [s] after a first reference, see PlannerService._later
+# The services that are a robot's endpoint (they drive it and publish its state): when one's
+# liveliness token goes away, the robot's plan is cancelled (docs/WIRE.md ``alive``).
+ENDPOINTS = ("simulator", "bridge")
 
 
 @dataclass
@@ -161,11 +165,12 @@ class PlannerService:
         self._declared.append(z.declare_subscriber(s.key("waypoints"), self._on_waypoints))
         self._declared.append(z.declare_subscriber(s.key("stop"), self._on_stop))
         self._declared.append(z.declare_queryable(s.key("plan"), self._on_plan_query))
-        self._declared.append(
-            z.liveliness().declare_subscriber(
-                s.key("alive/simulator"), self._on_simulator_alive, history=True
+        for endpoint in ENDPOINTS:
+            self._declared.append(
+                z.liveliness().declare_subscriber(
+                    s.key(f"alive/{endpoint}"), self._on_endpoint_alive, history=True
+                )
             )
-        )
         self._state_thread = threading.Thread(target=self._state_loop, name="twr-states",
                                               daemon=True)
         self._state_thread.start()
@@ -744,13 +749,16 @@ class PlannerService:
                     *args, lambda d: (*args, d), self._publish_trajectory):
                 self._later(self._publish_trajectory, *args)
 
-    def _on_simulator_alive(self, sample: zenoh.Sample) -> None:
+    def _on_endpoint_alive(self, sample: zenoh.Sample) -> None:
+        """A robot's endpoint (its simulator or its bridge) came or went."""
         try:
-            robot = self._robot_from_key(str(sample.key_expr))
+            key = str(sample.key_expr)
+            robot = self._robot_from_key(key)
             if robot is None:
                 return
+            endpoint = key.rsplit("/", 1)[-1]
             if sample.kind != zenoh.SampleKind.DELETE:
-                self.log.info("simulator of %s is alive", robot)
+                self.log.info("%s of %s is alive", endpoint, robot)
                 return
             # States that came before the token went are in the ring: take them now, so
             # that a later drain cannot bring the gone simulator's last state back.
@@ -763,11 +771,11 @@ class PlannerService:
                 sim_t = self._sim_now(entry)
                 entry.plan = None
                 entry.state = None  # stale now: goals are refused until a new state arrives
-            self.log.info("simulator of %s gone%s", robot,
+            self.log.info("%s of %s gone%s", endpoint, robot,
                           f", plan {cancelled.plan_id} cancelled" if cancelled else "")
             if cancelled is not None:
                 self._event(robot, "plan_cancelled",
-                            {"plan_id": cancelled.plan_id, "reason": "simulator_gone"},
+                            {"plan_id": cancelled.plan_id, "reason": f"{endpoint}_gone"},
                             sim_t=sim_t)
         except Exception:
             self.log.error("liveliness callback failed:\n%s", traceback.format_exc())
