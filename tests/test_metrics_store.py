@@ -332,3 +332,31 @@ def test_core_malformed_messages_are_counted_not_fatal(tmp_path: Path) -> None:
         core.on_trajectory("r1", {"plan_id": "x", "samples": {"t": "bad"}})
     core.bad_message("state", "twr/r1/state", ValueError("x"))
     assert core.summary("r1")["malformed_messages"] == 1
+
+
+def test_state_without_torques_has_r_tau_unknown_and_r_p_from_speeds(tmp_path: Path) -> None:
+    """A ROS 2 robot through the bridge may measure no torques (``tau`` null, docs/WIRE.md):
+    R_tau is unknown for those samples, R_p is R_v; samples with torques still count."""
+    r_v, r_tau, bad = mon.ratios((3.335, 0.0), None, LIMITS)
+    assert r_v == pytest.approx(0.5) and math.isnan(r_tau) and not bad
+    assert mon.ratios((6.67 * 1.0011, 0.0), None, LIMITS)[2]
+    core = _core(tmp_path)
+    core.on_trajectory("r1", _traj("r1-1", 0.0))
+    core.on_event("r1", {"type": "plan_accepted", "plan_id": "r1-1", "t0": 0.0,
+                         "duration": 1.0})
+    for k in range(101):
+        msg = _state(k * 0.01, "r1-1", 3.335, 0.0, 0.2 * k * 0.01)
+        msg["tau"] = None
+        core.on_state("r1", msg)
+    rec = core.plans("r1")[0]
+    assert rec["rbar_p_measured"] == pytest.approx(0.5)
+    assert rec["R_v_max"] == pytest.approx(0.5) and rec["R_tau_max"] is None
+    assert rec["violations"] == 0
+    core.flush(force=True)
+    detail = core.store.get_plan("r1-1", with_series=True)
+    assert detail["R_tau_max"] is None and detail["series"]["R_p"][0] == pytest.approx(0.5)
+    assert detail["series"]["R_tau"][0] is None  # unknown: NULL in the database
+    # With torques in some samples, R_tau_max is theirs.
+    core.on_state("r1", _state(1.005, "r1-1", 3.335, 0.011, 0.2))
+    core.flush(force=True)
+    assert core.plans("r1")[0]["R_tau_max"] == pytest.approx(0.5)

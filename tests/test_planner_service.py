@@ -31,6 +31,7 @@ from tests.procs import (
     wait_for,
 )
 from twr import planner
+from twr.services.planner_service.clock import measured_state
 from twr.services.planner_service.settings import Settings
 from twr.services.wire import decode
 
@@ -593,3 +594,12 @@ def test_replaced_plan_is_streamed_up_to_the_switch() -> None:
     windows = round(preview / dt)
     last_regular = max(round((m["t0"] - acc1["t0"]) / dt) for m in old[:-1]) + windows
     assert last_regular < n_switch, "the test needs a switch beyond the last regular window"
+
+
+def test_a_state_without_torques_is_a_state() -> None:
+    """The bridge's states have ``tau`` null when the robot measures no torques."""
+    state = measured_state({"robot": "r1", "t": 1765500000.25, "seq": 3, "pose": [1.0, 2.0, 0.5],
+                            "v": 0.0, "omega": 0.0, "qd": [0.0, 0.0], "tau": None,
+                            "status": "idle", "wall": 1765500000.3, "time_scale": 1.0})
+    assert state is not None and state.pose == (1.0, 2.0, 0.5)
+    assert state.sim_now(1765500000.4) == pytest.approx(1765500000.35)

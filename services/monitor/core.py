@@ -105,7 +105,8 @@ class PlanTracker:
         if violated:
             self.violations += 1
         if not self.series or t - self.series[-1][0] >= self.series_dt - 1e-12:
-            self.series.append((t, r_v, r_tau, max(r_v, r_tau)))
+            # R_tau NaN: unknown (a state without torques), R_p is R_v.
+            self.series.append((t, r_v, r_tau, r_v if math.isnan(r_tau) else max(r_v, r_tau)))
         self.dirty = True
 
     def end(self, outcome: str, t: float | None = None) -> bool:
@@ -297,7 +298,9 @@ class MonitorCore:
             raise ValueError(f"state must be a table, got {type(msg).__name__}")
         t = _num(msg.get("t"), "t")
         qd = _pair(msg.get("qd"), "qd")
-        tau = _pair(msg.get("tau"), "tau")
+        # A robot that measures no torques (a ROS 2 robot without joint efforts, through the
+        # bridge) sends tau null: R_tau is unknown for the sample (docs/WIRE.md).
+        tau = None if msg.get("tau") is None else _pair(msg.get("tau"), "tau")
         pose = msg.get("pose")
         if not isinstance(pose, list | tuple) or len(pose) != 3:
             raise ValueError(f"pose must be [x, y, yaw], got {pose!r}")

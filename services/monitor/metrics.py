@@ -4,12 +4,14 @@ pure functions of the samples, no store and no Zenoh.
 Measured metrics of a plan come from the state samples that carry its ``plan_id``:
 
 * R_v, R_tau, R_p of each sample (:func:`ratios`: ``planner.saturation.wheel_ratios``, the
-  planner's own formula) against the robot file's limits;
+  planner's own formula) against the robot file's limits; a state without torques (a ROS 2
+  robot that publishes no joint efforts, ``tau`` null) has R_tau unknown (NaN) and R_p = R_v;
 * measured Rbar_p = the time average (sim time, ``planner.saturation.time_average``) of R_p
   over the samples inside the plan's window [t0, t0 + duration] (all samples when t0 or
   duration is unknown);
-* max R_v, max R_tau and the violation count (a sample with R_p > 1 + LIMIT_TOL: a wheel
-  speed or torque more than 0.1 % beyond its limit) over all the plan's samples;
+* max R_v, max R_tau (None when no sample had torques) and the violation count (a sample
+  with R_p > 1 + LIMIT_TOL: a wheel speed or torque more than 0.1 % beyond its limit) over
+  all the plan's samples;
 * tracking error: distance between the measured axle centre and the planned pose at the same
   sim time (linear interpolation of the trajectory's ``samples``, clamped at its ends); max and
   final position error and final heading error (``planner.path.wrap_angle``: (-pi, pi]).
@@ -17,6 +19,7 @@ Measured metrics of a plan come from the state samples that carry its ``plan_id`
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -43,9 +46,13 @@ class Limits:
 
 
 def ratios(
-    qd: Sequence[float], tau: Sequence[float], limits: Limits, tol: float = LIMIT_TOL
+    qd: Sequence[float], tau: Sequence[float] | None, limits: Limits, tol: float = LIMIT_TOL
 ) -> tuple[float, float, bool]:
-    """(R_v, R_tau, violated) of one sample; violated: R_p > 1 + ``tol``."""
+    """(R_v, R_tau, violated) of one sample; violated: R_p > 1 + ``tol``.  Without torques
+    (``tau`` None) R_tau is NaN (unknown) and R_p is R_v."""
+    if tau is None:
+        r_v = wheel_ratios(qd, (0.0, 0.0), limits.qd_max, limits.tau_max)[0]
+        return float(r_v), math.nan, bool(r_v > 1.0 + tol)
     r_v, r_tau, r_p = wheel_ratios(qd, tau, limits.qd_max, limits.tau_max)
     return float(r_v), float(r_tau), bool(r_p > 1.0 + tol)
 
@@ -118,7 +125,7 @@ def measured_metrics(
     ta = np.asarray(t, dtype=float)
     rv = np.asarray(r_v, dtype=float)
     rt = np.asarray(r_tau, dtype=float)
-    rp = np.maximum(rv, rt)
+    rp = np.fmax(rv, rt)  # R_p = R_v where R_tau is unknown (NaN)
     mask = np.ones(len(ta), dtype=bool)
     if t0 is not None and duration is not None:
         eps = 1e-9
@@ -127,7 +134,8 @@ def measured_metrics(
     out["rbar_p_measured"] = time_average(tw, rp[mask])
     out["measured_span"] = float(tw[-1] - tw[0]) if len(tw) else None
     out["R_v_max"] = float(rv.max())
-    out["R_tau_max"] = float(rt.max())
+    known = rt[~np.isnan(rt)]
+    out["R_tau_max"] = float(known.max()) if len(known) else None
     out["R_p_max"] = float(rp.max())
     if path is not None and t0 is not None:
         px, py, pyaw = path.pose_at(ta - t0)
