@@ -16,7 +16,7 @@ import pytest
 import zenoh.ext
 from rclpy.serialization import deserialize_message, serialize_message
 
-from twr.services.ros2 import attachment, names
+from twr.services.ros2 import attachment, messages, names
 from twr.services.ros2.messages import (
     JOINT_STATE,
     ODOMETRY,
@@ -182,3 +182,46 @@ def test_graph_tokens() -> None:
     for bad in ("r1", "/r1//x", "/1r", "/r-1", "/r1/"):
         with pytest.raises(ValueError):
             names.validate_name(bad, "namespace")
+
+
+@pytest.mark.parametrize("frame", ["", "o", "odom", "map_frame_7"])
+def test_path_size_is_read_before_decoding(frame: str) -> None:
+    n = 7
+    msg = CODEC.path(np.arange(n) * 0.1, np.zeros(n), np.zeros(n), 3.25, frame)
+    raw = CODEC.serialize(msg, PATH)
+    assert messages.path_size(raw) == n
+    theirs = serialize_message(deserialize_message(raw, ros_class(PATH)))  # rclpy's bytes
+    assert messages.path_size(theirs) == n
+    messages.check_path_size(raw, n)
+    with pytest.raises(MessageError, match="7 poses, at most 6") as err:
+        messages.check_path_size(raw, 6)
+    assert (err.value.code, err.value.field) == ("too_many_points", "poses")
+    # A header that claims more than the bytes hold, and bytes that are not CDR.
+    huge = bytearray(raw)
+    huge[12:16] = struct.pack("<I", 1 << 30)
+    for bad in (bytes(huge), raw[:10], b"\x07" * 40):
+        with pytest.raises(MessageError):
+            messages.check_path_size(bad, 10)
+
+
+def test_joint_state_reader() -> None:
+    msg = CODEC.joint_state(["ns/wheel_left_joint", "ns/wheel_right_joint"], [1.0, 2.0],
+                            [0.1, 0.2], [0.03, -0.04], 5.5, "base_link")
+    js = messages.joint_state_of(deserialize_message(CODEC.serialize(msg, JOINT_STATE),
+                                                     ros_class(JOINT_STATE)))
+    assert js.t == 5.5 and js.names == ("ns/wheel_left_joint", "ns/wheel_right_joint")
+    assert js.efforts(("wheel_right_joint", "wheel_left_joint")) == (-0.04, 0.03)
+    assert js.efforts(("wheel_right_joint", "caster_joint")) is None
+    # A TurtleBot3 publishes no efforts.
+    tb3 = CODEC.joint_state(["wheel_left_joint", "wheel_right_joint"], [1.0, 2.0], [0.1, 0.2],
+                            [], 5.5)
+    assert messages.joint_state_of(tb3).efforts(("wheel_right_joint",
+                                                 "wheel_left_joint")) is None
+    short = CODEC.joint_state(["a", "b"], [1.0], [], [], 0.0)
+    with pytest.raises(MessageError, match="position has 1 values for 2 joints"):
+        messages.joint_state_of(short)
+    nan = CODEC.joint_state(["wheel_left_joint", "wheel_right_joint"], [], [],
+                            [math.nan, 0.0], 0.0)
+    with pytest.raises(MessageError, match=r"effort\[0\] must be finite") as err:
+        messages.joint_state_of(nan).efforts(("wheel_right_joint", "wheel_left_joint"))
+    assert err.value.code == "non_finite"

@@ -15,8 +15,24 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from tests.procs import REPO, ProcGroup, client_config, endpoint, free_port, wait_for
-from twr.services.ros2.messages import PATH, POSE_STAMPED, TWIST, MessageError, pose_of
+from tests.procs import (
+    REPO,
+    ProcGroup,
+    client_config,
+    endpoint,
+    free_port,
+    router_config,
+    wait_for,
+)
+from twr.services.ros2 import attachment
+from twr.services.ros2.messages import (
+    PATH,
+    POSE_STAMPED,
+    TWIST,
+    MessageError,
+    check_path_size,
+    pose_of,
+)
 from twr.services.ros2.node import RosNode
 
 pytestmark = pytest.mark.system
@@ -96,3 +112,27 @@ def test_node_exchanges_samples_with_the_sdk(tmp_path: Path) -> None:
         assert not errors
     finally:
         group.stop_all()
+
+
+def test_size_limit_and_precheck_come_before_decoding() -> None:
+    """A subscription refuses a sample over its byte limit, or one its precheck refuses,
+    without decoding it (a Path of 100 000 poses is never built)."""
+    with zenoh.open(router_config(endpoint(free_port()))) as session, \
+            RosNode(session, "twr_bridge", "/r1") as node:
+        decoded: list[object] = []
+        sub = node.subscription("goal_path", PATH, lambda m, i: decoded.append(m),
+                                lambda e, k: None, max_bytes=4096,
+                                precheck=lambda raw: check_path_size(raw, 5))
+        key = f"0/r1/goal_path/nav_msgs::msg::dds_::Path_/{node.codec.type_hash(PATH)}"
+        att = attachment.encode(1, 0, bytes(16))
+        small = node.codec.serialize(node.codec.path([0.0, 1.0], [0.0, 0.0], [0.0, 0.0], 1.0,
+                                                     "odom"), PATH)
+        msg, _ = sub.check(key, small, att)
+        assert len(msg.poses) == 2
+        six = node.codec.serialize(node.codec.path(*[[0.0] * 6] * 3, 1.0, "odom"), PATH)
+        with pytest.raises(MessageError) as err:
+            sub.check(key, six, att)
+        assert (err.value.code, err.value.field) == ("too_many_points", "poses")
+        with pytest.raises(MessageError) as err:
+            sub.check(key, small + bytes(5000), att)
+        assert (err.value.code, err.value.field) == ("payload_too_large", "payload")

@@ -10,6 +10,7 @@ Readers validate what they take (finite numbers, a known frame, a bounded size) 
 from __future__ import annotations
 
 import math
+import struct
 from dataclasses import dataclass
 from functools import lru_cache
 from typing import Any
@@ -248,3 +249,71 @@ def path_of(msg: Any, max_poses: int) -> tuple[str, np.ndarray, np.ndarray]:
                                f"{frame!r}", f"poses[{i}].header.frame_id", "unknown_frame")
         pts[i, 0], pts[i, 1], yaws[i] = pose_of(ps.pose, f"poses[{i}].pose")
     return frame, pts, yaws
+
+
+def path_size(raw: bytes) -> int:
+    """The number of poses a nav_msgs/Path sample declares, read from its CDR without
+    decoding it (the sequence length after the header), so that a huge path is refused
+    before it is decoded; raises :class:`MessageError` when the bytes are too short."""
+    if len(raw) < 16 or raw[0] != 0 or raw[1] not in (0, 1):
+        raise MessageError(f"{PATH} sample is not CDR (bad encapsulation header or too "
+                           "short)", "payload")
+    end = "<" if raw[1] else ">"
+    # After the 4-byte encapsulation: stamp (int32, uint32), frame_id (uint32 length with its
+    # NUL, the bytes), then the poses' uint32 count aligned to 4.
+    (n_frame,) = struct.unpack_from(end + "I", raw, 12)
+    at = 4 + ((12 + n_frame + 3) & ~3)
+    if at + 4 > len(raw):
+        raise MessageError(f"{PATH} sample ends inside its header (frame_id of {n_frame} "
+                           "bytes)", "header.frame_id")
+    return int(struct.unpack_from(end + "I", raw, at)[0])
+
+
+def check_path_size(raw: bytes, max_poses: int) -> None:
+    """Refuse a Path sample of more than ``max_poses`` poses before decoding it."""
+    n = path_size(raw)
+    if n > max_poses:
+        raise MessageError(f"path has {n} poses, at most {max_poses} are accepted", "poses",
+                           "too_many_points")
+
+
+@dataclass(frozen=True)
+class JointState:
+    """A sensor_msgs/JointState: names and their position, velocity and effort (each empty
+    or one value per name, as ROS defines it)."""
+
+    t: float
+    names: tuple[str, ...]
+    position: np.ndarray
+    velocity: np.ndarray
+    effort: np.ndarray
+
+    def index(self, joint: str) -> int | None:
+        """Where ``joint`` is, by its name or its name under a namespace (a TurtleBot3 with
+        a namespace names its wheels ``<ns>/wheel_left_joint``)."""
+        for i, name in enumerate(self.names):
+            if name == joint or name.endswith("/" + joint):
+                return i
+        return None
+
+    def efforts(self, joints: tuple[str, ...]) -> tuple[float, ...] | None:
+        """The effort of each of ``joints``; None when the message carries no efforts or
+        lacks one of them (a TurtleBot3 publishes none)."""
+        if not len(self.effort):
+            return None
+        idx = [self.index(j) for j in joints]
+        if any(i is None for i in idx):
+            return None
+        return tuple(_finite(self.effort[i], f"effort[{i}]") for i in idx)
+
+
+def joint_state_of(msg: Any) -> JointState:
+    names = tuple(str(n) for n in msg.name)
+    arrays = {}
+    for field in ("position", "velocity", "effort"):
+        arr = np.asarray(getattr(msg, field), dtype=np.float64)
+        if len(arr) not in (0, len(names)):
+            raise MessageError(f"{field} has {len(arr)} values for {len(names)} joints "
+                               "(none, or one per name)", field)
+        arrays[field] = arr
+    return JointState(stamp_of(msg.header), names, **arrays)

@@ -97,12 +97,16 @@ class RosSubscription:
     ``on_error(error, key)`` for anything else on the topic."""
 
     def __init__(self, node: RosNode, topic: str, ros_type: str, qos: QoS,
-                 callback: Callable[[Any, SampleInfo], None], on_error: ErrorHandler) -> None:
+                 callback: Callable[[Any, SampleInfo], None], on_error: ErrorHandler,
+                 max_bytes: int | None = None,
+                 precheck: Callable[[bytes], None] | None = None) -> None:
         self.topic, self.ros_type, self.qos = topic, ros_type, qos
         self._codec = node.codec
         self._hash = node.codec.type_hash(ros_type)
         self._callback = callback
         self._on_error = on_error
+        self.max_bytes = max_bytes
+        self._precheck = precheck
         self.token_key = node.entity_token("MS", topic, ros_type, qos)
         self.received = 0
         self.rejected = 0
@@ -111,7 +115,8 @@ class RosSubscription:
         self._token = node.session.liveliness().declare_token(self.token_key)
 
     def check(self, key: str, payload: bytes, att: bytes | None) -> tuple[Any, SampleInfo]:
-        """Validate one sample (type, hash, attachment, CDR); raises MessageError."""
+        """Validate one sample (type, hash, attachment, size, CDR); raises MessageError.
+        The size limit and the precheck come before the CDR is decoded."""
         try:
             _, _, ros_type, type_hash = split_data_key(key)
         except ValueError as exc:
@@ -127,6 +132,12 @@ class RosSubscription:
             meta = attachment.parse(att)
         except attachment.AttachmentError as exc:
             raise MessageError(f"{self.topic}: {exc}", exc.field, exc.code) from exc
+        if self.max_bytes is not None and len(payload) > self.max_bytes:
+            raise MessageError(f"{self.topic}: sample of {len(payload)} bytes exceeds the "
+                               f"limit of {self.max_bytes} bytes", "payload",
+                               "payload_too_large")
+        if self._precheck is not None:
+            self._precheck(payload)
         msg = self._codec.deserialize(payload, self.ros_type)
         return msg, SampleInfo(key, meta.sequence, meta.timestamp_ns, meta.gid, time.time())
 
@@ -209,8 +220,13 @@ class RosNode:
         return pub
 
     def subscription(self, topic: str, ros_type: str, callback: Callable[[Any, SampleInfo], None],
-                     on_error: ErrorHandler, qos: QoS | None = None) -> RosSubscription:
-        sub = RosSubscription(self, self.topic(topic), ros_type, qos or QoS(), callback, on_error)
+                     on_error: ErrorHandler, qos: QoS | None = None, *,
+                     max_bytes: int | None = None,
+                     precheck: Callable[[bytes], None] | None = None) -> RosSubscription:
+        """A subscription of ``topic``; samples over ``max_bytes`` are refused, and
+        ``precheck(payload)`` (which raises MessageError) runs, before the CDR is decoded."""
+        sub = RosSubscription(self, self.topic(topic), ros_type, qos or QoS(), callback, on_error,
+                              max_bytes, precheck)
         self._entities.append(sub)
         return sub
 
