@@ -15,8 +15,14 @@ from tests.procs import REPO
 
 FOLDERS = {"planner": "twr.planner", "services": "twr.services", "simulator": "twr.simulator"}
 DAEMONS = ("twr.services.planner_service", "twr.services.monitor", "twr.services.router",
-           "twr.simulator")
+           "twr.services.ros2_bridge", "twr.simulator")
 PROTOCOLS = ("twr.services.wire", "twr.services.ros2")
+
+
+def within(name: str, packages: tuple[str, ...]) -> bool:
+    """Whether module ``name`` is one of ``packages`` or inside one (``twr.services.ros2``
+    holds ``twr.services.ros2.node``, not ``twr.services.ros2_bridge``)."""
+    return any(name == p or name.startswith(p + ".") for p in packages)
 
 
 def module_name(path: Path) -> str:
@@ -73,16 +79,16 @@ def test_nothing_imports_the_folders_by_their_own_names() -> None:
 def test_import_directions(path: Path) -> None:
     me = module_name(path)
     names = imports(path)
-    if me.startswith("twr.planner"):  # the pure core
+    if within(me, ("twr.planner",)):  # the pure core
         assert not {n for n in names if n.split(".")[0] in ("zenoh", "matplotlib", "pybullet",
                                                             "sqlite3", "rosbags")
-                    or n.startswith(("twr.services", "twr.simulator"))}
-    if me.startswith(PROTOCOLS):
-        assert not {n for n in names if n.startswith(DAEMONS + ("twr.services.tools",))}
+                    or within(n, ("twr.services", "twr.simulator"))}
+    if within(me, PROTOCOLS):
+        assert not {n for n in names if within(n, DAEMONS + ("twr.services.tools",))}
     for daemon in DAEMONS:
-        if me.startswith(daemon):
-            others = [d for d in DAEMONS if d != daemon]
-            assert not {n for n in names if n.startswith(tuple(others))}
+        if within(me, (daemon,)):
+            others = tuple(d for d in DAEMONS if d != daemon)
+            assert not {n for n in names if within(n, others)}
 
 
 def run(code: str, cwd: Path) -> subprocess.CompletedProcess:
