@@ -288,7 +288,8 @@ def test_reports_are_rate_limited_and_every_sample_counted() -> None:
     assert len(sent) == 5 and rep.counts[("/r1/odom", "bad_message")] == 100
     assert rep.flush(T0 + 0.5) == []  # the first suppressed report is < 1 s old
     summary = rep.flush(T0 + 1.2)
-    assert summary == [{"type": "errors_suppressed", "topic": "/r1/odom", "suppressed": 95}]
+    assert summary == [{"type": "errors_suppressed", "topic": "/r1/odom", "suppressed": 95,
+                        "suppressed_codes": {"bad_message": 95}}]
     again = rep.report("/r1/odom", "bad_message", "y", "payload", T0 + 1.3)
     assert again is not None and "suppressed" not in again
 

@@ -22,10 +22,16 @@ import numpy as np
 
 from twr.planner.errors import WaypointError
 from twr.planner.waypoints import simplify
-from twr.services.ros2.messages import MessageError, path_of, pose_of
+from twr.services.ros2.messages import MessageError, path_of, pose_of, stamp_of
 from twr.services.wire.goals import MAX_POINTS
 
 _IDS = itertools.count(1)
+
+
+def check_header(header: object, frame: str, field: str = "header") -> None:
+    """A goal's header: a valid stamp (its value is not used) and the planner's frame."""
+    stamp_of(header, f"{field}.stamp")
+    check_frame(header.frame_id, frame, f"{field}.frame_id")
 
 
 def check_frame(frame_id: str, frame: str, field: str) -> None:
@@ -37,7 +43,7 @@ def check_frame(frame_id: str, frame: str, field: str) -> None:
 
 def goal_of_pose(msg: Any, frame: str) -> dict[str, Any]:
     """The planner's goal of a PoseStamped in ``frame``."""
-    check_frame(msg.header.frame_id, frame, "header.frame_id")
+    check_header(msg.header, frame)
     x, y, yaw = pose_of(msg.pose, "pose")
     return {"points": [[x, y]], "heading": yaw, "id": f"ros2-goal_pose-{next(_IDS)}"}
 
@@ -69,7 +75,7 @@ def goal_of_path(msg: Any, frame: str, robot: tuple[float, float] | None, tolera
                  max_poses: int) -> dict[str, Any]:
     """The planner's goal of a Path in ``frame`` for a robot at ``robot`` (None: no
     odometry yet, refused)."""
-    check_frame(msg.header.frame_id, frame, "header.frame_id")
+    check_header(msg.header, frame)
     _, pts, yaws = path_of(msg, max_poses)
     if robot is None:
         raise MessageError("no odometry yet: a path is followed from where the robot is",

@@ -3,13 +3,14 @@
 Every refused sample is counted; an ``error`` event (and a log line) goes out for it unless
 its topic already had ``rate`` of them in the last second: a robot that publishes garbage at
 20 Hz, or a fuzzer, must not flood the events and the log.  The samples left unreported
-are counted in the ``suppressed`` field of the topic's next ``error`` event, or of an
-``errors_suppressed`` event once a second (:meth:`Reporter.flush`), so that every bad
-sample is accounted for on the wire.
+are counted in the ``suppressed`` field (and by code in ``suppressed_codes``) of the
+topic's next ``error`` event, or of an ``errors_suppressed`` event once a second
+(:meth:`Reporter.flush`), so that every bad sample is accounted for on the wire.
 """
 
 from __future__ import annotations
 
+from collections import Counter
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -21,8 +22,14 @@ WINDOW = 1.0  # [s] of the rate limit and of the summaries
 @dataclass
 class _Topic:
     sent: list[float] = field(default_factory=list)  # wall times of recent events
-    suppressed: int = 0
+    suppressed: Counter[str] = field(default_factory=Counter)  # by code
     since: float = 0.0  # wall time of the first suppressed report
+
+    def take(self) -> dict[str, Any]:
+        out = {"suppressed": sum(self.suppressed.values()),
+               "suppressed_codes": dict(self.suppressed)}
+        self.suppressed = Counter()
+        return out
 
 
 class Reporter:
@@ -43,14 +50,13 @@ class Reporter:
         if len(st.sent) >= self.rate:
             if not st.suppressed:
                 st.since = wall
-            st.suppressed += 1
+            st.suppressed[code] += 1
             return None
         st.sent.append(wall)
         body: dict[str, Any] = {"type": "error", "topic": topic,
                                 **error_body(code, message, field)}
         if st.suppressed:
-            body["suppressed"] = st.suppressed
-            st.suppressed = 0
+            body.update(st.take())
         return body
 
     def flush(self, wall: float) -> list[dict[str, Any]]:
@@ -59,7 +65,5 @@ class Reporter:
         out = []
         for topic, st in self._topics.items():
             if st.suppressed and wall - st.since >= WINDOW:
-                out.append({"type": "errors_suppressed", "topic": topic,
-                            "suppressed": st.suppressed})
-                st.suppressed = 0
+                out.append({"type": "errors_suppressed", "topic": topic, **st.take()})
         return out
