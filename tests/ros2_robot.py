@@ -70,6 +70,7 @@ class UnicycleRobot:
     commands: list[Received] = field(default_factory=list)
     errors: list[MessageError] = field(default_factory=list)
     published: int = 0
+    paused: bool = False  # no odometry while set (the robot keeps moving)
 
     def __post_init__(self) -> None:
         self._lock = threading.Lock()
@@ -125,8 +126,9 @@ class UnicycleRobot:
                 y -= v / omega * (math.cos(th1) - math.cos(th))
                 th = th1
             self.pose = (x, y, math.remainder(th, 2 * math.pi))
-            self.odom_pub.publish(self.odometry(now, twist=(v, omega)))
-            self.published += 1
+            if not self.paused:
+                self.odom_pub.publish(self.odometry(now, twist=(v, omega)))
+                self.published += 1
 
     def moving(self) -> bool:
         v, omega = self.command()

@@ -187,3 +187,56 @@ def test_zenoh_ros2_sdk_drives_the_robot_and_hears_the_bridge(rig: Rig) -> None:
     assert any('"v": 0.0' not in ln for ln in got_cmd), "the SDK heard a moving command"
     wait_for(lambda: '"topic": "/r1/plan"' in peer.log(), 5, "the SDK hearing the plan")
     assert peer.stop() == 0
+
+
+def test_stale_then_reset_odometry_stops_the_robot_and_cancels_the_plan(rig: Rig) -> None:
+    """Mid-plan the odometry stops (zero twists, a watchdog event), then comes back reset to
+    the origin (refused as a jump, still zeros) until it is consistent again: then the
+    bridge renews its liveliness token, the planner cancels the plan of the old frame, and
+    the robot stays at rest; a goal from the new pose is driven."""
+    r1 = rig.robots["r1"]
+    x0, y0, yaw0 = r1.pose
+    mark = rig.events.mark()
+    pose_goal(rig, "r1", x0 + 0.8 * math.cos(yaw0), y0 + 0.8 * math.sin(yaw0), yaw0)
+    wait_for(lambda: r1.moving(), 10, "the robot moving")
+    time.sleep(0.5)
+    r1.paused = True
+    wait_for(lambda: rig.events.since(mark, source="bridge", type="watchdog"), 5,
+             "the odometry watchdog")
+    assert rig.events.since(mark, source="bridge", type="watchdog")[0]["code"] == "odom_stale"
+    wait_for(lambda: not r1.moving(), 1.0, "zero twist")
+    n = len(r1.commands)
+    wait_for(lambda: len(r1.commands) > n + 5, 1.0, "zeros at the command rate while unsafe")
+    assert all((c.v, c.omega) == (0.0, 0.0) for c in r1.commands[n:])
+    # The odometry comes back reset, farther than the robot could have gone meanwhile.
+    r1.pose = (x0 - 2.0, y0 - 2.0, 0.0)
+    r1.paused = False
+    wait_for(lambda: rig.events.since(mark, type="plan_cancelled"), 5, "the plan cancelled")
+    cancelled = rig.events.since(mark, type="plan_cancelled")[0]
+    assert cancelled["reason"] == "bridge_gone"
+    rebased = rig.events.since(mark, type="odometry_rebased")
+    assert rebased and cancelled["plan_id"] in rebased[0]["plans_dropped"]
+    assert rig.events.since(mark, source="bridge", topic="/r1/odom", type="error")
+    time.sleep(0.5)
+    assert not r1.moving() and r1.pose == (x0 - 2.0, y0 - 2.0, 0.0)
+    mark = rig.events.mark()
+    wait_for(lambda: rig.stack.alive("twr/r1/alive/bridge"), 2, "the bridge's token")
+    pose_goal(rig, "r1", x0 - 1.8, y0 - 1.9, 0.0)
+    rig.reached(mark)
+    assert math.hypot(r1.pose[0] - x0 + 1.8, r1.pose[1] - y0 + 1.9) < 0.02
+
+
+def test_a_bridge_stopped_mid_plan_leaves_the_robot_at_rest(rig: Rig) -> None:
+    """The TurtleBot3 keeps its last command for ever: a bridge that stops sends zeros; the
+    planner cancels the plan when its token goes.  (Last: it stops bridge-r1.)"""
+    r1 = rig.robots["r1"]
+    x0, y0, yaw0 = r1.pose
+    mark = rig.events.mark()
+    pose_goal(rig, "r1", x0 + 0.8 * math.cos(yaw0), y0 + 0.8 * math.sin(yaw0), yaw0)
+    wait_for(lambda: r1.moving(), 10, "the robot moving")
+    time.sleep(0.3)
+    bridge = rig.stack.bridges["bridge-r1"]
+    assert bridge.stop() == 0
+    assert not r1.moving() and (r1.commands[-1].v, r1.commands[-1].omega) == (0.0, 0.0)
+    wait_for(lambda: rig.events.since(mark, type="plan_cancelled"), 5, "the plan cancelled")
+    assert rig.events.since(mark, type="plan_cancelled")[0]["reason"] == "bridge_gone"
