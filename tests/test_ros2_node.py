@@ -136,3 +136,15 @@ def test_size_limit_and_precheck_come_before_decoding() -> None:
         with pytest.raises(MessageError) as err:
             sub.check(key, small + bytes(5000), att)
         assert (err.value.code, err.value.field) == ("payload_too_large", "payload")
+
+
+def test_nodes_of_one_session_have_distinct_ids() -> None:
+    """The graph tells nodes apart by (zid, node id): two nodes of one session (a bridge
+    serving two robots) must not share an id, nor their entities."""
+    with zenoh.open(router_config(endpoint(free_port()))) as session, \
+            RosNode(session, "twr_bridge", "/r1") as a, RosNode(session, "twr_bridge", "/r2") as b:
+        pa, pb = a.publisher("cmd_vel", TWIST), b.publisher("cmd_vel", TWIST)
+        ids = [a.node_id, b.node_id] + [int(k.split("/")[4]) for k in (pa.token_key,
+                                                                        pb.token_key)]
+        assert len(set(ids)) == 4
+        assert a.token_key.split("/")[3] != b.token_key.split("/")[3]

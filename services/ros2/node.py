@@ -17,7 +17,7 @@ import itertools
 import logging
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any
 
@@ -53,6 +53,35 @@ class SampleInfo:
 
 
 ErrorHandler = Callable[[MessageError, str], None]
+
+# rmw_zenoh numbers the nodes and entities of a context (a session) from one counter, and the
+# graph tells nodes apart by (zid, node id): the nodes of one session (a bridge serving
+# several robots) share a counter, so that no two of them have the same id.
+_COUNTERS: dict[str, Iterator[int]] = {}
+_COUNTERS_LOCK = threading.Lock()
+
+
+class _Ids:
+    """A thread-safe counter (``next()`` from several nodes' threads)."""
+
+    def __init__(self) -> None:
+        self._count = itertools.count(0)
+        self._lock = threading.Lock()
+
+    def __iter__(self) -> _Ids:
+        return self
+
+    def __next__(self) -> int:
+        with self._lock:
+            return next(self._count)
+
+
+def _session_ids(zid: str) -> Iterator[int]:
+    with _COUNTERS_LOCK:
+        ids = _COUNTERS.get(zid)
+        if ids is None:
+            ids = _COUNTERS[zid] = _Ids()
+        return ids
 
 
 class RosPublisher:
@@ -193,7 +222,7 @@ class RosNode:
         self.codec: Codec = codec(distro)
         self.legacy_attachment = legacy_attachment
         self.zid = str(session.zid())
-        self._ids = itertools.count(0)  # one counter per node for its own id and entities
+        self._ids = _session_ids(self.zid)
         self.node_id = next(self._ids)
         self.token_key = node_token(domain, self.zid, self.node_id, self.namespace, name,
                                     enclave)
