@@ -1,5 +1,6 @@
 """The common process of the services (services/runtime/daemon.py), with real processes: a
-service that waits for a router that is not there still stops cleanly on a signal."""
+service (the planner, the monitor, the simulator, the ROS 2 bridge) that waits for a router
+that is not there still stops cleanly on a signal."""
 
 from __future__ import annotations
 
@@ -24,6 +25,7 @@ def test_a_signal_stops_every_service_waiting_for_its_router(tmp_path, sig: int)
             group.python("monitor", "twr.services.monitor", *common, "--db",
                          str(tmp_path / "m.db")),
             group.python("simulator", "twr.simulator", *common),
+            group.python("ros2-bridge", "twr.services.ros2_bridge", *common),
         ]
         for proc in procs:
             wait_for(lambda p=proc: OPENING in p.log() or not p.alive(), 30.0,

@@ -148,3 +148,11 @@ def test_nodes_of_one_session_have_distinct_ids() -> None:
                                                                         pb.token_key)]
         assert len(set(ids)) == 4
         assert a.token_key.split("/")[3] != b.token_key.split("/")[3]
+
+
+def test_a_humble_node_has_no_type_hashes_in_its_keys() -> None:
+    with zenoh.open(router_config(endpoint(free_port()))) as session, \
+            RosNode(session, "twr_bridge", "/r1", distro="humble") as node:
+        pub = node.publisher("cmd_vel", TWIST)
+        assert pub.key == "0/r1/cmd_vel/geometry_msgs::msg::dds_::Twist_/TypeHashNotSupported"
+        assert "/geometry_msgs::msg::dds_::Twist_/TypeHashNotSupported/" in pub.token_key
