@@ -77,7 +77,11 @@ def stack(tmp_path_factory):
             procs = {name: group.start(name, argv) for name, argv in cmds.items()}
 
             def up() -> bool:
-                return {"twr/_planner/alive/planner", "twr/_monitor/alive/monitor",
+                # The planner's robot token, not only its instance's: it is declared once
+                # the planner has r1's state, and a goal that comes before is refused
+                # (unknown_robot).
+                return {"twr/_planner/alive/planner", "twr/r1/alive/planner",
+                        "twr/_monitor/alive/monitor",
                         "twr/r3/alive/simulator"} <= alive_tokens(session)
 
             wait_for(up, 30.0, "planner, monitor and simulator liveliness")
