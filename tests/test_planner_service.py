@@ -31,6 +31,7 @@ from tests.procs import (
     wait_for,
 )
 from twr import planner
+from twr.services.planner_service.clock import measured_state
 from twr.services.planner_service.settings import Settings
 from twr.services.wire import decode
 
@@ -214,6 +215,9 @@ def check_samples(msg: dict[str, Any], traj: Any, t0_plan: float) -> None:
     np.testing.assert_allclose(np.asarray(msg["qd"]), smp.qd, atol=1e-9, rtol=0)
     np.testing.assert_allclose(np.asarray(msg["qdd"]), smp.qdd, atol=1e-9, rtol=0)
     np.testing.assert_allclose(np.asarray(msg["tau_ff"]), smp.tau, atol=1e-9, rtol=0)
+    # The planned pose of each sample, for a controller that tracks the pose (the bridge's).
+    np.testing.assert_allclose(np.asarray(msg["pose"]),
+                               np.column_stack((smp.x, smp.y, smp.yaw)), atol=1e-9, rtol=0)
 
 
 # ============================================================================ tests
@@ -355,6 +359,23 @@ def test_simulator_gone_cancels_the_plan(rig: Rig) -> None:
     n = len([m for m in rig.refs.snapshot() if m.get("plan_id") == acc["plan_id"]])
     time.sleep(0.2)
     assert len([m for m in rig.refs.snapshot() if m.get("plan_id") == acc["plan_id"]]) == n
+
+
+def test_bridge_gone_cancels_the_plan(rig: Rig) -> None:
+    """A bridge is a robot's endpoint as its simulator is (docs/WIRE.md ``alive``)."""
+    rig.reset()
+    token = rig.session.liveliness().declare_token("twr/r1/alive/bridge")
+    time.sleep(0.1)
+    wall = rig.put("twr/r1/waypoints", {"points": [[1.0, 0.0]]})
+    acc = event_of(rig, "plan_accepted", after=wall)
+    token.undeclare()
+    ev = event_of(rig, "plan_cancelled", after=wall)
+    assert ev["plan_id"] == acc["plan_id"] and ev["reason"] == "bridge_gone"
+    time.sleep(0.2)
+    n = len([m for m in rig.refs.snapshot() if m.get("plan_id") == acc["plan_id"]])
+    time.sleep(0.2)
+    assert len([m for m in rig.refs.snapshot() if m.get("plan_id") == acc["plan_id"]]) == n
+    assert "bridge of r1 gone" in rig.proc.log()
 
 
 @pytest.mark.parametrize(
@@ -573,3 +594,12 @@ def test_replaced_plan_is_streamed_up_to_the_switch() -> None:
     windows = round(preview / dt)
     last_regular = max(round((m["t0"] - acc1["t0"]) / dt) for m in old[:-1]) + windows
     assert last_regular < n_switch, "the test needs a switch beyond the last regular window"
+
+
+def test_a_state_without_torques_is_a_state() -> None:
+    """The bridge's states have ``tau`` null when the robot measures no torques."""
+    state = measured_state({"robot": "r1", "t": 1765500000.25, "seq": 3, "pose": [1.0, 2.0, 0.5],
+                            "v": 0.0, "omega": 0.0, "qd": [0.0, 0.0], "tau": None,
+                            "status": "idle", "wall": 1765500000.3, "time_scale": 1.0})
+    assert state is not None and state.pose == (1.0, 2.0, 0.5)
+    assert state.sim_now(1765500000.4) == pytest.approx(1765500000.35)
