@@ -385,8 +385,8 @@ def test_parser_defaults_are_the_settings() -> None:
     _, s = parse_args(["--robot-id", "a", "--robot-id", "b", "--cmd-vel-type", "stamped",
                        "--ros-distro", "humble", "--kx", "1.5", "--frame", "{robot}/odom"])
     assert s.robot_ids == ("a", "b") and s.gains.k_x == 1.5 and s.frame_of("a") == "a/odom"
-    for bad in (["--robot-id", "a", "--robot-id", "b", "--namespace", "/robot"],
-                ["--namespace", "no_slash"], ["--ros-domain", "300"], ["--robot-id", "r*"],
+    for bad in (["--robot-id", "a", "--robot-id", "b", "--ros-namespace", "/robot"],
+                ["--ros-namespace", "no_slash"], ["--ros-domain", "300"], ["--robot-id", "r*"],
                 ["--node-name", "9bad"], ["--cmd-rate", "0"], ["--cmd-vel-type", "pose"]):
         with pytest.raises(SystemExit):
             parse_args(bad)

@@ -13,5 +13,6 @@ as the simulator's robots are, without a ROS install (docs/ROS2.md).
 """
 
 from .service import main
+from .settings import build_parser
 
-__all__ = ["main"]
+__all__ = ["build_parser", "main"]

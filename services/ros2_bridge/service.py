@@ -1,6 +1,6 @@
 """The ROS 2 bridge service: a ROS 2 robot (rmw_zenoh) driven by the planner, no ROS install.
 
-Per robot (docs/ROS2.md; ``<ns>`` is ``--namespace``, ``/r1`` by default)::
+Per robot (docs/ROS2.md; ``<ns>`` is ``--ros-namespace``, ``/r1`` by default)::
 
     <ns>/cmd_vel        pub  geometry_msgs/Twist (or TwistStamped): the tracking law's command
     <ns>/plan           pub  nav_msgs/Path: the planned path, for RViz

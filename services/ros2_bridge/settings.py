@@ -95,13 +95,13 @@ class Settings:
             if not rid or "/" in rid or any(c in rid for c in WILDCARD_CHARS):
                 raise ValueError(f"--robot-id {rid!r} is not one key chunk")
         if len(ids) > 1 and "{robot}" not in self.namespace:
-            raise ValueError("--namespace must contain {robot} when the bridge serves "
+            raise ValueError("--ros-namespace must contain {robot} when the bridge serves "
                              "several robots (their topics would be the same)")
         for rid in ids:
             try:
-                validate_ros_name(self.namespace_of(rid), "--namespace")
+                validate_ros_name(self.namespace_of(rid), "--ros-namespace")
             except (KeyError, IndexError, ValueError) as exc:
-                raise ValueError(f"--namespace {self.namespace!r} for robot {rid!r}: {exc}"
+                raise ValueError(f"--ros-namespace {self.namespace!r} for robot {rid!r}: {exc}"
                                  ) from exc
             try:
                 self.frame_of(rid)
@@ -140,7 +140,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--robot-id", action="append", default=None, metavar="ID",
                         help=f"robot id to serve (repeatable; default {d.robot_ids[0]})")
-    parser.add_argument("--namespace", default=d.namespace, metavar="NS",
+    parser.add_argument("--ros-namespace", dest="namespace", default=d.namespace, metavar="NS",
                         help=f"ROS 2 namespace of a robot's topics, {{robot}} is its id "
                         f"(default {d.namespace!r}; '/' for a single robot's plain topics)")
     parser.add_argument("--ros-domain", type=int, default=d.ros_domain, metavar="ID",
