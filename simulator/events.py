@@ -10,6 +10,7 @@ from typing import Any
 import zenoh
 
 from twr.services import wire
+from twr.services.runtime.flags import EVENTS_CONGESTION
 
 SOURCE = "simulator"  # the events' source, and the service of the liveliness token
 
@@ -24,6 +25,7 @@ def event_sender(session: zenoh.Session, keys: list[wire.Keys],
     def send(i: int, body: dict[str, Any]) -> None:
         msg = {"robot": keys[i].robot, "source": SOURCE, "t": sim_time(), "wall": time.time(),
                **body}
-        session.put(keys[i].events, wire.encode(msg), encoding=json_enc)
+        session.put(keys[i].events, wire.encode(msg), encoding=json_enc,
+                    congestion_control=EVENTS_CONGESTION)
 
     return send

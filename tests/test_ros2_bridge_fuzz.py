@@ -18,6 +18,7 @@ import random
 import struct
 import time
 from collections import Counter
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -243,16 +244,21 @@ class BadSamples:
                                  time.time(), "odom"), PATH)  # under the byte limit
         return [(self.key("goal_path"), p, self.att()) for p in (real, bytes(small), mid)]
 
-    def samples(self, topic: str, n: int) -> list[tuple]:
-        out: list[tuple] = self.big_paths() if topic == "goal_path" else []
-        while len(out) < n:
+    def samples(self, topic: str, n: int) -> Iterator[tuple]:
+        """``n`` bad samples, each made when it is taken: their stamps are those of the
+        moment they are sent (a stamp made long before would be an old one, refused as out
+        of order before what else is wrong with it is looked at)."""
+        first = self.big_paths() if topic == "goal_path" else []
+        yield from first
+        count = len(first)
+        while count < n:
             kind = self.rng.choice(self.WIRE_KINDS + ("values",) * 4)
             sample = getattr(self, kind)(topic)
             if kind in ("garbage", "truncated") and decodes_to_something_usable(topic,
                                                                                 sample[1]):
                 continue  # a mutation that is still a valid sample is not a bad sample
-            out.append(sample)
-        return out
+            count += 1
+            yield sample
 
 
 def reported(events: list[dict[str, Any]], topic: str) -> Counter[str]:

@@ -51,7 +51,7 @@ import zenoh
 from twr import planner
 from twr.planner.errors import PlannerError
 from twr.services.runtime.daemon import Daemon
-from twr.services.runtime.flags import config_from_args
+from twr.services.runtime.flags import EVENTS_CONGESTION, config_from_args
 from twr.services.runtime.rings import STATE_DRAIN_PERIOD, STATE_RING
 from twr.services.wire import (
     JSON,
@@ -82,6 +82,10 @@ FOLLOWUP_DELAY = 0.002  # [s] after a first reference, see PlannerService._later
 # The services that are a robot's endpoint (they drive it and publish its state): when one's
 # liveliness token goes away, the robot's plan is cancelled (docs/WIRE.md ``alive``).
 ENDPOINTS = ("simulator", "bridge")
+# [s] a goal for a robot whose endpoint is alive but whose first state has not come yet waits
+# this long for it (a robot publishes states at 20-60 Hz), polling every STATE_POLL
+FIRST_STATE_WAIT = 0.25
+STATE_POLL = 0.01
 
 
 @dataclass
@@ -140,6 +144,7 @@ class PlannerService:
         self._plan_lock = threading.Lock()  # planning (the core), see _plan_goal
         self.robots: dict[str, RobotEntry] = {}
         self._declared: list[Any] = []
+        self._endpoints: set[str] = set()  # liveliness keys of the robots' endpoints alive
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._followups: queue.Queue = queue.Queue()
@@ -157,7 +162,6 @@ class PlannerService:
 
     def start(self) -> None:
         s, z = self.settings, self.session
-        self._declared.append(z.liveliness().declare_token(f"{s.prefix}/_planner/alive/planner"))
         # A ring channel, not a callback per state (runtime/rings.py); _state_loop drains it.
         self._state_sub = z.declare_subscriber(s.key("state"),
                                                zenoh.handlers.RingChannel(STATE_RING))
@@ -182,6 +186,8 @@ class PlannerService:
         if s.doc_workers > 0:
             self._docs = DocumentQueue(s.doc_workers, self._later, self._superseded, self.log,
                                        self._doc_pool, s.trajectory_format)
+        # Last: the token says the planner is up, its subscriptions declared before it.
+        self._declared.append(z.liveliness().declare_token(f"{s.prefix}/_planner/alive/planner"))
         self.log.info(
             "planner epoch %s serving %s (ref %.0f Hz, preview %.3f s, publish %.0f Hz, "
             "lead %.3f s)", self.epoch, s.key("*"), s.ref_rate, s.preview, s.publish_rate, s.lead,
@@ -239,7 +245,8 @@ class PlannerService:
                     keys.wheels_ref, encoding=zenoh.Encoding(MSGPACK), express=True,
                     priority=zenoh.Priority.REAL_TIME,
                 ),
-                pub_events=z.declare_publisher(keys.events),
+                pub_events=z.declare_publisher(keys.events,
+                                               congestion_control=EVENTS_CONGESTION),
                 pub_traj=z.declare_publisher(
                     keys.trajectory, encoding=_zenc(self.settings.trajectory_format),
                     priority=zenoh.Priority.DATA_LOW,
@@ -271,7 +278,8 @@ class PlannerService:
             if entry is not None:
                 entry.pub_events.put(payload, encoding=enc)
             else:
-                self.session.put(Keys(robot, self.settings.prefix).events, payload, encoding=enc)
+                self.session.put(Keys(robot, self.settings.prefix).events, payload, encoding=enc,
+                                 congestion_control=EVENTS_CONGESTION)
         except Exception:
             self.log.error("cannot publish %s event for %s:\n%s", etype, robot,
                            traceback.format_exc())
@@ -383,12 +391,22 @@ class PlannerService:
 
     def _ensure_state(self, robot: str | None) -> None:
         """Drain the state ring now when the robot has no state yet (its first states may
-        still wait for the next drain); not under ``lock`` (the drain takes it)."""
-        with self.lock:
-            entry = self.robots.get(robot) if robot is not None else None
-            if entry is not None and entry.state is not None:
+        still wait for the next drain), and when its endpoint is alive but its first state
+        has not come (a goal right after the robot started), wait for it up to
+        FIRST_STATE_WAIT; not under ``lock`` (the drain takes it)."""
+        deadline = time.monotonic() + FIRST_STATE_WAIT
+        while True:
+            with self.lock:
+                entry = self.robots.get(robot) if robot is not None else None
+                if entry is not None and entry.state is not None:
+                    return
+                alive = robot is not None and any(
+                    Keys(robot, self.settings.prefix).alive(e) in self._endpoints
+                    for e in ENDPOINTS)
+            self._drain_states()
+            if not alive or time.monotonic() >= deadline:
                 return
-        self._drain_states()
+            time.sleep(STATE_POLL)
 
     def _robot_state(self, robot: str | None) -> tuple[RobotEntry, MeasuredState]:
         entry = self.robots.get(robot) if robot is not None else None
@@ -758,8 +776,12 @@ class PlannerService:
                 return
             endpoint = key.rsplit("/", 1)[-1]
             if sample.kind != zenoh.SampleKind.DELETE:
+                with self.lock:
+                    self._endpoints.add(key)
                 self.log.info("%s of %s is alive", endpoint, robot)
                 return
+            with self.lock:
+                self._endpoints.discard(key)
             # States that came before the token went are in the ring: take them now, so
             # that a later drain cannot bring the gone simulator's last state back.
             self._drain_states()
@@ -863,7 +885,9 @@ def main(argv: list[str] | None = None) -> int:
                 service.run(daemon.stop)
         finally:
             if pool is not None:
-                pool.shutdown(wait=False, cancel_futures=True)
+                # wait=True: after a shutdown without waiting, the interpreter's exit
+                # wakes the pool's closed pipe (an OSError traceback at every stop).
+                pool.shutdown(wait=True, cancel_futures=True)
     log.info("planner stopped")
     return 0
 

@@ -67,8 +67,11 @@ class OdomTracker:
         if dt <= 0.0:
             return MessageError(f"odometry stamp {b.t:.6f} s is not after the previous one "
                                 f"({a.t:.6f} s)", "header.stamp", "odom_out_of_order")
+        # Only stamps that run ahead of the receipt clock: samples that arrive late (a
+        # loaded machine, a stalled link) lag it, and are the robot's odometry all the same;
+        # a robot clock that went back is out of order.
         drift = dt - (b.wall - a.wall)
-        if abs(drift) > c.clock_tolerance:
+        if drift > c.clock_tolerance:
             return MessageError(f"odometry stamps advanced {dt:.3f} s in {b.wall - a.wall:.3f} "
                                 "s of wall time: the robot's clock jumped", "header.stamp",
                                 "odom_clock_jump")

@@ -50,7 +50,7 @@ from twr.services.ros2.messages import (
 )
 from twr.services.ros2.node import RosNode, SampleInfo
 from twr.services.runtime.daemon import Daemon
-from twr.services.runtime.flags import config_from_args
+from twr.services.runtime.flags import EVENTS_CONGESTION, config_from_args
 from twr.services.wire import JSON, MSGPACK, Keys, decode, encode
 
 from .core import SOURCE, Command, RobotCore
@@ -99,7 +99,8 @@ class RobotLink:
                                             zenoh.handlers.RingChannel(REF_RING))
         self.pub_state = z.declare_publisher(self.keys.state, encoding=zenoh.Encoding(MSGPACK))
         self.pub_events = z.declare_publisher(self.keys.events,
-                                              encoding=zenoh.Encoding.APPLICATION_JSON)
+                                              encoding=zenoh.Encoding.APPLICATION_JSON,
+                                              congestion_control=EVENTS_CONGESTION)
         self._subs = [z.declare_subscriber(self.keys.events, self._on_event),
                       z.declare_subscriber(self.keys.trajectory, self._on_trajectory)]
         self.token = z.liveliness().declare_token(self.keys.alive(SOURCE))

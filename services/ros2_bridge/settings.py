@@ -29,9 +29,9 @@ class OdomChecks:
     A pose step is a jump when it is longer than ``speed_factor`` times the robot's top
     speed over the samples' stamp difference plus ``step_margin`` (or turns more than
     ``speed_factor`` times the top rotation speed plus ``yaw_margin``); the stamps are a
-    clock jump when their difference and the receipt times' differ by more than
-    ``clock_tolerance``.  ``rebase_samples`` consistent samples in a row after a jump are
-    the robot's odometry from then on (it was reset)."""
+    clock jump when they advance more than the receipt times by ``clock_tolerance``
+    (samples that arrive late lag them, and are not one).  ``rebase_samples`` consistent
+    samples in a row after a jump are the robot's odometry from then on (it was reset)."""
 
     speed_factor: float = 2.0
     step_margin: float = 0.05  # [m]

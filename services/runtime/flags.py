@@ -73,6 +73,12 @@ TX_QUEUE = {
 }
 
 
+# Events are few and each one counts (the monitor opens and closes its records on them, a
+# client waits for its goal's): a burst of them (a fuzzed or busy client) waits for the
+# link's queue instead of being dropped, as Zenoh's default congestion control would.
+EVENTS_CONGESTION = zenoh.CongestionControl.BLOCK
+
+
 def tx_queue_tree() -> dict[str, Any]:
     """TX_QUEUE as the nested object of a JSON config file (a router config written for
     the router image, services/security.py)."""
