@@ -16,9 +16,13 @@ class PlannerError(ValueError):
 
     code = "planner_error"
 
-    def __init__(self, message: str, *, field: str | None = None) -> None:
+    def __init__(self, message: str, *, field: str | None = None,
+                 details: dict[str, Any] | None = None) -> None:
         super().__init__(message)
         self.field = field
+        # Machine-readable facts beside the message (a collision's segment and point):
+        # plain JSON values, sent on the wire next to code, message and field.
+        self.details = details or {}
 
 
 class RobotParamsError(PlannerError):
@@ -66,6 +70,27 @@ class InfeasibleError(PlannerError):
     """No plan satisfies the limits (for instance a final speed that cannot be reached)."""
 
     code = "infeasible"
+
+
+class MapError(PlannerError):
+    """An occupancy grid or a map file is invalid (``field``: ``resolution``, ``origin``,
+    ``occupied_thresh``, ``image``, ``data``, ...)."""
+
+    code = "invalid_map"
+
+
+class CollisionError(PlannerError):
+    """A segment of the path, or a way-point, comes closer to an occupied cell than the
+    robot's footprint plus the inflation.  ``details``: ``segment`` (index in the route),
+    ``point`` (the first colliding point [x, y]), and ``waypoint`` where one is to blame."""
+
+    code = "collision"
+
+
+class OutsideMapError(CollisionError):
+    """A way-point or a point of the path lies outside the occupancy grid."""
+
+    code = "outside_map"
 
 
 class ScheduleError(PlannerError):
