@@ -19,6 +19,7 @@ from .errors import RobotParamsError
 
 DEFAULT_ROBOT_FILE = "burger.toml"
 MAX_RESERVE = 0.5  # a plan keeps at least half of every limit
+MAX_FOOTPRINT = 10.0  # [m] largest footprint radius (a robot, not a building)
 
 
 @dataclass(frozen=True)
@@ -83,6 +84,9 @@ class RobotParams:
     geometry: Geometry = field(default_factory=Geometry)
     reserve: Reserve = field(default_factory=Reserve)
     cmd_vel: CmdVel | None = None  # None: the controller drives the wheels itself
+    # [m] radius of the disc about the axle centre that the robot fits in, for the clearance
+    # of plans on a map (planner/clearance.py); None: from the geometry (:attr:`footprint`)
+    footprint_radius: float | None = None
 
     def __post_init__(self) -> None:
         self.validate()
@@ -137,6 +141,12 @@ class RobotParams:
             if not 0.0 <= value <= MAX_RESERVE:
                 raise RobotParamsError(f"{name} must be in [0, {MAX_RESERVE:g}] (a share of the "
                                        f"limit), got {value!r}", field=name)
+        if self.footprint_radius is not None:
+            _check_number("footprint_radius", self.footprint_radius)
+            if not 0.0 < self.footprint_radius <= MAX_FOOTPRINT:
+                raise RobotParamsError(
+                    f"footprint_radius must be in (0, {MAX_FOOTPRINT:g}] m, got "
+                    f"{self.footprint_radius!r}", field="footprint_radius")
         if self.cmd_vel is not None:
             for f in fields(CmdVel):
                 name = f"cmd_vel.{f.name}"
@@ -167,6 +177,20 @@ class RobotParams:
     def linear_speed_max(self) -> float:
         """Top straight-line speed R min(qd_max) [m/s]."""
         return self.wheel_radius * min(self.wheel_speed_max)
+
+    @property
+    def footprint(self) -> float:
+        """Radius [m] of the disc about the axle centre (the pose's point) that holds the
+        robot: ``footprint_radius`` when the robot file gives it, else the smallest one that
+        holds the chassis box (centred on the axle, as the simulator builds it), both wheels
+        (2R x wheel_width at +-L) and the rear caster's contact point.  A rotation in place
+        sweeps exactly this disc."""
+        if self.footprint_radius is not None:
+            return float(self.footprint_radius)
+        g = self.geometry
+        chassis = math.hypot(0.5 * g.chassis_length, 0.5 * g.chassis_width)
+        wheels = math.hypot(self.wheel_radius, self.half_track + 0.5 * g.wheel_width)
+        return max(chassis, wheels, abs(g.caster_offset))
 
     def for_planning(self) -> RobotParams:
         """The robot as plans see it: each limit less its reserve (and no reserve left)."""
