@@ -21,6 +21,13 @@ Two cases the paper leaves open:
   - a rest start whose heading does not face the first way-point rotates in place first.
 Speeds on lines are handled as linear speeds v = |f'| sd (the lines' own s-scaling is
 immaterial); each line segment is parametrised from its start junction to its end junction.
+
+On a map (``FoldContext.space``, :mod:`planner.speed_cap`): step 3's curve must keep the
+clearance (:mod:`planner.clearance`), or r is decreased as in step 9 (the curve is the
+corner's shape scaled by r about p: a smaller r brings it closer to the way-point polyline,
+whose lines the planner checked); a corner where no r >= r_min keeps it stops and rotates in
+place.  Steps 5-7 also take the curve's speed cap near unknown space, and step 9's lines are
+cut where they cross it, each piece with its speed limit.
 """
 
 from __future__ import annotations
@@ -39,6 +46,7 @@ from .options import DEFAULT_R, PlanOptions
 from .path import Bezier5, Line, Rotation, wrap_angle
 from .profile import PhaseProfile
 from .segment_limits import LineLimits, segment_limits
+from .speed_cap import CurveRoom, FreeSpace
 from .timed_segment import TimedSegment
 from .tvp import (
     AccelLimits,
@@ -76,21 +84,23 @@ class FoldState:
 @dataclass(frozen=True)
 class FoldContext:
     """What every corner of one fold shares: the robot, its line limits, the options, where
-    the corner speeds come from, and the wheel jerk limit as a linear jerk on lines [m/s^3]
-    (both wheels turn alike there; None: the paper's TVP)."""
+    the corner speeds come from, the wheel jerk limit as a linear jerk on lines [m/s^3]
+    (both wheels turn alike there; None: the paper's TVP) and, on a map, its free space
+    (clearance and speed caps; None: no map)."""
 
     model: DiffDriveModel
     lim: LineLimits
     options: PlanOptions
     curves: CurveSpeeds | None = None
     jerk: float | None = None
+    space: FreeSpace | None = None
 
     @classmethod
     def of(cls, model: DiffDriveModel, lim: LineLimits, options: PlanOptions,
-           curves: CurveSpeeds | None = None) -> FoldContext:
+           curves: CurveSpeeds | None = None, space: FreeSpace | None = None) -> FoldContext:
         jerk = (None if options.wheel_jerk_max is None
                 else options.wheel_jerk_max * model.robot.wheel_radius)
-        return cls(model, lim, options, curves, jerk)
+        return cls(model, lim, options, curves, jerk, space)
 
 
 @dataclass(frozen=True)
@@ -122,6 +132,28 @@ def _line_profile(
     if jerk is not None:
         return plan_scurve(1.0, v0 / length, v1 / length, acc, jerk / length)
     return plan_tvp(1.0, v0 / length, v1 / length, acc)
+
+
+def _line_segments(ctx: FoldContext, line: Line, v0: float, v1: float, target: int,
+                   after: float | None = None) -> list[TimedSegment]:
+    """The timed line from v0 to v1: one segment with the TVP of :func:`_line_profile`, or
+    on a map the pieces of :meth:`FreeSpace.line` (``after``: the room beyond its end; None:
+    the room around its end point, where the robot stops or the path goes on)."""
+    if ctx.space is not None and line.length > MIN_LINE:
+        if after is None:
+            after = ctx.space.clearance.room(line.p1)
+        capped = ctx.space.line(line, after)
+        if not capped.plain:
+            return capped.segments(v0, v1, ctx.lim, ctx.jerk, target)
+    return [TimedSegment(line, _line_profile(ctx.lim, line, v0, v1, ctx.jerk), 0.0, target)]
+
+
+class _NoClearCurveError(Exception):
+    """No r >= r_min gives the corner a curve that keeps the clearance."""
+
+
+class _BlockedError(Exception):
+    """This r's curve does not keep the clearance."""
 
 
 def tvp_speed_at(lim: LineLimits, v0: float, v1: float, length: float, x: float) -> float:
@@ -159,16 +191,18 @@ def fold(
     lim: LineLimits,
     curves: CurveSpeeds | None = None,
     radii: Sequence[float | None] | None = None,
+    space: FreeSpace | None = None,
 ) -> tuple[list[TimedSegment], dict[str, Any]]:
     """Segments (not yet re-timed) from the start through every target, and diagnostics.
 
     ``radii[k]``, where given, is the corner distance r at targets[k] instead of the
-    options' one (clipped to the room there, never an error).
+    options' one (clipped to the room there, never an error).  ``space``: the map's free
+    space (the route's lines already checked against it), None without a map.
 
     ``targets`` are the way-points after the start, collinear points already merged; a
     moving start must face targets[0] (the caller inserts a corner ahead otherwise).
     """
-    ctx = FoldContext.of(model, lim, options, curves)
+    ctx = FoldContext.of(model, lim, options, curves, space)
     segs: list[TimedSegment] = []
     corners: list[dict[str, Any]] = []
     state = FoldState(np.asarray(start, dtype=float), float(speed))
@@ -199,6 +233,10 @@ def fold(
         curve_state = FoldState(state.a.copy(), state.v_a)
         try:
             seg_line, seg_curve, info = _corner(ctx, corner, curve_state)
+        except _NoClearCurveError:  # stop at the way-point and turn in place (clear: checked)
+            segs.extend(_pivot(ctx, corner, state))
+            corners.append({"index": k, "type": "pivot", "turn": turn, "reason": "clearance"})
+            continue
         except InfeasibleError:
             if abs(turn) <= COMPARE_PIVOT:
                 raise
@@ -217,7 +255,7 @@ def fold(
                 or _time_to(ctx, pivot_state, q, corner.v_end)
                 + sum(s.duration for s in pivot)
                 < _time_to(ctx, curve_state, q, corner.v_end)
-                + seg_line.duration
+                + sum(s.duration for s in seg_line)
                 + seg_curve.duration
             ):
                 segs.extend(pivot)
@@ -230,13 +268,21 @@ def fold(
                     field="points",
                 )
         state.a, state.v_a = curve_state.a, curve_state.v_a
-        if seg_line.geometry.length > MIN_LINE:  # curves may meet back to back (kappa = 0)
-            segs.append(seg_line)
+        # Curves may meet back to back (kappa = 0): no line between them.
+        segs.extend(s for s in seg_line if s.geometry.length > MIN_LINE)
         segs.append(seg_curve)
         corners.append(info)
     final = Line(tuple(state.a), tuple(targets[-1]))
+    after = None
+    if space is not None and options.v_final > 0.0:  # the robot goes on: room past the goal
+        after = space.clearance.room(targets[-1])
+        if options.v_final > space.cap(after) * (1.0 + 1e-9):
+            raise InfeasibleError(
+                f"v_final = {options.v_final:.3f} m/s is above the speed cap "
+                f"{space.cap(after):.3f} m/s at the goal, near space that is not known free",
+                field="v_final")
     try:
-        prof = _line_profile(lim, final, state.v_a, options.v_final, ctx.jerk)
+        final_segs = _line_segments(ctx, final, state.v_a, options.v_final, n - 1, after)
     except TVPInfeasibleError as exc:
         if exc.needs_decel:
             raise InfeasibleError(
@@ -249,7 +295,7 @@ def fold(
             f"{final.length:.3f} m (at most {min(reach, lim.v_max):.3f} m/s)",
             field="v_final",
         ) from exc
-    segs.append(TimedSegment(final, prof, 0.0, n - 1))
+    segs.extend(final_segs)
     return segs, {"corners": corners}
 
 
@@ -272,13 +318,12 @@ def _pivot(ctx: FoldContext, corner: Corner, state: FoldState) -> list[TimedSegm
     p, k = corner.p, corner.k
     line = Line(tuple(state.a), tuple(p))
     try:
-        prof = _line_profile(ctx.lim, line, state.v_a, 0.0, ctx.jerk)
+        out = _line_segments(ctx, line, state.v_a, 0.0, k)
     except TVPInfeasibleError as exc:
         raise InfeasibleError(
             f"cannot stop at way-point {k} to turn in place ({corner.turn:.3f} rad)",
             field="points",
         ) from exc
-    out = [TimedSegment(line, prof, 0.0, k)]
     out.append(rotation_segment(ctx.model, p, line.yaw, corner.turn, k + 1,
                                 ctx.options.wheel_jerk_max))
     state.a = np.asarray(p, dtype=float)
@@ -288,9 +333,11 @@ def _pivot(ctx: FoldContext, corner: Corner, state: FoldState) -> list[TimedSegm
 
 def _corner(
     ctx: FoldContext, corner: Corner, state: FoldState
-) -> tuple[TimedSegment, TimedSegment, dict[str, Any]]:
-    """Steps 1-9 of Algorithm 1 for the corner at p (the robot on the line state.a -> p)."""
+) -> tuple[list[TimedSegment], TimedSegment, dict[str, Any]]:
+    """Steps 1-9 of Algorithm 1 for the corner at p (the robot on the line state.a -> p):
+    the line's segments (one, or its pieces near unknown space), the curve and its info."""
     model, lim, options, curves, jerk = ctx.model, ctx.lim, ctx.options, ctx.curves, ctx.jerk
+    space = ctx.space
     p, q, k, turn, v_next_end = corner.p, corner.q, corner.k, corner.turn, corner.v_end
     ax, ay = float(state.a[0]), float(state.a[1])
     px, py = float(p[0]), float(p[1])
@@ -316,6 +363,8 @@ def _corner(
         r_wanted = options.r if options.r is not None else DEFAULT_R
     r = min(r_wanted, room)
     backoffs = 0
+    clear_backoffs = 0
+    cap: CurveRoom | None = None
     # Step 1 needs the TVP from rest on f_{n+1}; its feasibility to v_final is checked once.
     if v_next_end > 0.0 and v_next_end * v_next_end > 2.0 * lim.accel * l_out + 1e-12:
         raise InfeasibleError(
@@ -336,6 +385,10 @@ def _corner(
             if state.v_a**2 - v_top**2 > 2.0 * lim.decel(v_top) * line.length + 1e-12:
                 raise TVPInfeasibleError("cannot brake for the curve", needs_decel=True)
             curve = Bezier5.corner(ji, (px, py), jj, options.m)  # step 3
+            if space is not None:
+                cap = space.curve(curve)
+                if cap is None:
+                    raise _BlockedError
             # Steps 6-7 on the same corner in a canonical pose (apex at the origin, arriving
             # along +x): the speed depends only on (turn, r, m), and the knot march, which
             # is not continuous in kappa, then gives the same knots wherever the corner is.
@@ -347,11 +400,26 @@ def _corner(
                 if curves is not None
                 else curve_speed(model, canonical, options.knots)
             )
-            sd_c = min(v_i / d0, v_j / d0, cs.sd)  # step 5-7
+            if space is None:
+                sd_c = min(v_i / d0, v_j / d0, cs.sd)  # step 5-7
+            else:  # and the caps near unknown space: the curve's, the line's reach
+                capped = space.line(line, cap.after)
+                v_i = min(v_i, capped.reach(state.v_a, lim, jerk))
+                sd_c = min(v_i / d0, v_j / d0, cs.sd, cap.top / cap.fmax)
             v_c = sd_c * d0  # step 8
             if v_c <= V_EPS:
                 raise TVPInfeasibleError("no speed left for the curve", needs_decel=True)
-            prof = _line_profile(lim, line, state.v_a, v_c, jerk)  # step 9
+            if space is None:
+                line_segs = [TimedSegment(line, _line_profile(lim, line, state.v_a, v_c, jerk),
+                                          0.0, k)]  # step 9
+            else:
+                line_segs = _line_segments(ctx, line, state.v_a, v_c, k, cap.after)
+        except _BlockedError:
+            r *= options.r_backoff
+            clear_backoffs += 1
+            if r < options.r_min:
+                raise _NoClearCurveError from None
+            continue
         except TVPInfeasibleError as exc:
             if not exc.needs_decel and jerk is None:
                 raise InfeasibleError(str(exc)) from exc
@@ -366,7 +434,8 @@ def _corner(
                 ) from exc
             continue
         break
-    curve_seg = TimedSegment(curve, constant_speed(1.0, sd_c), 0.0, k + 1, corner_r=r)
+    curve_seg = TimedSegment(curve, constant_speed(1.0, sd_c), 0.0, k + 1, corner_r=r,
+                             limit=cap.limit if cap is not None else None)
     state.a = np.array(jj)
     state.v_a = v_c
     info = {
@@ -383,7 +452,11 @@ def _corner(
         "spline_correction": cs.spline_correction,
         "limited_by": _limiter(sd_c, v_i / d0, v_j / d0, cs),
     }
-    return TimedSegment(line, prof, 0.0, k), curve_seg, info
+    if cap is not None:
+        info["clearance_backoffs"] = clear_backoffs
+        if cap.limit is not None and math.isclose(sd_c, cap.top / cap.fmax, rel_tol=1e-12):
+            info["limited_by"] = "unknown space"
+    return line_segs, curve_seg, info
 
 
 def _limiter(sd_c: float, sd_i: float, sd_j: float, cs: Any) -> str:

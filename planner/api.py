@@ -13,16 +13,19 @@ import numpy as np
 
 from .algorithm1 import V_EPS, fold
 from .braking import brake
+from .clearance import Clearance
 from .curve_speed import CurveSpeedCache
 from .errors import PathParameterError, WaypointError
 from .jerk_ramps import LineBounds
 from .model import DiffDriveModel
+from .occupancy import OccupancyGrid
 from .optimal import DEFAULT_SETTINGS, RetimeCache
 from .options import DEFAULT_R, PlanOptions, StartState
 from .path import Bezier5, Rotation
 from .profile import PhaseProfile
 from .robot import RobotParams
 from .segment_limits import line_limits
+from .speed_cap import FreeSpace
 from .timed_segment import TimedSegment, chain_segments
 from .timing_laws import TIMING_LAWS
 from .trajectory import Trajectory
@@ -55,17 +58,21 @@ class Planner:
         options: PlanOptions | None = None,
         *,
         radii: Sequence[float | None] | None = None,
+        occupancy: OccupancyGrid | None = None,
     ) -> Trajectory:
         """Trajectory from ``start`` through ``points`` (the last is the goal).
 
         ``radii`` optionally sets the corner distance r per corner of the route (the
         way-points as in ``info["route"][1:]``; None keeps the default), see
-        :mod:`planner.corners`.
+        :mod:`planner.corners`.  ``occupancy``: a map the plan keeps clearance on (the
+        robot's footprint plus ``options.inflation``, :mod:`planner.clearance`) and whose
+        unknown space it slows down for (:mod:`planner.speed_cap`); None: no map.
         """
         t0 = time.perf_counter()
         options = options or PlanOptions()
         options.validate()
-        segs, info, pts = self._segments(start, validate_points(points), options, radii)
+        segs, info, pts = self._segments(start, validate_points(points), options, radii,
+                                         occupancy)
         return Trajectory(
             self.robot,
             chain_segments(segs),
@@ -82,9 +89,12 @@ class Planner:
         pts: np.ndarray,
         options: PlanOptions,
         radii: Sequence[float | None] | None = None,
+        occupancy: OccupancyGrid | None = None,
     ) -> tuple[list[TimedSegment], dict, np.ndarray]:
         """The timed segments (not yet chained) of a plan from ``start`` through the
-        validated ``pts`` with validated ``options``; also its info and the points."""
+        validated ``pts`` with validated ``options``; also its info and the points.
+        On a map the route (start, way-points, inserted corners and the lines between
+        them) is checked first: every line of the path lies on it."""
         start.validate()
         top = self.line_limits.v_max
         for name, value in (("start.speed", start.speed), ("v_final", options.v_final)):
@@ -96,6 +106,14 @@ class Planner:
                     field=name,
                 )
         route = self._route(np.asarray(start.position, dtype=float), start, pts, options)
+        space = None
+        if occupancy is not None:
+            clearance = Clearance.of(occupancy, self.robot.footprint, options.inflation)
+            clearance.check_route(route, pts)
+            lim = self.line_limits
+            # a: braking on a line as planner.braking does (eq. 23-2 at the final speed 0)
+            space = FreeSpace(clearance, lim.decel(0.0), min(options.creep_speed, lim.v_max),
+                              lim.v_max)
         law = TIMING_LAWS[options.mode]
         segs, info = fold(
             self.model,
@@ -107,11 +125,20 @@ class Planner:
             self.line_limits,
             law.corner_speeds(self, options),
             radii,
+            space,
         )
         timed = law.retime(self, segs, start.speed, options)
         info["route"] = route.tolist()
         info["mode_used"] = timed.mode_used
         info["fallback"] = timed.fallback
+        if space is not None:
+            info["map"] = {
+                "footprint_radius": space.clearance.footprint,
+                "inflation": space.clearance.inflation,
+                "creep_speed": space.creep,
+                "braking": space.brake,
+                "limited_segments": sum(s.limit is not None for s in segs),
+            }
         return timed.segments, info, pts
 
     def _route(
@@ -166,6 +193,8 @@ class Planner:
         points: Sequence[Sequence[float]] | np.ndarray,
         options: PlanOptions | None = None,
         append: bool = False,
+        *,
+        occupancy: OccupancyGrid | None = None,
     ) -> Trajectory:
         """New plan from ``current``'s state at its time ``t``; time 0 of the result is t.
 
@@ -173,7 +202,8 @@ class Planner:
         finished at its constant pseudovelocity and the new plan starts where it ends, on the
         line that follows it; the result begins with the rest of that curve, so it is
         curvature continuous and feasible from the current state.  With ``append`` the new
-        points come after the way-points ``current`` still had to pass.
+        points come after the way-points ``current`` still had to pass.  ``occupancy`` as in
+        :meth:`plan` (the rest of a committed curve is not checked again).
         """
         t0 = time.perf_counter()
         options = options or PlanOptions()
@@ -203,7 +233,7 @@ class Planner:
             # repeat at their junction is left to merge.
             pts = merge_repeated(np.vstack((remaining, pts))) if len(remaining) else pts
         start = StartState((float(pos[0]), float(pos[1])), heading, max(speed, 0.0))
-        segs, info, pts = self._segments(start, pts, options)
+        segs, info, pts = self._segments(start, pts, options, occupancy=occupancy)
         info["replanned_at"] = t
         info["branch_at"] = t_branch
         return Trajectory(

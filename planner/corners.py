@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .api import Planner
+from .occupancy import OccupancyGrid
 from .options import PlanOptions, StartState
 from .path import Bezier5
 from .trajectory import Trajectory
@@ -62,13 +63,15 @@ def plan_fastest_corners(
     max_deviation: float,
     candidates: int = 7,
     sweeps: int = 2,
+    occupancy: OccupancyGrid | None = None,
 ) -> CornerChoice:
     """Per-corner r minimising the duration with every curve within ``max_deviation`` [m]
-    of the way-point polyline."""
+    of the way-point polyline (on the map ``occupancy``, when given: its clearance may
+    lower each tried r, :meth:`Planner.plan`)."""
     if not (math.isfinite(max_deviation) and max_deviation > 0.0):
         raise ValueError("max_deviation must be a finite number > 0")
     options = options or PlanOptions()
-    default = planner.plan(start, points, options)
+    default = planner.plan(start, points, options, occupancy=occupancy)
     route = np.asarray(default.info["route"], dtype=float)
     corners = {c["index"]: c for c in default.info["corners"] if c["type"] == "curve"}
     n_targets = len(route) - 1
@@ -82,7 +85,8 @@ def plan_fastest_corners(
         room = 0.5 * min(np.hypot(*(p - a)), np.hypot(*(q - p)))
         upper[k] = min(room, max_deviation / unit_deviation(abs(turn), options.m))
         radii[k] = min(corners[k]["r"], upper[k])
-    baseline = planner.plan(start, points, options, radii=radii) if corners else default
+    baseline = (planner.plan(start, points, options, radii=radii, occupancy=occupancy)
+                if corners else default)
     best = baseline
     tried = 2
     for _ in range(sweeps):
@@ -93,7 +97,8 @@ def plan_fastest_corners(
                 trial = list(radii)
                 trial[k] = float(r)
                 try:
-                    traj = planner.plan(start, points, options, radii=trial)
+                    traj = planner.plan(start, points, options, radii=trial,
+                                        occupancy=occupancy)
                 except ValueError:  # an infeasible corner distance: skip it
                     continue
                 tried += 1

@@ -36,6 +36,7 @@ if TYPE_CHECKING:
 # [m/s] speeds above this are input errors, not robots (they would overflow the
 # kinematics; whether a robot reaches a lower one is the planner's to say)
 MAX_SPEED = 100.0
+MAX_INFLATION = 10.0  # [m] a margin around a robot, not around a building
 
 Kind = Literal["number", "integer", "name"]
 Spelling = Literal["key", "flag"]
@@ -104,6 +105,9 @@ GOAL_FIELDS: tuple[GoalField, ...] = (
     GoalField("wheel_jerk_max", "wheel_jerk_max", "number", "--jerk", "RAD_PER_S3",
               "wheel jerk limit: jerk-limited ramps on lines and rotations (default: none, "
               "the paper's trapezoids)", unit="rad/s^3", minimum=0.0, exclusive_minimum=True),
+    GoalField("inflation", "inflation", "number", "--inflation", "M",
+              "on a map: clearance kept beyond the robot's footprint radius (default 0)",
+              unit="m", minimum=0.0, maximum=MAX_INFLATION, nullable=False),
 )
 """The goal fields, in the order the wire documents them (and errors are reported)."""
 

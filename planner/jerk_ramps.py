@@ -232,7 +232,9 @@ def retime_lines_or_keep(segments: list[TimedSegment], bounds: LineBounds, jerk:
     lines = 0
     for seg in segments:
         g, prof = seg.geometry, seg.profile
-        if isinstance(g, Line) and g.length > 1e-12 and prof.s[0] == 0.0:
+        # A line with a speed limit of its own (near unknown space) keeps the fold's
+        # jerk-limited pieces, which respect it.
+        if isinstance(g, Line) and g.length > 1e-12 and prof.s[0] == 0.0 and seg.limit is None:
             L = g.length
             lines += 1
             try:

@@ -76,6 +76,12 @@ stop at sharp turns) needs a constant curve speed, as paper mode's does; it take
 the true coefficients at this module's sub-samples (:func:`_constant_speed`, no splines)
 instead of the paper's splines, so that the curve is evaluated once for both.
 
+Speed limits of a segment's own (:class:`~planner.timed_segment.SpeedLimit`, near unknown
+space on a map: :mod:`planner.speed_cap`).  A curve's top speed V lowers its node caps to
+``(V / max|f'|)^2`` (q is linear between the nodes: the caps hold between them too).  A
+line's top speed cuts its staircases there, and its braking limit replaces the braking
+staircase by one phase at that rate (at most the torque bound D(0), with the margin).
+
 If the retiming finds the plan infeasible (which the paper's plan, being feasible, should
 exclude), :func:`retime` returns the paper's segments unchanged.
 
@@ -99,7 +105,8 @@ from .path import Bezier5, Line, Rotation
 from .profile import PhaseProfile
 from .reference import SINGULAR_RTOL, solve_time_optimal_path, torque_mvc
 from .segment_limits import constant_coefficients
-from .timed_segment import TimedSegment
+from .speed_cap import speed_bound
+from .timed_segment import SpeedLimit, TimedSegment
 
 
 class _Kernels:
@@ -281,6 +288,32 @@ def _const_segment(
         _stairs(m, b, c, tau, top, True, st),
         _stairs(m, b, c, tau, top, False, st),
     )
+
+
+def _cut_stairs(stairs: _Stairs, top: float) -> _Stairs:
+    """The staircase up to ``top`` (below its own top speed): the phase that holds top
+    keeps its rate (the least over a wider range)."""
+    keep = int(np.searchsorted(stairs.v, top, side="left"))  # nodes below top
+    v = np.append(stairs.v[:keep], top)
+    g = np.append(stairs.g[:keep], np.interp(top, stairs.v, stairs.g))
+    rate = stairs.rate[: keep]
+    q = v * v
+    dist = np.concatenate(([0.0], np.cumsum((q[1:] - q[:-1]) / (2.0 * rate))))
+    return _Stairs(v, g, rate, q, dist, v.tolist())
+
+
+def _limited(seg: _ConstSeg, limit: SpeedLimit) -> _ConstSeg:
+    """A line with a speed limit of its own: staircases cut at its top speed, and one
+    braking phase at its braking limit (at most D(0), the lowest of the torque bound)."""
+    top = min(seg.top, limit.top)
+    up = _cut_stairs(seg.up, top) if top < seg.top else seg.up
+    down = _cut_stairs(seg.down, top) if top < seg.top else seg.down
+    if limit.brake is not None:
+        rate = min(limit.brake, seg.rate(0.0, False))
+        v = np.array([0.0, top])
+        down = _Stairs(v, np.array([rate, rate]), np.array([rate]), v * v,
+                       np.array([0.0, top * top / (2.0 * rate)]), v.tolist())
+    return _ConstSeg(seg.m, seg.b, seg.c, seg.tau, top, seg.length, seg.rotation, up, down)
 
 
 def _ramp(seg: _ConstSeg, v_lo: float, accel: bool) -> _Ramp:
@@ -648,11 +681,19 @@ def _retime(
         if isinstance(g, Bezier5):
             cv, tables = cache.curve(g, tau, st)
             tau_int = _interval_limits(tau, cv.h.size)
-            items.append(_CurveState(cv, tau_int, cv.cap.copy(), cv.h, tables))
+            cap = cv.cap.copy()
+            if seg.limit is not None:
+                np.minimum(cap, (seg.limit.top / speed_bound(g)) ** 2, out=cap)
+                # The tables' kept steps start from the curve's own caps: none apply now.
+                n = cv.h.size
+                tables = _Tables(tables.fwd, tables.bwd, np.full(n, np.nan),
+                                 np.full(n, np.nan))
+            items.append(_CurveState(cv, tau_int, cap, cv.h, tables))
         elif isinstance(g, Line) and g.length <= 1e-12:
             items.append(None)
         elif isinstance(g, Line):
-            items.append(cache.line(g, tau, st))
+            line = cache.line(g, tau, st)
+            items.append(line if seg.limit is None else _limited(line, seg.limit))
         elif isinstance(g, Rotation):
             items.append(cache.rotation(g, tau, st))
         else:

@@ -76,6 +76,10 @@ class PlanOptions:
        jerk-limited (wheel accelerations continuous there); None keeps the paper's TVP.  In
        optimal mode the curves then keep a constant speed and the lines get jerk-limited
        ramps along the speed-dependent torque bound (planner/jerk_ramps.py).
+    inflation: on a map, the clearance kept beyond the robot's footprint radius [m]
+       (planner/clearance.py); no effect without a map.
+    creep_speed: on a map, the speed [m/s] at most where the robot's inflated footprint is
+       not in known free space, the floor of the speed cap near it (planner/speed_cap.py).
     """
 
     mode: str = "paper"
@@ -89,6 +93,8 @@ class PlanOptions:
     r_min: float = 1e-4
     knots: KnotRule = field(default_factory=KnotRule)
     wheel_jerk_max: float | None = None  # [rad/s^3] None: no jerk limit (the paper's TVP)
+    inflation: float = 0.0  # [m] clearance beyond the footprint on a map
+    creep_speed: float = 0.05  # [m/s] speed in space that is not known free, on a map
 
     def validate(self) -> None:
         # The goal fields' checks (planner/goal_fields.py), named as the fields here.
@@ -101,6 +107,9 @@ class PlanOptions:
             raise PathParameterError("pivot_angle must be in (0, pi]", field="pivot_angle")
         if not 0.0 < self.r_backoff < 1.0:
             raise PathParameterError("r_backoff must be in (0, 1)", field="r_backoff")
+        if not (_is_number(self.creep_speed) and 0.0 < self.creep_speed <= MAX_SPEED):
+            raise PathParameterError(f"creep_speed must be in (0, {MAX_SPEED:g}] m/s, got "
+                                     f"{self.creep_speed!r}", field="creep_speed")
         if self.approach_distance is not None and not self.approach_distance > 0.0:
             raise PathParameterError("approach_distance must be > 0", field="approach_distance")
 

@@ -9,6 +9,17 @@ from .path import Segment
 from .profile import PhaseProfile
 
 
+@dataclass(frozen=True)
+class SpeedLimit:
+    """A segment's own speed limit on top of the robot's (:mod:`planner.speed_cap`, near
+    unknown space): ``top`` the largest linear speed [m/s] anywhere on it, ``brake`` the
+    largest linear deceleration [m/s^2] on it (None: the robot's own).  The fold's timing
+    and the retimings keep it."""
+
+    top: float
+    brake: float | None = None
+
+
 @dataclass(frozen=True, eq=False)
 class TimedSegment:
     """One path segment and its timing law; ``t_start`` is relative to the trajectory."""
@@ -18,6 +29,7 @@ class TimedSegment:
     t_start: float
     target: int = -1  # index of the way-point this segment heads to (-1: unknown)
     corner_r: float | None = None  # the corner distance r used for a curve
+    limit: SpeedLimit | None = None  # a speed limit of its own (None: the robot's)
 
     @property
     def duration(self) -> float:
@@ -28,7 +40,8 @@ class TimedSegment:
         return self.t_start + self.profile.duration
 
     def shifted(self, t_start: float) -> TimedSegment:
-        return TimedSegment(self.geometry, self.profile, t_start, self.target, self.corner_r)
+        return TimedSegment(self.geometry, self.profile, t_start, self.target, self.corner_r,
+                            self.limit)
 
 
 def chain_segments(parts: list[TimedSegment]) -> tuple[TimedSegment, ...]:
