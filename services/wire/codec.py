@@ -154,8 +154,14 @@ def all_finite(values: Any) -> bool:
     return all(math.isfinite(v) for v in values)
 
 
-def error_body(code: str, message: str, field: str | None = None) -> dict[str, Any]:
-    """The body of every reply_err and error event; the message always names the field."""
+def error_body(code: str, message: str, field: str | None = None,
+               details: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The body of every reply_err and error event; the message always names the field.
+    ``details`` (plain values: a collision's ``segment`` and ``point``) join the error's
+    keys, never replacing code, message or field."""
     if field and field not in message:
         message = f"{field}: {message}"
-    return {"error": {"code": code, "message": message, "field": field}}
+    body: dict[str, Any] = {"code": code, "message": message, "field": field}
+    for key, value in (details or {}).items():
+        body.setdefault(key, value)
+    return {"error": body}

@@ -3,7 +3,8 @@
 Pure parsing and validation, no Zenoh.  Accepted forms::
 
     {"points": [[x, y], ...], "heading": 1.57, "v_final": 0.0, "mode": "paper",
-     "append": false, "r": 0.1, "m": 3, "id": "client id", "execute": true}
+     "append": false, "r": 0.1, "m": 3, "id": "client id", "execute": true,
+     "inflation": 0.05}
     [[x, y], ...]                                   # a bare list of points
     {"x": 1.0, "y": 0.5}                            # a single point (other goal keys allowed)
 
@@ -15,9 +16,10 @@ most :data:`MAX_POINTS` (1000) way-points and at least one, each coordinate with
 field (``points[2][1]``, ``heading``, ...) and whose message says what was wrong, e.g.
 ``points[2][1] must be a finite number, got nan``.  Unknown keys are refused by name.
 
-The options (``heading``, ``v_final``, ``mode``, ``r``, ``m``, ``wheel_jerk_max``) are the
-planner core's goal fields (:mod:`twr.planner.goal_fields`, which also parses the command
-line's and the scenarios'): their types and ranges are checked there, before planning
+The options (``heading``, ``v_final``, ``mode``, ``r``, ``m``, ``wheel_jerk_max``,
+``inflation``) are the planner core's goal fields (:mod:`twr.planner.goal_fields`, which
+also parses the command line's and the scenarios'): their types and ranges are checked there,
+before planning
 (``invalid_field``, ``unknown_mode``).  What depends on the robot or on the path (a
 reachable final speed, an ``r`` that fits between corners) is the planner's.  This module
 adds what is the wire's own: the points, ``id``, ``append``, ``execute`` and the sizes.
@@ -82,6 +84,7 @@ class Goal:
     id: str | None = None
     execute: bool = True
     wheel_jerk_max: float | None = None
+    inflation: float = PlanOptions.inflation
 
     def options(self) -> PlanOptions:
         """The planner core's options of this goal (None fields keep PlanOptions' defaults)."""

@@ -3,6 +3,7 @@
     {prefix}/{robot}/waypoints        put  -> planner      a goal
     {prefix}/{robot}/plan             get  -> planner      plan (dry run with "execute": false)
     {prefix}/{robot}/stop             put  -> planner      stop along the path in minimum time
+    {prefix}/{robot}/map              put  -> planner      the occupancy grid plans keep clear of
     {prefix}/{robot}/wheels/ref       planner -> simulator wheel references with preview window
     {prefix}/{robot}/state            simulator ->         measured state, 60 Hz
     {prefix}/{robot}/trajectory       planner ->           the accepted plan (trajectory schema)
@@ -40,6 +41,10 @@ class Keys:
     @property
     def stop(self) -> str:
         return self._k("stop")
+
+    @property
+    def map(self) -> str:
+        return self._k("map")
 
     @property
     def wheels_ref(self) -> str:
