@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 from dataclasses import dataclass
 from typing import Any
@@ -19,9 +20,10 @@ class RequestError(Exception):
     field: str | None = None
     event_type: str = "error"
     encoding: str = JSON
+    details: dict[str, Any] = dataclasses.field(default_factory=dict)  # more keys of the error body
 
     def body(self) -> dict[str, Any]:
-        return error_body(self.code, self.message, self.field)
+        return error_body(self.code, self.message, self.field, self.details)
 
 
 def current_error() -> str:

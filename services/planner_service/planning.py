@@ -15,6 +15,7 @@ from typing import Any
 
 from twr import planner
 from twr.planner.errors import PlannerError, WaypointError
+from twr.planner.occupancy import OccupancyGrid
 from twr.services.wire.goals import Goal
 
 from .clock import MeasuredState
@@ -38,9 +39,11 @@ class Planned:
 
 def plan_goal(core: planner.Planner, goal: Goal, state: MeasuredState,
               current: ActivePlan | None, now: float, settings: Settings,
-              leads: LeadEstimator, log: logging.Logger) -> Planned:
+              leads: LeadEstimator, log: logging.Logger,
+              occupancy: OccupancyGrid | None = None) -> Planned:
     """Plan ``goal`` for a robot whose newest state is ``state`` (its sim clock at ``now``)
-    and that follows ``current`` (None: at rest).
+    and that follows ``current`` (None: at rest), on the robot's map ``occupancy`` (None:
+    no map).
 
     A moving robot is replanned from ``current`` at the first sample of its grid a lead
     (:meth:`LeadEstimator.lead`) after ``now``; when ``current`` ends before that, the plan
@@ -61,7 +64,7 @@ def plan_goal(core: planner.Planner, goal: Goal, state: MeasuredState,
     try:
         if current is not None:
             traj, t_rel = replan_in_time(core, current, t_rel, points, opts, goal.append, state,
-                                         leads, dt)
+                                         leads, dt, occupancy)
             t0 = current.t0 + t_rel
             replaces = current.plan_id
         else:
@@ -75,12 +78,12 @@ def plan_goal(core: planner.Planner, goal: Goal, state: MeasuredState,
                     f"points: every way-point is within {AT_START * 1e3:g} mm of the "
                     "robot's position: nothing to do", field="points")
             start = planner.StartState(position=(x, y), heading=yaw, speed=0.0)
-            traj = core.plan(start, points, opts)
+            traj = core.plan(start, points, opts, occupancy=occupancy)
             t0 = math.nan  # a robot at rest can start at any time: set at install
     except PlannerError as exc:
         raise RequestError(
             getattr(exc, "code", "planner_error"), str(exc),
-            getattr(exc, "field", None), "plan_rejected",
+            getattr(exc, "field", None), "plan_rejected", details=exc.details,
         ) from exc
     except Exception as exc:
         log.error(
@@ -109,8 +112,8 @@ def plan_goal(core: planner.Planner, goal: Goal, state: MeasuredState,
 
 def replan_in_time(core: planner.Planner, current: ActivePlan, t_rel: float,
                    points: list[list[float]], opts: planner.PlanOptions, append: bool,
-                   state: MeasuredState, leads: LeadEstimator, dt: float
-                   ) -> tuple[Any, float]:
+                   state: MeasuredState, leads: LeadEstimator, dt: float,
+                   occupancy: OccupancyGrid | None = None) -> tuple[Any, float]:
     """``core.replan`` of ``current`` from its time ``t_rel``; returns the trajectory and the
     switch time it was planned from.
 
@@ -119,14 +122,15 @@ def replan_in_time(core: planner.Planner, current: ActivePlan, t_rel: float,
     (:func:`later_switch`), at most LATE_RETRIES times, until the start is far enough
     ahead."""
     tic = time.monotonic()
-    traj = core.replan(current.traj, t_rel, points, opts, append=append)
+    traj = core.replan(current.traj, t_rel, points, opts, append=append, occupancy=occupancy)
     for _ in range(LATE_RETRIES):
         later = later_switch(current, t_rel, min(time.monotonic() - tic, MAX_LEAD), state,
                              leads, dt)
         if later is None:
             break
         t_rel, tic = later, time.monotonic()
-        traj = core.replan(current.traj, t_rel, points, opts, append=append)
+        traj = core.replan(current.traj, t_rel, points, opts, append=append,
+                           occupancy=occupancy)
     return traj, t_rel
 
 

@@ -12,6 +12,7 @@ Keys (``{prefix}`` defaults to ``twr``, ``<robots>`` to ``*``)::
     {prefix}/<robots>/waypoints           sub   a goal; errors -> error / plan_rejected event
     {prefix}/<robots>/plan                qbl   a goal; reply = plan summary, or reply_err
     {prefix}/<robots>/stop                sub   minimum-time stop along the current path
+    {prefix}/<robots>/map                 sub   the robot's occupancy grid (maps.MapStore)
     {prefix}/<robots>/alive/simulator     liveliness sub: simulator gone -> plan cancelled
     {prefix}/<robot>/wheels/ref           pub   msgpack preview windows (packed float64)
     {prefix}/<robot>/trajectory           pub   msgpack (packed samples) or JSON: the plan
@@ -72,6 +73,7 @@ from .clock import MeasuredState, measured_state
 from .documents import DOC_METRICS_RATE, DocResult, DocumentQueue, build_document, make_doc_pool
 from .errors import RequestError, current_error
 from .lead import LeadEstimator
+from .maps import MapStore
 from .planning import Planned, plan_goal
 from .settings import Settings, parse_args
 from .streaming import ActivePlan, last_index
@@ -142,6 +144,7 @@ class PlannerService:
         self._worker: threading.Thread | None = None
         self._docs: DocumentQueue | None = None
         self._leads = LeadEstimator(settings.lead)
+        self.maps = MapStore()  # each robot's map: its plans keep clearance on it
 
     # ------------------------------------------------------------------ lifecycle
     def __enter__(self) -> PlannerService:
@@ -160,6 +163,7 @@ class PlannerService:
         self._declared.append(self._state_sub)
         self._declared.append(z.declare_subscriber(s.key("waypoints"), self._on_waypoints))
         self._declared.append(z.declare_subscriber(s.key("stop"), self._on_stop))
+        self._declared.append(z.declare_subscriber(s.key("map"), self._on_map))
         self._declared.append(z.declare_queryable(s.key("plan"), self._on_plan_query))
         self._declared.append(
             z.liveliness().declare_subscriber(
@@ -404,7 +408,7 @@ class PlannerService:
             current = entry.plan
             now = state.sim_now(time.time())
         planned = plan_goal(self.core, goal, state, current, now, self.settings, self._leads,
-                            self.log)
+                            self.log, self.maps.get(robot))
         return self._install(robot, goal, planned, current, wall_received)
 
     def _install(self, robot: str | None, goal: Goal, planned: Planned,
@@ -698,6 +702,28 @@ class PlannerService:
             body = problem.body()
             body["stop"] = "applied"
             self._event(robot, "error", body, encoding=encoding)
+
+    def _on_map(self, sample: zenoh.Sample) -> None:
+        """A robot's new map (or, for a delete, no map); a bad one is refused with a
+        ``map_rejected`` event and the last good one is kept."""
+        robot = self._robot_from_key(str(sample.key_expr))
+        if robot is None:
+            return
+        try:
+            if sample.kind == zenoh.SampleKind.DELETE:
+                had = self.maps.clear(robot)
+                self._event(robot, "map_cleared", {"had_map": had})
+                return
+            body, encoding = self.maps.put(robot, sample.payload.to_bytes())
+            self.log.info("map for %s: %s", robot, body["map"])
+            self._event(robot, "map_accepted", body, encoding=encoding)
+        except RequestError as exc:
+            self.log.info("map for %s refused: %s: %s", robot, exc.code, exc.message)
+            self._event(robot, exc.event_type, exc.body(), encoding=exc.encoding)
+        except Exception:
+            self.log.error("map callback failed:\n%s", traceback.format_exc())
+            self._event(robot, "map_rejected", error_body(
+                "internal_error", f"internal error: {current_error()}", None))
 
     def handle_stop(self, robot: str | None, wall_received: float, encoding: str = JSON) -> None:
         s = self.settings
