@@ -197,3 +197,27 @@ def test_bad_maps_are_refused_and_the_last_good_map_is_kept(stack: dict[str, Any
                                               "execute": False})
     assert "reply_err" not in reply, reply
     time.sleep(0.1)
+
+
+def test_twr_map_puts_a_map_file_and_clears_it(stack: dict[str, Any], tmp_path,
+                                               capsys) -> None:
+    from tests.test_maps import write_pgm, write_yaml
+    from twr.services.tools import cli
+
+    px = np.full((40, 40), 254, dtype=np.uint8)
+    px[:, 30] = 0
+    write_pgm(tmp_path / "m.pgm", px)
+    x, y, _ = stack["rec"].last_state("r1")["pose"]  # a wall 0.5 m ahead of the robot
+    yaml = write_yaml(tmp_path / "m.yaml", "m.pgm", origin=[x - 1.0, y - 1.0, 0.0])
+    flags = ["--robot", "r1", "--connect", stack["stack"].endpoints[0],
+             "--no-multicast-scouting", "--timeout", "10"]
+    assert cli.main(["map", str(yaml), *flags]) == 0
+    assert "map accepted for r1: 40 x 40 cells" in capsys.readouterr().out
+    reply = get_json(stack["session"], "twr/r1/plan", {"points": [[x + 0.9, y]],
+                                                       "execute": False})
+    assert reply["reply_err"]["error"]["code"] == "collision"
+    (tmp_path / "bad.yaml").write_text("image: m.pgm\nresolution: -1\norigin: [0, 0, 0]\n")
+    assert cli.main(["map", str(tmp_path / "bad.yaml"), *flags]) == 2
+    assert "resolution" in capsys.readouterr().err
+    assert cli.main(["map", "--clear", *flags]) == 0
+    assert "map of r1 cleared" in capsys.readouterr().out

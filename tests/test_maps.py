@@ -6,6 +6,7 @@ numpy, independently of scipy's distance transform."""
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import replace
 from pathlib import Path
@@ -334,3 +335,28 @@ def test_inflation_is_a_goal_field() -> None:
     with pytest.raises(CollisionError, match="inflation 0.2 m"):
         CORE.plan(StartState((0.0, 0.0), 0.0), route, PlanOptions(inflation=0.2),
                   occupancy=grid)
+
+
+def test_twr_plan_with_a_map(tmp_path: Path, capsys) -> None:
+    from twr.services.tools import cli
+
+    px = np.full((40, 60), 254, dtype=np.uint8)  # 3 x 2 m at 0.05 m, origin (-0.5, -1)
+    px[0:30, 30] = 0  # a wall at x = 1.0 from the top down to y = -0.5
+    write_pgm(tmp_path / "m.pgm", px)
+    yaml = str(write_yaml(tmp_path / "m.yaml", "m.pgm", origin=[-0.5, -1.0, 0.0]))
+    out = tmp_path / "t.json"
+    assert cli.main(["plan", "--waypoints", "[[0, 0], [0.5, -0.75], [1.5, -0.75]]",
+                     "--map", yaml, "--out", str(out), "--rate", "50"]) == 0
+    text = capsys.readouterr().out
+    assert "Map " in text and "60 x 40 cells" in text
+    doc = json.loads(out.read_text())
+    assert doc["info"]["map"]["inflation"] == 0.0
+    assert cli.main(["plan", "--waypoints", "[[0, 0], [1.5, 0]]", "--map", yaml]) == 3
+    assert "error: collision: " in capsys.readouterr().err
+    assert cli.main(["plan", "--waypoints", "[[0, 0], [0.5, -0.75], [1.5, -0.75]]",
+                     "--map", yaml, "--inflation", "0.2"]) == 3
+    assert "inflation 0.2 m" in capsys.readouterr().err
+    assert cli.main(["plan", "--case", "I", "--map", yaml]) == 2
+    assert cli.main(["plan", "--waypoints", "[[0, 0], [1, 0]]", "--map",
+                     str(tmp_path / "none.yaml")]) == 2
+    assert "invalid_map" in capsys.readouterr().err

@@ -6,6 +6,7 @@ Subcommands::
                  trajectory document (JSON / msgpack) and a figure
     twr send     send a goal to the planner service (Zenoh get on {prefix}/{robot}/plan)
     twr stop     stop a robot along its path (put on {prefix}/{robot}/stop)
+    twr map      give a robot's planner a map (put on {prefix}/{robot}/map), or clear it
     twr metrics  query the monitor ({prefix}/{robot}/metrics[/plans[/<id>]])
     twr status   services and robots alive (liveliness) and each robot's summary
     twr up       start the router and the services (twr.services.tools.launcher)
@@ -173,6 +174,10 @@ def cmd_plan(args: argparse.Namespace) -> int:
         _finite(getattr(args, opt), "--" + opt.replace("_", "-"))
     goal = _goal_values(args)
     robot = planner.load_robot(args.robot)
+    if args.map is not None and args.waypoints is None:
+        raise CliError("--map works with --waypoints only", code="invalid_argument",
+                       field="map")
+    occupancy = _load_map(args.map) if args.map is not None else None
 
     case: str | None = None
     paper_rbar_p: float | None = None
@@ -188,13 +193,14 @@ def cmd_plan(args: argparse.Namespace) -> int:
             from twr.planner.corners import plan_fastest_corners
 
             choice = plan_fastest_corners(
-                core, start, points[1:], options, max_deviation=args.max_deviation
+                core, start, points[1:], options, max_deviation=args.max_deviation,
+                occupancy=occupancy,
             )
             traj = choice.trajectory
             print(f"corner search: {choice.time_saved:.3f} s saved against the default r "
                   f"within {args.max_deviation:g} m ({choice.plans_tried} plans)")
         else:
-            traj = core.plan(start, points[1:], options)
+            traj = core.plan(start, points[1:], options, occupancy=occupancy)
         label = f"{len(points) - 1} way-point(s)"
         if not traj.duration <= args.max_duration:
             # Metrics and exports cost memory in proportion to the duration.
@@ -235,10 +241,27 @@ def cmd_plan(args: argparse.Namespace) -> int:
     written = _write_trajectory(traj, args.out, rate) if args.out else None
     print(summary_text(traj, label, case=case, written=written, rate=rate,
                        paper_rbar_p=paper_rbar_p))
+    if occupancy is not None:
+        info = traj.info["map"]
+        print(f"Map {args.map}: {occupancy.width} x {occupancy.height} cells of "
+              f"{occupancy.resolution:g} m; clearance kept: {info['footprint_radius']:.3f} m "
+              f"footprint + {info['inflation']:g} m inflation; {info['limited_segments']} "
+              f"segment(s) with a speed cap near space that is not known free.")
     if args.plot:
         _write_plot(traj, args.plot, label, case, paper_rbar_p)
         print(f"Figure: {args.plot}")
     return EXIT_OK
+
+
+def _load_map(path: str) -> Any:
+    """``--map FILE.yaml``: a map_server map (bad files exit 2, naming the field)."""
+    from twr.planner.errors import MapError
+    from twr.planner.map_file import load_map
+
+    try:
+        return load_map(path)
+    except MapError as exc:
+        raise CliError(f"--map {path}: {exc}", code=exc.code, field=exc.field) from exc
 
 
 def _override_start(doc: dict[str, Any], args: argparse.Namespace) -> dict[str, Any]:
@@ -522,6 +545,66 @@ def cmd_stop(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+MAP_EVENTS = ("map_accepted", "map_rejected", "map_cleared")
+
+
+def cmd_map(args: argparse.Namespace) -> int:
+    """Put a map on ``{prefix}/{robot}/map`` (or delete it) and wait for the planner's
+    answer (a ``map_accepted`` / ``map_rejected`` / ``map_cleared`` event)."""
+    import queue
+
+    from twr.services.wire import MSGPACK, Keys, decode, encode
+    from twr.services.wire.maps import map_message
+
+    timeout = _timeout(args)
+    if (args.file is None) == (not args.clear):
+        raise CliError("give a map FILE.yaml or --clear", code="usage", field="file")
+    payload = None
+    if args.file is not None:
+        payload = encode(map_message(_load_map(args.file)), MSGPACK)
+    keys = Keys(args.robot, args.prefix)
+    answers: queue.Queue = queue.Queue()
+
+    def on_event(sample: Any) -> None:
+        try:
+            msg = decode(sample.payload.to_bytes())[0]
+        except ValueError:
+            return
+        if isinstance(msg, dict) and msg.get("type") in MAP_EVENTS:
+            answers.put(msg)
+
+    import zenoh
+
+    with _Session(args) as z:
+        sub = z.declare_subscriber(keys.events, on_event)
+        try:
+            if payload is None:
+                z.delete(keys.map)
+            else:
+                z.put(keys.map, payload, encoding=zenoh.Encoding(MSGPACK),
+                      congestion_control=zenoh.CongestionControl.BLOCK)
+            try:
+                msg = answers.get(timeout=timeout)
+            except queue.Empty:
+                raise _no_reply(f"the planner on {keys.map}", timeout) from None
+        finally:
+            sub.undeclare()
+    if args.json:
+        print(json.dumps(msg, indent=2))
+    if msg["type"] == "map_rejected":
+        _raise_reply_err(msg)
+    if not args.json:
+        if msg["type"] == "map_cleared":
+            print(f"map of {args.robot} cleared" if msg.get("had_map") else
+                  f"{args.robot} had no map")
+        else:
+            m = msg.get("map", {})
+            print(f"map accepted for {args.robot}: {m.get('width')} x {m.get('height')} cells "
+                  f"of {m.get('resolution')} m, {m.get('occupied')} occupied, "
+                  f"{m.get('unknown')} unknown")
+    return EXIT_OK
+
+
 # ---------------------------------------------------------------------- twr metrics
 PLAN_TABLE = ("plan_id", "outcome", "duration", "segments", "rbar_p_planned",
               "rbar_p_measured", "R_tau_max", "violations", "planning_time_ms",
@@ -790,6 +873,10 @@ def build_parser() -> argparse.ArgumentParser:
                    f"{MAX_DURATION:g}); metrics and exports cost memory per second")
     p.add_argument("--robot", default=None, metavar="FILE.toml",
                    help="robot parameter file (default: the shipped burger.toml)")
+    p.add_argument("--map", default=None, metavar="FILE.yaml",
+                   help="a map in ROS map_server's format (YAML + PGM/PNG): the plan keeps "
+                   "the robot's footprint plus --inflation clear of its occupied cells and "
+                   "slows down near unknown ones (--waypoints only)")
     p.add_argument("--out", default=None, metavar="FILE",
                    help="trajectory document to write (.json, or .msgpack)")
     p.add_argument("--plot", default=None, metavar="FILE.png",
@@ -821,6 +908,17 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Put on {prefix}/{robot}/stop.")
     p.add_argument("--robot", required=True, help="robot id, e.g. r1")
     p.set_defaults(func=cmd_stop)
+
+    # map
+    p = sub.add_parser(
+        "map", parents=[zparent], help="give a robot's planner a map, or clear it",
+        description="Put a map_server map (YAML + PGM/PNG) on {prefix}/{robot}/map, or "
+        "delete it with --clear; waits for the planner's map_accepted / map_rejected event.",
+    )
+    p.add_argument("--robot", required=True, help="robot id, e.g. r1")
+    p.add_argument("file", nargs="?", default=None, metavar="FILE.yaml", help="the map")
+    p.add_argument("--clear", action="store_true", help="remove the robot's map")
+    p.set_defaults(func=cmd_map)
 
     # metrics
     p = sub.add_parser(
