@@ -6,9 +6,12 @@ a Two-Wheeled Mobile Robot in an Uncertain Environment", IEEE TIE 67(7), 2020.
 
 from .api import Planner, plan, planner_for, replan, stop
 from .errors import (
+    CollisionError,
     FieldError,
     InfeasibleError,
+    MapError,
     ModeError,
+    OutsideMapError,
     PathParameterError,
     PlannerError,
     RobotParamsError,
@@ -16,7 +19,9 @@ from .errors import (
     UnknownKeyError,
     WaypointError,
 )
+from .map_file import load_map
 from .model import DiffDriveModel
+from .occupancy import OccupancyGrid
 from .options import MODES, PlanOptions, StartState
 from .robot import Geometry, RobotParams, default_robot_path, load_robot
 from .saturation import Metrics
@@ -25,12 +30,16 @@ from .trajectory import Samples, Trajectory
 
 __all__ = [
     "MODES",
+    "CollisionError",
     "DiffDriveModel",
     "FieldError",
     "Geometry",
     "InfeasibleError",
+    "MapError",
     "Metrics",
     "ModeError",
+    "OccupancyGrid",
+    "OutsideMapError",
     "PathParameterError",
     "PlanOptions",
     "Planner",
@@ -45,6 +54,7 @@ __all__ = [
     "UnknownKeyError",
     "WaypointError",
     "default_robot_path",
+    "load_map",
     "load_robot",
     "plan",
     "planner_for",
