@@ -3,7 +3,12 @@ paper's Cases I, II and III through the wire (one robot per case, each way-point
 its arrival time), prints a metrics table and writes plots.
 
     twr demo [--out out/demo] [--time-scale 1.0] [--listen tcp/127.0.0.1:7447]
-             [--mode paper|optimal] [--robot-file FILE|NAME]
+             [--mode paper|optimal] [--robot-file FILE|NAME] [--ros2]
+
+With ``--ros2`` the robots are TurtleBot3-like ROS 2 robots (``twr up --ros2``: the bridge and
+the simulator's ROS 2 mode) and the way-points go out as a ROS user sends them: a
+``nav_msgs/Path`` on ``/<robot>/goal_path`` with the way-points known so far (the bridge drops
+those the robot has passed); the states come from the bridge (odometry and joint efforts).
 
 Way-points go out exactly as a user would send them: a Zenoh get on
 ``twr/<robot>/plan`` with ``{"points": [...], "append": true}`` for the later ones.
@@ -27,8 +32,16 @@ from twr.planner import MODES, load_robot
 from twr.planner.robot import robot_path
 from twr.planner.saturation import time_average, wheel_ratios
 from twr.planner.scenario import CASES, load_case, parse_scenario, run_scenario
+from twr.services.ros2.messages import PATH
+from twr.services.ros2.node import RosNode
 from twr.services.runtime.flags import make_config
-from twr.services.tools.launcher import Stack, StackOptions
+from twr.services.tools.launcher import (
+    ROS2_ROBOT,
+    ROS2_SERVICES,
+    SERVICES,
+    Stack,
+    StackOptions,
+)
 from twr.services.wire import Keys, decode, encode
 
 
@@ -56,6 +69,11 @@ class DemoOptions:
     timeout: float = 60.0  # [s] to wait for the goals to be reached
     mode: str | None = None  # the timing law of every goal (None: each scenario's own)
     robot_file: str | None = None  # the robot of every service (None: the default robot)
+    ros2: bool = False  # ROS 2 robots through the bridge (twr up --ros2)
+
+    def robot_name(self) -> str | None:
+        """The robot file of the run (--ros2 runs the TurtleBot3 unless told otherwise)."""
+        return self.robot_file or (ROS2_ROBOT if self.ros2 else None)
 
 
 @dataclass
@@ -79,6 +97,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--robot-file", default=d.robot_file, metavar="FILE|NAME",
                    help="robot of the planner, the simulator and the monitor (default: the "
                    "shipped burger)")
+    p.add_argument("--ros2", action="store_true",
+                   help="TurtleBot3-like ROS 2 robots through the bridge; goals as "
+                   "nav_msgs/Path on /<robot>/goal_path (real time only)")
     p.add_argument("--no-plots", action="store_true", help="skip the figures")
     return p
 
@@ -86,7 +107,7 @@ def build_parser() -> argparse.ArgumentParser:
 def options_from_args(args: argparse.Namespace) -> DemoOptions:
     return DemoOptions(cases=tuple(args.cases), out=args.out, listen=args.listen,
                        time_scale=args.time_scale, timeout=args.timeout, mode=args.mode,
-                       robot_file=args.robot_file)
+                       robot_file=args.robot_file, ros2=args.ros2)
 
 
 def case_doc(case: str, mode: str | None) -> dict[str, Any]:
@@ -119,6 +140,25 @@ def _drive(session: zenoh.Session, run: CaseRun, time_scale: float) -> None:
         run.replies.append(_send(session, keys.plan, goal))
 
 
+def _drive_ros2(node: RosNode, run: CaseRun) -> None:
+    """Publish the case's way-points at their arrival times as a ROS user does: a Path with
+    every way-point known so far, each pose facing along the path (so that the last pose's
+    heading, which the bridge takes as the final heading, is the one the path arrives with)."""
+    start, events, _ = parse_scenario(run.doc)
+    pub = node.publisher("goal_path", PATH)
+    known = [np.asarray(start.position, dtype=float)]
+    t_wall0 = time.monotonic()
+    time.sleep(0.3)  # the bridge and the router learn the new publisher
+    for t_k, points in events:
+        delay = t_wall0 + t_k - time.monotonic()
+        if delay > 0:
+            time.sleep(delay)
+        known += [np.asarray(p, dtype=float) for p in points]
+        pts = np.array(known)
+        yaws = np.arctan2(*(pts[1:] - pts[:-1])[:, ::-1].T)
+        pub.publish(node.codec.path(pts[1:, 0], pts[1:, 1], yaws, time.time(), "odom"))
+
+
 def measured_rbar_p(states: list[dict[str, Any]], qd_max: np.ndarray, tau_max: np.ndarray,
                     t_from: float, t_to: float) -> float:
     """eq. 25 from the simulator's measured wheel speeds and applied torques."""
@@ -127,20 +167,28 @@ def measured_rbar_p(states: list[dict[str, Any]], qd_max: np.ndarray, tau_max: n
         return math.nan
     t = np.array([s["t"] for s in rows])
     qd = np.array([s["qd"] for s in rows])
-    tau = np.array([s["tau"] for s in rows])
+    # A robot without torque readings: R_tau unknown, R_p is R_v (as the monitor has it).
+    tau = np.array([s["tau"] if s.get("tau") is not None else (0.0, 0.0) for s in rows])
     return float(time_average(t, wheel_ratios(qd, tau, qd_max, tau_max)[2]))
 
 
 def run_cases(opts: DemoOptions) -> DemoResult:
     """Start the stack, drive the cases through the wire (one robot each), collect what the
     robots did and the monitor's summaries; the stack is stopped on return."""
-    robot = load_robot(opts.robot_file)
+    if opts.ros2 and opts.time_scale != 1.0:
+        raise ValueError("--ros2 runs at real time only (ROS stamps are wall-clock times)")
+    if opts.ros2 and opts.mode not in (None, "paper"):
+        raise ValueError("--mode works without --ros2 only: a ROS goal carries no timing law "
+                         "(the planner plans it with its defaults)")
+    robot = load_robot(opts.robot_name())
     runs = [CaseRun(c, f"r{i + 1}", case_doc(c, opts.mode)) for i, c in enumerate(opts.cases)]
     by_robot = {r.robot: r for r in runs}
+    name = opts.robot_name()
     stack_opts = StackOptions(
         listen=[opts.listen], robots=len(runs), db=str(Path(opts.out) / "twr-metrics.db"),
-        multicast=False, time_scale=opts.time_scale,
-        robot_file=None if opts.robot_file is None else str(robot_path(opts.robot_file)),
+        multicast=False, time_scale=None if opts.ros2 else opts.time_scale,
+        robot_file=None if name is None else str(robot_path(name)),
+        ros2=opts.ros2, services=ROS2_SERVICES if opts.ros2 else SERVICES,
     )
     summaries: dict[str, dict[str, Any]] = {}
     with Stack(stack_opts) as stack:
@@ -156,6 +204,13 @@ def run_cases(opts: DemoOptions) -> DemoResult:
             def on_event(sample: zenoh.Sample) -> None:
                 msg, _ = decode(sample.payload.to_bytes())
                 run = by_robot.get(msg.get("robot"))
+                if run is not None and opts.ros2:
+                    # No reply to a ROS goal: the planner's acceptances and the bridge's
+                    # refusals stand for them.
+                    if msg.get("type") == "plan_accepted":
+                        run.replies.append(msg)
+                    elif msg.get("type") == "error" and msg.get("source") == "bridge":
+                        run.replies.append({"error": msg.get("error")})
                 if run is not None and msg.get("type") in ("goal_reached", "watchdog"):
                     last = run.replies[-1] if run.replies else {}
                     if msg.get("type") == "watchdog" or msg.get("plan_id") == last.get("plan_id"):
@@ -163,8 +218,11 @@ def run_cases(opts: DemoOptions) -> DemoResult:
 
             subs = [session.declare_subscriber("twr/*/state", on_state),
                     session.declare_subscriber("twr/*/events", on_event)]
-            threads = [threading.Thread(target=_drive, args=(session, r, opts.time_scale))
-                       for r in runs]
+            nodes = [RosNode(session, "twr_demo", f"/{r.robot}") for r in runs] \
+                if opts.ros2 else []
+            threads = [threading.Thread(target=_drive_ros2, args=(nodes[i], r)) if opts.ros2
+                       else threading.Thread(target=_drive, args=(session, r, opts.time_scale))
+                       for i, r in enumerate(runs)]
             for th in threads:
                 th.start()
             for th in threads:
@@ -179,6 +237,8 @@ def run_cases(opts: DemoOptions) -> DemoResult:
                         summaries[r.robot] = decode(reply.ok.payload.to_bytes())[0]
             for sub in subs:
                 sub.undeclare()
+            for node in nodes:
+                node.close()
     return DemoResult(runs, summaries, robot)
 
 
@@ -255,8 +315,13 @@ def _mm(x: Any) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    return run_demo(options_from_args(args), plots=not args.no_plots)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return run_demo(options_from_args(args), plots=not args.no_plots)
+    except ValueError as exc:
+        parser.error(str(exc))
+        return 2
 
 
 if __name__ == "__main__":
