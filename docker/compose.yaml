@@ -10,7 +10,14 @@
 # Start order: router -> monitor (healthy, so it records everything) -> planner (healthy)
 # -> simulator.  The services also retry their connection to the router by themselves.
 # Variables: TWR_ROBOTS (default 1), TWR_TIME_SCALE (default 1.0), TWR_PORT (host port of
-# the router, default 7447; published on the host's loopback only).
+# the router, default 7447; published on the host's loopback only), TWR_ROBOT_FILE (a
+# shipped robot's name or a path inside the image, default burger).
+#
+# Profiles (docker/.env selects "sim" when none is given):
+#   sim       the PyBullet simulator driven by the planner's references (the default)
+#   ros2      the ROS 2 bridge for real ROS 2 robots over rmw_zenoh (docs/ROS2.md)
+#   ros2-sim  the bridge and the TurtleBot3-like simulator that takes only ROS 2 cmd_vel
+#   TWR_ROBOT_FILE=turtlebot3_burger docker compose -f docker/compose.yaml --profile ros2-sim up
 
 name: twr
 
@@ -53,6 +60,8 @@ services:
       - --connect
       - tcp/router:7447
       - --no-multicast-scouting
+      - --robot-file
+      - "${TWR_ROBOT_FILE:-burger}"
       - --db
       - /data/twr-metrics.db
     volumes:
@@ -72,6 +81,8 @@ services:
       - --connect
       - tcp/router:7447
       - --no-multicast-scouting
+      - --robot-file
+      - "${TWR_ROBOT_FILE:-burger}"
     depends_on:
       router:
         condition: service_started
@@ -84,11 +95,14 @@ services:
 
   simulator:
     <<: *twr-service
+    profiles: ["sim"]
     command:
       - twr-simulator
       - --connect
       - tcp/router:7447
       - --no-multicast-scouting
+      - --robot-file
+      - "${TWR_ROBOT_FILE:-burger}"
       - --robots
       - "${TWR_ROBOTS:-1}"
       - --time-scale
@@ -97,6 +111,59 @@ services:
       router:
         condition: service_started
       planner:
+        condition: service_healthy
+    healthcheck:
+      <<: *healthcheck-timing
+      test: ["CMD", "python", "-m", "twr.services.tools.healthcheck", "--service", "simulator",
+             "--connect", "tcp/router:7447", "--no-multicast-scouting", "--quiet"]
+
+  bridge:
+    <<: *twr-service
+    profiles: ["ros2", "ros2-sim"]
+    command:
+      - twr-ros2-bridge
+      - --connect
+      - tcp/router:7447
+      - --no-multicast-scouting
+      - --robot-file
+      - "${TWR_ROBOT_FILE:-burger}"
+      - --robot-id
+      - "${TWR_ROBOT_ID:-r1}"
+      - --ros-domain
+      - "${ROS_DOMAIN_ID:-0}"
+      - --cmd-vel-type
+      - "${TWR_CMD_VEL_TYPE:-twist}"
+    depends_on:
+      router:
+        condition: service_started
+      planner:
+        condition: service_healthy
+    healthcheck:
+      <<: *healthcheck-timing
+      test: ["CMD", "python", "-m", "twr.services.tools.healthcheck", "--service", "bridge",
+             "--connect", "tcp/router:7447", "--no-multicast-scouting", "--quiet"]
+
+  ros2-simulator:
+    <<: *twr-service
+    profiles: ["ros2-sim"]
+    command:
+      - twr-simulator
+      - --ros2
+      - --connect
+      - tcp/router:7447
+      - --no-multicast-scouting
+      - --robot-file
+      - "${TWR_ROBOT_FILE:-burger}"
+      - --robot-id
+      - "${TWR_ROBOT_ID:-r1}"
+      - --ros-domain
+      - "${ROS_DOMAIN_ID:-0}"
+      - --cmd-vel-type
+      - "${TWR_CMD_VEL_TYPE:-twist}"
+    depends_on:
+      router:
+        condition: service_started
+      bridge:
         condition: service_healthy
     healthcheck:
       <<: *healthcheck-timing

@@ -153,3 +153,14 @@ def test_reserve_bench(tmp_path: Path) -> None:
                     r"\s+reached")
     cost = one(out, rf"3 / 5 %\s+optimal\s+I\s+{NUM}\s+({NUM})\s+\d+\s+{NUM}\s+{NUM}\s+reached")
     assert base and float(cost.group(1)) > 1.0, out  # a reserve costs time
+
+
+@pytest.mark.system
+def test_ros2_bench(tmp_path: Path) -> None:
+    out = run_bench(tmp_path, "ros2_bench", "--goals", "2", "--cases", "I")
+    one(out, r"what\s+n\s+p50\s+p99\s+max")
+    lat = one(out, rf"goal_pose -> first cmd_vel \[ms\]\s+(\d+)\s+{NUM}\s+{NUM}\s+{NUM}")
+    assert lat.group(1) == "2", out
+    one(out, rf"cmd_vel period - 50 ms \[ms\]\s+\d+\s+{NUM}\s+{NUM}\s+{NUM}")
+    for sim in (r"TurtleBot3-like \(ROS 2\)", "torque mode"):
+        one(out, rf"{sim}\s+I\s+{NUM}\s+{NUM}\s+\d+\s+reached")

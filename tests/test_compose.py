@@ -28,8 +28,10 @@ REPO = Path(__file__).resolve().parents[1]
 COMPOSE_FILE = REPO / "docker" / "compose.yaml"
 ROUTER_IMAGE = "eclipse/zenoh:1.10.1"
 OUR_SERVICES = ("planner", "simulator", "monitor")
+ROS2_SERVICES = ("planner", "bridge", "ros2-simulator", "monitor")  # --profile ros2-sim
 # Variables the file interpolates: the test uses their defaults.
-COMPOSE_VARS = ("TWR_ROBOTS", "TWR_TIME_SCALE", "TWR_PORT")
+COMPOSE_VARS = ("TWR_ROBOTS", "TWR_TIME_SCALE", "TWR_PORT", "TWR_ROBOT_FILE", "TWR_ROBOT_ID",
+                "ROS_DOMAIN_ID", "TWR_CMD_VEL_TYPE", "COMPOSE_PROFILES")
 
 
 def compose_binary() -> Path:
@@ -42,8 +44,8 @@ def compose_binary() -> Path:
     return binary
 
 
-def run_compose(*args: str) -> subprocess.CompletedProcess[str]:
-    env = {k: v for k, v in os.environ.items() if k not in COMPOSE_VARS}
+def run_compose(*args: str, **env_vars: str) -> subprocess.CompletedProcess[str]:
+    env = {k: v for k, v in os.environ.items() if k not in COMPOSE_VARS} | env_vars
     return subprocess.run(
         [str(compose_binary()), "-f", str(COMPOSE_FILE), *args],
         capture_output=True, text=True, timeout=60, env=env, cwd=REPO,
@@ -53,6 +55,16 @@ def run_compose(*args: str) -> subprocess.CompletedProcess[str]:
 @pytest.fixture(scope="module")
 def config() -> dict[str, Any]:
     result = run_compose("config", "--format", "json")
+    assert result.returncode == 0, result.stderr
+    return json.loads(result.stdout)
+
+
+@pytest.fixture(scope="module")
+def ros2_config() -> dict[str, Any]:
+    """The ros2-sim profile (the bridge and the TurtleBot3-like simulator), on the TurtleBot3
+    robot file as docker/compose.yaml's header says to run it."""
+    result = run_compose("--profile", "ros2-sim", "config", "--format", "json",
+                         TWR_ROBOT_FILE="turtlebot3_burger")
     assert result.returncode == 0, result.stderr
     return json.loads(result.stdout)
 
@@ -118,6 +130,24 @@ def test_compose_binary_rejects_a_broken_file(tmp_path: Path) -> None:
 def test_services_present(config: dict[str, Any]) -> None:
     assert set(config["services"]) == {"router", *OUR_SERVICES}
     assert config["services"]["router"]["image"] == ROUTER_IMAGE
+
+
+def test_ros2_profiles(ros2_config: dict[str, Any], scripts: dict[str, str]) -> None:
+    assert set(ros2_config["services"]) == {"router", *ROS2_SERVICES}  # no torque simulator
+    real = run_compose("--profile", "ros2", "config", "--services")
+    assert set(real.stdout.split()) == {"router", "planner", "bridge", "monitor"}
+    for service in ROS2_SERVICES:
+        svc = ros2_config["services"][service]
+        module, flags = resolve_program(as_argv(svc["command"]), scripts)
+        args = parse_with_program(module, flags, f"service {service}")
+        assert args.zenoh_connect == ["tcp/router:7447"] and args.zenoh_no_multicast
+        assert args.robot_file == "turtlebot3_burger"  # every service, one robot
+        test = as_argv(svc["healthcheck"]["test"])[1:]
+        hmod, hflags = resolve_program(test, scripts)
+        assert parse_with_program(hmod, hflags, f"health check of {service}").service == (
+            "simulator" if service == "ros2-simulator" else service)
+    sim = as_argv(ros2_config["services"]["ros2-simulator"]["command"])
+    assert "--ros2" in sim
 
 
 def test_router_config_file(config: dict[str, Any]) -> None:

@@ -209,7 +209,8 @@ def test_launcher_flags_are_accepted(name: str) -> None:
 def test_ros2_stack_flags_are_accepted(name: str) -> None:
     args = launcher.build_parser().parse_args(
         ["--ros2", "--robots", "2", "--ros-domain", "7", "--ros-distro", "humble",
-         "--cmd-vel-type", "stamped", "--no-multicast-scouting"])
+         "--cmd-vel-type", "stamped", "--ros-namespace", "/tb3_{robot}",
+         "--no-multicast-scouting"])
     opts = launcher.options_from_args(args)
     assert opts.services == launcher.ROS2_SERVICES and opts.robot_file == launcher.ROS2_ROBOT
     argv = launcher.command_lines(opts)[name]
@@ -218,6 +219,8 @@ def test_ros2_stack_flags_are_accepted(name: str) -> None:
     if name in ("bridge", "simulator"):
         assert (parsed.ros_domain, parsed.ros_distro, parsed.cmd_vel_type) == (
             7, "humble", "stamped")
+        dest = "namespace" if name == "bridge" else "ros_namespace"
+        assert getattr(parsed, dest) == "/tb3_{robot}"
     if name == "bridge":
         assert parsed.robot_id == ["r1", "r2"]
     if name == "simulator":

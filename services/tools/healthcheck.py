@@ -19,7 +19,7 @@ import zenoh
 from twr.services.runtime.flags import add_zenoh_args, config_from_args
 from twr.services.wire import DEFAULT_PREFIX
 
-SERVICES = ("router", "planner", "simulator", "monitor")
+SERVICES = ("router", "planner", "simulator", "monitor", "bridge")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -102,6 +102,7 @@ class StackOptions:
     ros_domain: int | None = None  # ROS_DOMAIN_ID of the bridge and the simulator
     ros_distro: str | None = None
     cmd_vel_type: str | None = None  # "twist" or "stamped"
+    ros_namespace: str | None = None  # the robots' ROS namespace template ("/{robot}")
 
     def endpoints(self) -> list[str]:
         """Where the services (and the launcher's watcher) connect."""
@@ -195,7 +196,8 @@ def _ros_flags(opts: StackOptions) -> list[str]:
     """The ROS 2 flags that the bridge and the simulator share."""
     flags: list[str] = []
     for flag, value in (("--ros-domain", opts.ros_domain), ("--ros-distro", opts.ros_distro),
-                        ("--cmd-vel-type", opts.cmd_vel_type)):
+                        ("--cmd-vel-type", opts.cmd_vel_type),
+                        ("--ros-namespace", opts.ros_namespace)):
         if value is not None:
             flags += [flag, str(value)]
     return flags
@@ -559,6 +561,9 @@ def add_up_arguments(parser: argparse.ArgumentParser) -> None:
     ros.add_argument("--cmd-vel-type", choices=("twist", "stamped"), default=None,
                      help="cmd_vel as Twist (default) or TwistStamped (a TurtleBot3 on "
                      "Jazzy)")
+    ros.add_argument("--ros-namespace", default=None, metavar="TEMPLATE",
+                     help="the robots' ROS namespace, {robot} is the id (default '/{robot}'; "
+                     "'/' for one robot's plain topics)")
     up.add_argument("--ready-file", default=None, metavar="PATH",
                     help="write a JSON file (pids, endpoints) once every service is up")
     up.add_argument("--ready-timeout", type=float, default=60.0, metavar="S",
@@ -601,6 +606,7 @@ def options_from_args(args: argparse.Namespace) -> StackOptions:
         ros_domain=args.ros_domain,
         ros_distro=args.ros_distro,
         cmd_vel_type=args.cmd_vel_type,
+        ros_namespace=args.ros_namespace,
     )
 
 
@@ -638,7 +644,8 @@ def run_up(args: argparse.Namespace) -> int:
         return 2
     ros_only = [f for f, v in (("--no-sim", args.no_sim), ("--ros-domain", args.ros_domain),
                                ("--ros-distro", args.ros_distro),
-                               ("--cmd-vel-type", args.cmd_vel_type)) if v]
+                               ("--cmd-vel-type", args.cmd_vel_type),
+                               ("--ros-namespace", args.ros_namespace)) if v]
     if ros_only and not args.ros2:
         print(f"twr up: {', '.join(ros_only)} needs --ros2", file=sys.stderr)
         return 2
