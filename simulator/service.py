@@ -26,7 +26,7 @@ import zenoh
 from twr.planner.errors import RobotParamsError
 from twr.planner.robot import RobotParams, load_robot
 from twr.services import wire
-from twr.services.runtime.daemon import Daemon, add_daemon_args
+from twr.services.runtime.daemon import Daemon, add_daemon_args, positive
 from twr.services.runtime.flags import add_zenoh_args, config_from_args
 from twr.services.wire.references import BadReferenceError, Segment, parse_reference
 
@@ -66,11 +66,6 @@ def _time_scale(text: str) -> float:
     return value
 
 
-def _positive(text: str) -> float:
-    value = float(text)
-    if not (math.isfinite(value) and value > 0.0):
-        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
-    return value
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -82,8 +77,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--robot-file", default=None, metavar="FILE",
                     help="robot TOML file (default: planner/robots/burger.toml)")
     ap.add_argument("--prefix", default=wire.DEFAULT_PREFIX)
-    ap.add_argument("--physics-rate", type=_positive, default=240.0, metavar="HZ")
-    ap.add_argument("--state-rate", type=_positive, default=60.0, metavar="HZ",
+    ap.add_argument("--physics-rate", type=positive, default=240.0, metavar="HZ")
+    ap.add_argument("--state-rate", type=positive, default=60.0, metavar="HZ",
                     help="minimum state rate in sim time (every floor(physics/state) steps)")
     ap.add_argument("--time-scale", type=_time_scale, default=1.0, metavar="X",
                     help="sim seconds per wall second; 0 or 'max' = as fast as possible")
@@ -92,9 +87,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--gui", action="store_true", help="PyBullet GUI (implies a shared world)")
     ap.add_argument("--kv", type=float, default=ControllerParams.kv,
                     help="wheel-speed feedback gain [N m s/rad]")
-    ap.add_argument("--watchdog-timeout", type=_positive,
+    ap.add_argument("--watchdog-timeout", type=positive,
                     default=ControllerParams.watchdog_timeout, metavar="S")
-    ap.add_argument("--brake-gain", type=_positive, default=ControllerParams.brake_gain)
+    ap.add_argument("--brake-gain", type=positive, default=ControllerParams.brake_gain)
     ros2_robot.add_ros2_args(ap)
     add_daemon_args(ap)
     add_zenoh_args(ap)

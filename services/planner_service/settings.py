@@ -6,12 +6,11 @@ The defaults are the :class:`Settings` field defaults; the parser shows and uses
 from __future__ import annotations
 
 import argparse
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 from twr.planner.schema import MAX_DURATION
-from twr.services.runtime.daemon import add_daemon_args
+from twr.services.runtime.daemon import add_daemon_args, non_negative, positive
 from twr.services.runtime.flags import add_zenoh_args
 from twr.services.wire import DEFAULT_PREFIX, JSON, MSGPACK
 
@@ -51,18 +50,8 @@ class Settings:
                    trajectory_format=JSON if args.trajectory_format == "json" else MSGPACK)
 
 
-def _positive(text: str) -> float:
-    value = float(text)
-    if not math.isfinite(value) or value <= 0.0:
-        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text}")
-    return value
 
 
-def _non_negative(text: str) -> float:
-    value = float(text)
-    if not math.isfinite(value) or value < 0.0:
-        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text}")
-    return value
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -78,20 +67,20 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--robots", default=d.robots, metavar="KEYEXPR",
                         help=f"robot ids this instance serves, one key chunk (default "
                         f"'{d.robots}')")
-    parser.add_argument("--ref-rate", type=_positive, default=d.ref_rate, metavar="HZ",
+    parser.add_argument("--ref-rate", type=positive, default=d.ref_rate, metavar="HZ",
                         help=f"reference sample rate (default {d.ref_rate:g} Hz, dt "
                         f"{1.0 / d.ref_rate:g} s)")
-    parser.add_argument("--preview", type=_positive, default=d.preview, metavar="SECONDS",
+    parser.add_argument("--preview", type=positive, default=d.preview, metavar="SECONDS",
                         help=f"preview window per wheels/ref message (default {d.preview:g} s: "
                         "the robot keeps references through a stall of the planner or the "
                         "network of about 0.3 s)")
-    parser.add_argument("--publish-rate", type=_positive, default=d.publish_rate, metavar="HZ",
+    parser.add_argument("--publish-rate", type=positive, default=d.publish_rate, metavar="HZ",
                         help=f"wheels/ref messages per second per robot (default "
                         f"{d.publish_rate:g})")
-    parser.add_argument("--lead", type=_non_negative, default=d.lead, metavar="SECONDS",
+    parser.add_argument("--lead", type=non_negative, default=d.lead, metavar="SECONDS",
                         help="a new plan starts at least this far ahead of the estimated sim "
                         f"time, more on a loaded machine (default {d.lead:g} s)")
-    parser.add_argument("--max-duration", type=_positive, default=d.max_duration,
+    parser.add_argument("--max-duration", type=positive, default=d.max_duration,
                         metavar="SECONDS", help="refuse plans longer than this (default "
                         f"{d.max_duration:g} s)")
     parser.add_argument("--doc-workers", type=int, default=d.doc_workers, metavar="N",

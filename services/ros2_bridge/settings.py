@@ -7,13 +7,12 @@ The defaults are the dataclass field defaults; the parser shows and uses them.
 from __future__ import annotations
 
 import argparse
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 from twr.services.ros2.names import DEFAULT_DISTRO, DEFAULT_DOMAIN, DISTROS, MAX_DOMAIN
 from twr.services.ros2.names import validate_name as validate_ros_name
-from twr.services.runtime.daemon import add_daemon_args
+from twr.services.runtime.daemon import add_daemon_args, non_negative, positive
 from twr.services.runtime.flags import add_zenoh_args
 from twr.services.wire import DEFAULT_PREFIX, WILDCARD_CHARS
 
@@ -116,18 +115,8 @@ class Settings:
                              f"{self.ros_domain}")
 
 
-def _positive(text: str) -> float:
-    value = float(text)
-    if not math.isfinite(value) or value <= 0.0:
-        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text}")
-    return value
 
 
-def _non_negative(text: str) -> float:
-    value = float(text)
-    if not math.isfinite(value) or value < 0.0:
-        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text}")
-    return value
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -151,22 +140,22 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--cmd-vel-type", choices=CMD_VEL_TYPES, default=d.cmd_vel_type,
                         help=f"cmd_vel as geometry_msgs/Twist or TwistStamped (default "
                         f"{d.cmd_vel_type}; a TurtleBot3 on Jazzy takes 'stamped')")
-    parser.add_argument("--cmd-rate", type=_positive, default=d.cmd_rate, metavar="HZ",
+    parser.add_argument("--cmd-rate", type=positive, default=d.cmd_rate, metavar="HZ",
                         help=f"cmd_vel rate while driving (default {d.cmd_rate:g} Hz)")
-    parser.add_argument("--odom-timeout", type=_positive, default=d.odom_timeout,
+    parser.add_argument("--odom-timeout", type=positive, default=d.odom_timeout,
                         metavar="S", help="odometry older than this is stale: zero twist "
                         f"(default {d.odom_timeout:g} s)")
-    parser.add_argument("--ref-timeout", type=_non_negative, default=d.ref_timeout,
+    parser.add_argument("--ref-timeout", type=non_negative, default=d.ref_timeout,
                         metavar="S", help="a gap in the references is coasted through for "
                         f"this long, then zero twist (default {d.ref_timeout:g} s)")
-    parser.add_argument("--kx", type=_non_negative, default=g.k_x,
+    parser.add_argument("--kx", type=non_negative, default=g.k_x,
                         help=f"tracking gain on the along-track error [1/s] (default {g.k_x:g})")
-    parser.add_argument("--ky", type=_non_negative, default=g.k_y,
+    parser.add_argument("--ky", type=non_negative, default=g.k_y,
                         help=f"tracking gain on the lateral error [1/m^2] (default {g.k_y:g})")
-    parser.add_argument("--ktheta", type=_non_negative, default=g.k_theta,
+    parser.add_argument("--ktheta", type=non_negative, default=g.k_theta,
                         help=f"tracking gain on the heading error [1/m] (default "
                         f"{g.k_theta:g})")
-    parser.add_argument("--simplify", type=_non_negative, default=d.simplify, metavar="TOL",
+    parser.add_argument("--simplify", type=non_negative, default=d.simplify, metavar="TOL",
                         help=f"a goal_path is reduced to its corners within TOL m (default "
                         f"{d.simplify:g})")
     parser.add_argument("--frame", default=d.frame,

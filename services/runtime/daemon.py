@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import gc
 import logging
+import math
 import signal
 import sys
 import threading
@@ -36,6 +37,22 @@ OPEN_POLL = 0.05  # [s] a stop is seen this soon while the session opens
 
 class StoppedError(Exception):
     """A stop signal came before the Zenoh session was open."""
+
+
+def positive(text: str) -> float:
+    """An argparse type: a finite number > 0."""
+    value = float(text)
+    if not math.isfinite(value) or value <= 0.0:
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text}")
+    return value
+
+
+def non_negative(text: str) -> float:
+    """An argparse type: a finite number >= 0."""
+    value = float(text)
+    if not math.isfinite(value) or value < 0.0:
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text}")
+    return value
 
 
 def add_daemon_args(parser: argparse.ArgumentParser) -> None:
