@@ -170,7 +170,7 @@ def test_ros2_bench(tmp_path: Path) -> None:
 def test_load_bench(tmp_path: Path) -> None:
     out = run_bench(tmp_path, "load_bench", "--robots", "2", "--rates", "5,10", "--seconds",
                     "1.5")
-    one(out, r"goals/s\s+sent\s+accepted\s+refused\s+lost\s+accepted/s\s+recv->acc p50\s+"
+    one(out, r"\s*goals/s\s+sent\s+accepted\s+refused\s+lost\s+accepted/s\s+recv->acc p50\s+"
              r"p99 \[ms\]\s+moving n\s+recv->1st ref p50\s+p99 \[ms\]")
     rows = lines(out, rf"\s+(\d+)\s+(\d+)\s+(\d+)\s+0\s+0\s+{NUM}\s+{NUM}\s+{NUM}\s+\d+"
                       rf"\s+{NUM}\s+{NUM}")
