@@ -16,9 +16,12 @@ import pytest
 import zenoh.ext
 from rclpy.serialization import deserialize_message, serialize_message
 
+from twr.planner.occupancy import OccupancyGrid
 from twr.services.ros2 import attachment, messages, names
 from twr.services.ros2.messages import (
     JOINT_STATE,
+    LASER_SCAN,
+    OCCUPANCY_GRID,
     ODOMETRY,
     PATH,
     POSE_STAMPED,
@@ -27,11 +30,14 @@ from twr.services.ros2.messages import (
     TYPES,
     MessageError,
     codec,
+    laser_scan_of,
+    occupancy_grid_of,
     odometry_of,
     path_of,
     pose_of,
     twist_of,
 )
+from twr.services.wire.scans import ScanGeometry
 
 CODEC = codec("jazzy")
 
@@ -64,7 +70,15 @@ def samples() -> dict[str, object]:
         PATH: c.path([0.0, 0.5, 1.0], [0.0, 0.25, -0.5], [0.0, 1.0, -2.5], 3.25, "odom"),
         JOINT_STATE: c.joint_state(["wheel_left_joint", "wheel_right_joint"], [1.5, -2.0],
                                    [3.0, 3.5], [0.01, -0.02], 5.5),
+        LASER_SCAN: c.laser_scan(GEOMETRY, [1.0, np.inf, -np.inf, 0.5, 3.25], 8.5, "base_scan"),
+        OCCUPANCY_GRID: c.occupancy_grid(GRID, 9.25),
     }
+
+
+# Five beams, a 3 x 2 map: values that float32 (LaserScan, MapMetaData) holds exactly.
+GEOMETRY = ScanGeometry(-0.5, 1.5, 0.5, 0.0, 0.25, 0.125, 3.5)
+GRID = OccupancyGrid(0.0625, (-1.5, 2.25, 0.5), np.array([[0, 100, -1], [50, 0, 100]], np.int8),
+                     "odom")
 
 
 def plain(msg: object) -> object:
@@ -145,6 +159,67 @@ def test_readers_name_what_is_wrong() -> None:
         CODEC.deserialize(raw[:40], ODOMETRY)
     with pytest.raises(MessageError, match="not CDR"):
         CODEC.deserialize(b"\x07\x07", ODOMETRY)
+
+
+def test_scan_and_map_readers() -> None:
+    scan = laser_scan_of(samples()[LASER_SCAN])
+    assert scan.t == 8.5 and scan.frame == "base_scan" and scan.geometry == GEOMETRY
+    assert scan.ranges.dtype == np.float32 and scan.ranges[1] == np.inf
+    grid = occupancy_grid_of(samples()[OCCUPANCY_GRID])
+    assert grid.origin == pytest.approx(GRID.origin, abs=1e-12) and grid.frame_id == "odom"
+    assert grid.resolution == 0.0625 and (grid.data == GRID.data).all()
+
+
+def bad_scan(**change: object) -> object:
+    msg = samples()[LASER_SCAN]
+    for k, v in change.items():
+        setattr(msg, k, v)
+    return msg
+
+
+@pytest.mark.parametrize(("change", "field", "code"), [
+    ({"angle_min": math.nan}, "angle_min", "non_finite"),
+    ({"range_max": math.inf}, "range_max", "non_finite"),
+    ({"angle_increment": 0.0}, "angle_increment", "bad_message"),
+    ({"angle_increment": -0.5}, "angle_increment", "bad_message"),
+    ({"range_max": 0.1}, "range_max", "bad_message"),
+    ({"scan_time": -1.0}, "scan_time", "bad_message"),
+    ({"ranges": np.ones(9, np.float32)}, "ranges", "bad_message"),
+    ({"ranges": np.ones(0, np.float32)}, "ranges", "bad_message"),
+    ({"intensities": np.ones(2, np.float32)}, "intensities", "bad_message"),
+    ({"angle_max": 40.0, "angle_increment": 8.0}, "angle_max", "bad_message"),
+])
+def test_bad_scans_name_the_field(change: dict, field: str, code: str) -> None:
+    with pytest.raises(MessageError) as err:
+        laser_scan_of(bad_scan(**change))
+    assert (err.value.field, err.value.code) == (field, code)
+    assert field in err.value.message
+
+
+def test_bad_maps_name_the_field() -> None:
+    def bad(edit) -> MessageError:
+        msg = samples()[OCCUPANCY_GRID]
+        edit(msg)
+        with pytest.raises(MessageError) as err:
+            occupancy_grid_of(msg)
+        assert err.value.field in err.value.message
+        return err.value
+
+    assert bad(lambda m: setattr(m.info, "resolution", math.nan)).field == "info.resolution"
+    assert bad(lambda m: setattr(m.info, "resolution", 0.0)).field == "info.resolution"
+    assert bad(lambda m: setattr(m.info, "width", 0)).field == "info.width"
+    assert bad(lambda m: setattr(m.info, "height", 3)).field == "data"
+    assert bad(lambda m: setattr(m, "data", np.array([0, 0, 0, 0, 0, -5], np.int8))
+               ).field == "data"
+    assert bad(lambda m: setattr(m.info.origin.position, "y", math.inf)
+               ).code == "non_finite"
+    assert bad(lambda m: setattr(m.info.origin.orientation, "x", 0.5)
+               ).field == "info.origin.orientation"
+    assert bad(lambda m: setattr(m.info.origin.position, "x", 1e7)).field == "info.origin"
+    raw = CODEC.serialize(samples()[OCCUPANCY_GRID], OCCUPANCY_GRID)
+    with pytest.raises(MessageError) as err:  # the limit of a topic, before decoding
+        CODEC.deserialize(raw, OCCUPANCY_GRID, max_bytes=len(raw) - 1)
+    assert err.value.code == "payload_too_large"
 
 
 def test_attachment_is_zenoh_ext_serialisation() -> None:

@@ -1,5 +1,5 @@
 """ROS 2 messages as CDR bytes (rosbags' typestore: no hand-written CDR) and their meaning for
-the planner: twists, poses, paths, odometry, joint states.
+the planner: twists, poses, paths, odometry, joint states, occupancy grids, laser scans.
 
 Type hashes are the typestore's (RIHS01, equal to those the ROS 2 packages ship; checked in
 tests/test_ros2_messages.py against the ROS 2 Python wheels); Humble puts no hash on the wire.
@@ -17,6 +17,10 @@ from typing import Any
 
 import numpy as np
 from rosbags.typesys import Stores, get_typestore
+
+from twr.planner.errors import MapError
+from twr.planner.occupancy import OccupancyGrid
+from twr.services.wire.scans import GEOMETRY_FIELDS, RANGES_DTYPE, ScanGeometry, ScanMessageError
 
 from .names import DEFAULT_DISTRO, DISTROS, NO_HASH
 
@@ -85,12 +89,12 @@ class Codec:
     def serialize(self, msg: Any, ros_type: str) -> bytes:
         return bytes(self.store.serialize_cdr(msg, ros_type))
 
-    def deserialize(self, raw: bytes, ros_type: str) -> Any:
+    def deserialize(self, raw: bytes, ros_type: str, max_bytes: int = MAX_MESSAGE_BYTES) -> Any:
         """Decode CDR; tolerant of trailing bytes (rclpy pads its serialised size), strict
         on everything else.  Raises :class:`MessageError`."""
-        if len(raw) > MAX_MESSAGE_BYTES:
+        if len(raw) > max_bytes:
             raise MessageError(f"{ros_type} sample of {len(raw)} bytes exceeds the limit of "
-                               f"{MAX_MESSAGE_BYTES} bytes", "payload", "payload_too_large")
+                               f"{max_bytes} bytes", "payload", "payload_too_large")
         if len(raw) < 4 or raw[0] != 0 or raw[1] not in (0, 1):
             raise MessageError(f"{ros_type} sample is not CDR (bad encapsulation header)",
                                "payload")
@@ -157,6 +161,25 @@ class Codec:
             position=np.asarray(position, dtype=np.float64),
             velocity=np.asarray(velocity, dtype=np.float64),
             effort=np.asarray(effort, dtype=np.float64))
+
+    def laser_scan(self, geometry: ScanGeometry, ranges: Any, t: float, frame: str) -> Any:
+        """A sensor_msgs/LaserScan of ``ranges`` (no intensities)."""
+        return self.types[LASER_SCAN](
+            header=self.header(t, frame),
+            **{f: float(getattr(geometry, f)) for f in GEOMETRY_FIELDS},
+            ranges=np.asarray(ranges, dtype=np.float32),
+            intensities=np.zeros(0, dtype=np.float32))
+
+    def occupancy_grid(self, grid: OccupancyGrid, t: float) -> Any:
+        """A nav_msgs/OccupancyGrid of ``grid`` (its frame, the origin's yaw as a rotation
+        about z)."""
+        T = self.types
+        x, y, yaw = grid.origin
+        hdr = self.header(t, grid.frame_id)
+        info = T["nav_msgs/msg/MapMetaData"](
+            map_load_time=hdr.stamp, resolution=float(grid.resolution), width=grid.width,
+            height=grid.height, origin=self.pose(x, y, yaw))
+        return T[OCCUPANCY_GRID](header=hdr, info=info, data=grid.data.ravel().copy())
 
 
 @lru_cache(maxsize=4)
@@ -317,3 +340,60 @@ def joint_state_of(msg: Any) -> JointState:
                                "(none, or one per name)", field)
         arrays[field] = arr
     return JointState(stamp_of(msg.header), names, **arrays)
+
+
+# ROS field of each field of planner.occupancy's checks (a MapError names the latter).
+_GRID_FIELDS = {"resolution": "info.resolution", "origin": "info.origin",
+                "width": "info.width", "height": "info.height", "data": "data",
+                "frame_id": "header.frame_id"}
+
+
+def occupancy_grid_of(msg: Any) -> OccupancyGrid:
+    """The occupancy grid of a nav_msgs/OccupancyGrid: its cells, resolution and origin (the
+    pose of cell (0, 0)'s corner, a rotation about z only) checked as the planner's map
+    messages are (planner/occupancy.py), every problem a MessageError naming the ROS field."""
+    stamp_of(msg.header)
+    info = msg.info
+    res = _finite(info.resolution, "info.resolution")
+    pos, q = info.origin.position, info.origin.orientation
+    x = _finite(pos.x, "info.origin.position.x")
+    y = _finite(pos.y, "info.origin.position.y")
+    yaw = yaw_of(q, "info.origin.orientation")
+    n2 = q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w
+    if (q.x * q.x + q.y * q.y) > 1e-6 * n2:
+        raise MessageError("info.origin.orientation is not a rotation about z (a map is "
+                           "planar)", "info.origin.orientation")
+    try:
+        return OccupancyGrid.from_cells(res, (x, y, yaw), int(info.width), int(info.height),
+                                        np.asarray(msg.data, dtype=np.int8), msg.header.frame_id)
+    except MapError as exc:
+        field = _GRID_FIELDS.get(exc.field or "", exc.field or "data")
+        raise MessageError(f"{field}: {exc}", field) from exc
+
+
+@dataclass(frozen=True)
+class LaserScan:
+    """What a sensor_msgs/LaserScan says: its stamp and frame, its beams and ranges."""
+
+    t: float
+    frame: str
+    geometry: ScanGeometry
+    ranges: np.ndarray  # float32, REP 117's +-inf and NaN included
+
+
+def laser_scan_of(msg: Any) -> LaserScan:
+    """A LaserScan, checked: finite angles, times and limits, a non-zero increment that goes
+    from angle_min towards angle_max, range_min < range_max, as many ranges as the angles make
+    (within one), intensities none or one per range (wire/scans.py's rules)."""
+    t = stamp_of(msg.header)
+    values = {f: _finite(getattr(msg, f), f) for f in GEOMETRY_FIELDS}
+    ranges = np.asarray(msg.ranges, dtype=RANGES_DTYPE)
+    try:
+        geometry = ScanGeometry.of(values)
+        geometry.check(len(ranges))
+    except ScanMessageError as exc:
+        raise MessageError(exc.message, exc.field) from exc
+    if len(msg.intensities) not in (0, len(ranges)):
+        raise MessageError(f"intensities has {len(msg.intensities)} values for {len(ranges)} "
+                           "ranges (none, or one per range)", "intensities")
+    return LaserScan(t, msg.header.frame_id, geometry, ranges)

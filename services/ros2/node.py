@@ -24,7 +24,7 @@ from typing import Any
 import zenoh
 
 from . import attachment
-from .messages import Codec, MessageError, codec
+from .messages import MAX_MESSAGE_BYTES, Codec, MessageError, codec
 from .names import (
     DEFAULT_DISTRO,
     DEFAULT_DOMAIN,
@@ -167,7 +167,8 @@ class RosSubscription:
                                "payload_too_large")
         if self._precheck is not None:
             self._precheck(payload)
-        msg = self._codec.deserialize(payload, self.ros_type)
+        msg = self._codec.deserialize(payload, self.ros_type,
+                                      max(self.max_bytes or 0, MAX_MESSAGE_BYTES))
         return msg, SampleInfo(key, meta.sequence, meta.timestamp_ns, meta.gid, time.time())
 
     def _on_sample(self, sample: zenoh.Sample) -> None:

@@ -6,6 +6,7 @@
     {prefix}/{robot}/map              put  -> planner      the occupancy grid plans keep clear of
     {prefix}/{robot}/wheels/ref       planner -> simulator wheel references with preview window
     {prefix}/{robot}/state            simulator ->         measured state, 60 Hz
+    {prefix}/{robot}/scan             simulator, bridge -> laser scans with the pose at them
     {prefix}/{robot}/trajectory       planner ->           the accepted plan (trajectory schema)
     {prefix}/{robot}/events           all ->               accepted/rejected/reached/watchdog...
     {prefix}/{robot}/metrics          monitor queryable    summary; .../metrics/plans[/<id>]
@@ -53,6 +54,10 @@ class Keys:
     @property
     def state(self) -> str:
         return self._k("state")
+
+    @property
+    def scan(self) -> str:
+        return self._k("scan")
 
     @property
     def trajectory(self) -> str:
