@@ -1,5 +1,6 @@
-"""The simulator's twr events: ``error``, ``watchdog``, ``late_start``, ``ref_gap`` on
-``{prefix}/{robot}/events`` (docs/WIRE.md), JSON, stamped with the sim and the wall time."""
+"""The simulator's twr events: ``error``, ``watchdog``, ``late_start``, ``ref_gap``,
+``collision`` on ``{prefix}/{robot}/events`` (docs/WIRE.md), JSON, stamped with the sim and
+the wall time."""
 
 from __future__ import annotations
 
@@ -11,6 +12,8 @@ import zenoh
 
 from twr.services import wire
 from twr.services.runtime.flags import EVENTS_CONGESTION
+
+from .simulation import Collision
 
 SOURCE = "simulator"  # the events' source, and the service of the liveliness token
 
@@ -29,3 +32,10 @@ def event_sender(session: zenoh.Session, keys: list[wire.Keys],
                     congestion_control=EVENTS_CONGESTION)
 
     return send
+
+
+def collision_event(c: Collision, plan_id: str | None) -> dict[str, Any]:
+    """The body of the ``collision`` event of a contact episode's start (``plan_id``: the plan
+    the robot was following, None when it is not known or there was none)."""
+    return {"type": "collision", "t": c.t, "plan_id": plan_id, "pose": list(c.pose),
+            "v": c.v, "point": list(c.point), "link": c.link, "count": c.count}

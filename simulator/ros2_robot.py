@@ -10,12 +10,15 @@ RosNode`):
   axle centre's pose and the body twist) and ``joint_states`` (sensor_msgs/msg/JointState:
   ``wheel_left_joint``, ``wheel_right_joint``; position [rad], velocity [rad/s], effort = the
   applied motor torque [N m]) at ``--odom-rate`` Hz, stamped in ROS time: the wall clock at
-  the start plus the sim time (:meth:`.pacing.Pacer.unix_time`).
+  the start plus the sim time (:meth:`.pacing.Pacer.unix_time`);
+- with a laser (``--map``, ``--scan-rate``), ``scan`` (sensor_msgs/msg/LaserScan, frame
+  ``base_scan``, the laser at the axle centre) at the scan rate, stamped the same way.
 
 It neither reads ``wheels/ref`` nor publishes twr ``state`` (a bridge makes states of the
-odometry); it holds ``twr/<robot>/alive/simulator`` and puts an ``error`` event on
-``twr/<robot>/events`` for a cmd_vel sample it refuses (wrong type or hash, no valid
-attachment, malformed CDR, a non-finite number: the last valid command holds).  ROS mode runs
+odometry, and twr scans of the ROS scans); it holds ``twr/<robot>/alive/simulator`` and puts
+an ``error`` event on ``twr/<robot>/events`` for a cmd_vel sample it refuses (wrong type or
+hash, no valid attachment, malformed CDR, a non-finite number: the last valid command holds)
+and a ``collision`` event for each contact episode with the map's obstacles.  ROS mode runs
 at real time (``--time-scale 1``): ROS stamps are wall-clock times.  docs/ROS2.md.
 """
 
@@ -32,10 +35,12 @@ from typing import Any
 
 import zenoh
 
+from twr.planner.occupancy import OccupancyGrid
 from twr.planner.robot import RobotParams
 from twr.services import wire
 from twr.services.ros2.messages import (
     JOINT_STATE,
+    LASER_SCAN,
     ODOMETRY,
     TWIST,
     TWIST_STAMPED,
@@ -52,7 +57,7 @@ from twr.services.ros2.names import (
 from twr.services.ros2.node import RosNode, RosPublisher, SampleInfo
 from twr.services.runtime.daemon import Daemon
 
-from .events import SOURCE, EventSender, event_sender
+from .events import SOURCE, EventSender, collision_event, event_sender
 from .firmware import CommandError
 from .pacing import Pacer
 from .simulation import SimOptions, Simulation
@@ -175,17 +180,22 @@ class _RobotIO:
     node: RosNode
     odom: RosPublisher
     joints: RosPublisher
+    scan: RosPublisher | None = None
 
 
 def run(opts: SimOptions, ros: RosOptions, robot: RobotParams, prefix: str,
-        conf: zenoh.Config, daemon: Daemon) -> int:
+        conf: zenoh.Config, daemon: Daemon, grid: OccupancyGrid | None = None,
+        map_file: str | None = None) -> int:
     """Run ROS mode until ``daemon.stop`` is set.
 
     A robot without a ``[cmd_vel]`` table is refused (RobotParamsError, field ``cmd_vel``,
     from the firmware): rather than a base without clamps, which would let a bridge that
     ignores the firmware's limits pass its tests, the robot file is their only home."""
     keys = [wire.Keys(rid, prefix) for rid in opts.robot_ids]
-    sim = Simulation(robot, opts)
+    sim = Simulation(robot, opts, grid)
+    line = sim.describe_world(map_file)
+    if line:
+        print(line, flush=True)
     ros_type = CMD_VEL_TYPES[ros.cmd_vel_type]
     io: list[_RobotIO] = []
     try:
@@ -195,7 +205,8 @@ def run(opts: SimOptions, ros: RosOptions, robot: RobotParams, prefix: str,
                 node = RosNode(session, NODE_NAME, ros.namespace_of(rid), domain=ros.domain,
                                distro=ros.distro)
                 io.append(_RobotIO(node, node.publisher("odom", ODOMETRY),
-                                   node.publisher("joint_states", JOINT_STATE)))
+                                   node.publisher("joint_states", JOINT_STATE),
+                                   node.publisher("scan", LASER_SCAN) if sim.lasers else None))
                 node.subscription("cmd_vel", ros_type, *inbox.callbacks(i, ros_type))
             tokens = [session.liveliness().declare_token(k.alive(SOURCE)) for k in keys]
             event = event_sender(session, keys, lambda: sim.t)
@@ -226,6 +237,7 @@ def _loop(sim: Simulation, io: list[_RobotIO], inbox: _CmdVelInbox, stride: int,
     firmwares, bodies, commands, measured = sim.firmwares, sim.bodies, sim.commands, sim.measured
     latest = inbox.latest
     taken: list[tuple[float, float] | None] = [None] * len(firmwares)
+    geometry = sim.opts.laser.geometry() if sim.opts.laser is not None else None
     reported: dict[tuple[int, str], float] = {}  # (robot, code) -> monotonic of the last event
     suppressed: dict[tuple[int, str], int] = {}
     while not stop.is_set():
@@ -267,5 +279,17 @@ def _loop(sim: Simulation, io: list[_RobotIO], inbox: _CmdVelInbox, stride: int,
                 tau = cmd.tau
                 r.joints.publish(codec.joint_state(JOINTS, (q_l, q_r), (qd[1], qd[0]),
                                                    (tau[1], tau[0]), stamp, JOINT_FRAME))
+        for i in sim.scans_due():
+            laser = sim.opts.laser
+            scan_pub = io[i].scan
+            assert laser is not None and scan_pub is not None
+            ranges, _ = sim.scan(i)
+            scan_pub.publish(io[i].node.codec.laser_scan(
+                geometry, ranges, pacer.unix_time(k * dt), laser.frame_id))
         sim.advance()
+        for c in sim.take_collisions():  # rare: the start of a contact episode
+            LOG.info("%s: collision at t=%.3f, pose (%.3f, %.3f), contact (%.3f, %.3f) on %s",
+                     io[c.index].node.namespace, c.t, c.pose[0], c.pose[1], c.point[0],
+                     c.point[1], c.link)
+            event(c.index, collision_event(c, None))  # the plan is the bridge's to know
         pacer.wait(sim.steps)

@@ -3,10 +3,15 @@
 Per robot (docs/WIRE.md): subscribes ``{prefix}/{robot}/wheels/ref``, publishes
 ``{prefix}/{robot}/state`` (msgpack, >= --state-rate Hz of sim time) and watchdog / error
 events on ``{prefix}/{robot}/events``, and holds the liveliness token
-``{prefix}/{robot}/alive/simulator``.  With ``--ros2`` the robots are TurtleBot3-like ROS 2
-robots instead (:mod:`.ros2_robot`: cmd_vel in, odom and joint_states out).
+``{prefix}/{robot}/alive/simulator``.  With ``--map FILE.yaml`` (a map_server map) every
+robot's world has the map's obstacles, contacts with them are ``collision`` events (and the
+state's ``collisions`` count), and each robot's laser publishes ``{prefix}/{robot}/scan``
+(:mod:`.obstacles`, :mod:`.contacts`, :mod:`.laser`).  With ``--ros2`` the robots are
+TurtleBot3-like ROS 2 robots instead (:mod:`.ros2_robot`: cmd_vel in; odom, joint_states
+and scan out).
 
     python -m twr.simulator --robots 2 --connect tcp/127.0.0.1:7447 --time-scale max
+    python -m twr.simulator --map room.yaml --connect tcp/127.0.0.1:7447
     python -m twr.simulator --ros2 --robot-file turtlebot3_burger --connect tcp/127.0.0.1:7447
 """
 
@@ -23,19 +28,24 @@ from typing import Any
 
 import zenoh
 
-from twr.planner.errors import RobotParamsError
+from twr.planner.errors import MapError, RobotParamsError
+from twr.planner.map_file import load_map
+from twr.planner.occupancy import OccupancyGrid
 from twr.planner.robot import RobotParams, load_robot
 from twr.services import wire
 from twr.services.runtime.daemon import Daemon, add_daemon_args
 from twr.services.runtime.flags import add_zenoh_args, config_from_args
 from twr.services.wire.references import BadReferenceError, Segment, parse_reference
+from twr.services.wire.scans import scan_message
 
 from . import ros2_robot
 from .controller import Command, ControllerParams
-from .events import SOURCE, EventSender, event_sender
+from .events import SOURCE, EventSender, collision_event, event_sender
+from .laser import LaserError, LaserParams
+from .obstacles import ObstacleParams
 from .pacing import Pacer
 from .simulation import SimOptions, Simulation
-from .world import SimRobot
+from .world import SimRobot, WorldError
 
 LOG = logging.getLogger("twr.simulator")
 
@@ -95,10 +105,58 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--watchdog-timeout", type=_positive,
                     default=ControllerParams.watchdog_timeout, metavar="S")
     ap.add_argument("--brake-gain", type=_positive, default=ControllerParams.brake_gain)
+    add_world_args(ap)
     ros2_robot.add_ros2_args(ap)
     add_daemon_args(ap)
     add_zenoh_args(ap)
     return ap
+
+
+def add_world_args(ap: argparse.ArgumentParser) -> None:
+    """The flags of the world's obstacles and the robots' lasers."""
+    lp, op = LaserParams, ObstacleParams
+    g = ap.add_argument_group("world (obstacles from a map, a laser per robot)")
+    g.add_argument("--map", default=None, metavar="FILE.yaml",
+                   help="a ROS map_server map whose occupied cells are obstacles in every "
+                   "robot's world, in the robots' frame (they start at its (0, 0)); the "
+                   "world's ground truth: twr/<robot>/map is the planner's, never read here")
+    g.add_argument("--obstacle-height", type=_positive, default=op.height, metavar="M",
+                   help=f"height of the obstacles (default {op.height:g} m)")
+    g.add_argument("--scan-rate", type=float, default=None, metavar="HZ",
+                   help=f"laser scans per sim second on twr/<robot>/scan (ROS 2: <ns>/scan); "
+                   f"default {lp.rate:g} with --map, none without; 0: no laser")
+    g.add_argument("--scan-beams", type=int, default=lp.beams, metavar="N",
+                   help=f"beams of a scan, a full turn (default {lp.beams})")
+    g.add_argument("--scan-range", type=float, nargs=2, default=(lp.range_min, lp.range_max),
+                   metavar=("MIN", "MAX"),
+                   help=f"range limits (default {lp.range_min:g} {lp.range_max:g} m)")
+    g.add_argument("--scan-noise", type=float, default=lp.noise, metavar="M",
+                   help="standard deviation of a range's Gaussian error (default 0)")
+    g.add_argument("--scan-seed", type=int, default=None, metavar="N",
+                   help="seed of the range errors (robot i gets N + i; default: from the OS)")
+
+
+def laser_from_args(args: argparse.Namespace) -> LaserParams | None:
+    """The laser of the command line: None without one (a ValueError names a bad flag)."""
+    rate = args.scan_rate if args.scan_rate is not None else (
+        LaserParams.rate if args.map else 0.0)
+    if not math.isfinite(rate) or rate < 0.0:
+        raise ValueError(f"--scan-rate must be >= 0 Hz, got {rate:g}")
+    if rate == 0.0:
+        return None
+    if rate > args.physics_rate:
+        raise ValueError(f"--scan-rate must be at most --physics-rate ({args.physics_rate:g} "
+                         f"Hz), got {rate:g}")
+    params = LaserParams(beams=args.scan_beams, range_min=args.scan_range[0],
+                         range_max=args.scan_range[1], rate=rate, noise=args.scan_noise,
+                         seed=args.scan_seed)
+    try:
+        params.check(args.obstacle_height)
+    except LaserError as exc:
+        flag = {"beams": "--scan-beams", "range_min": "--scan-range", "noise": "--scan-noise",
+                "height": "--obstacle-height"}.get(exc.field, f"laser {exc.field}")
+        raise ValueError(f"{flag}: {exc}") from exc
+    return params
 
 
 def options_from_args(args: argparse.Namespace) -> SimOptions:
@@ -115,6 +173,8 @@ def options_from_args(args: argparse.Namespace) -> SimOptions:
             kv=args.kv, watchdog_timeout=args.watchdog_timeout, brake_gain=args.brake_gain
         ),
         cmd_vel=args.ros2,
+        obstacles=ObstacleParams(height=args.obstacle_height),
+        laser=laser_from_args(args),
     )
 
 
@@ -168,18 +228,25 @@ class _Inbox:
 
 
 def run(args: argparse.Namespace, opts: SimOptions, ros: ros2_robot.RosOptions | None,
-        robot: RobotParams, daemon: Daemon) -> int:
+        robot: RobotParams, daemon: Daemon, grid: OccupancyGrid | None = None) -> int:
     """Run the service until ``daemon.stop`` is set."""
     conf = config_from_args(args, retry_connect=True)
     if ros is not None:
-        return ros2_robot.run(opts, ros, robot, args.prefix, conf, daemon)
+        return ros2_robot.run(opts, ros, robot, args.prefix, conf, daemon, grid, args.map)
     keys = [wire.Keys(rid, args.prefix) for rid in opts.robot_ids]
     msgpack_enc = zenoh.Encoding(wire.MSGPACK)
-    sim = Simulation(robot, opts)
+    sim = Simulation(robot, opts, grid)
+    line = sim.describe_world(args.map)
+    if line:
+        print(line, flush=True)
     try:
         with daemon.open_session(conf) as session:
             inbox = _Inbox(session, keys)
             pubs = [session.declare_publisher(k.state, encoding=msgpack_enc) for k in keys]
+            # Scans are sensor data: a newer one supersedes, a slow reader must not block the
+            # step loop (Zenoh's default congestion control, drop).
+            scan_pubs = [session.declare_publisher(k.scan, encoding=msgpack_enc)
+                         for k in keys] if sim.lasers else []
             tokens = [session.liveliness().declare_token(k.alive(SOURCE)) for k in keys]
             event = event_sender(session, keys, lambda: sim.t)
             print(
@@ -192,7 +259,7 @@ def run(args: argparse.Namespace, opts: SimOptions, ros: ros2_robot.RosOptions |
             # what the loop allocates instead of pausing the loop and the reference
             # callbacks for 30-60 ms (measured with gc.callbacks in bench/fleet.py's run).
             daemon.freeze()
-            _loop(sim, opts, inbox, pubs, event, daemon.stop)
+            _loop(sim, opts, inbox, pubs, scan_pubs, event, daemon.stop)
             del inbox, tokens  # undeclared when the session closes
     finally:
         sim.close()
@@ -201,7 +268,7 @@ def run(args: argparse.Namespace, opts: SimOptions, ros: ros2_robot.RosOptions |
 
 
 def _loop(
-    sim: Simulation, opts: SimOptions, inbox: _Inbox, pubs: list[Any],
+    sim: Simulation, opts: SimOptions, inbox: _Inbox, pubs: list[Any], scan_pubs: list[Any],
     event: EventSender, stop: threading.Event,
 ) -> None:
     """Step, control and publish until ``stop`` is set, paced to ``opts.time_scale``."""
@@ -217,6 +284,8 @@ def _loop(
     controllers, bodies, commands, measured = (
         sim.controllers, sim.bodies, sim.commands, sim.measured
     )
+    scan_seqs = [0] * n
+    geometry = opts.laser.geometry() if opts.laser is not None else None
     while not stop.is_set():
         for i, seg, meta in inbox.drain():
             if seg is None:
@@ -263,8 +332,16 @@ def _loop(
                 msg["late_max"] = controllers[i].late_max
                 msg["late_last"] = controllers[i].late_last
                 msg["ref_gaps"] = controllers[i].ref_gaps
+                msg["collisions"] = sim.collision_count(i)
                 seqs[i] += 1
                 pubs[i].put(wire.encode(msg, wire.MSGPACK))
+        for i in sim.scans_due():  # at most a few robots a step: their scans are spread
+            assert geometry is not None and opts.laser is not None
+            ranges, pose = sim.scan(i)
+            scan_pubs[i].put(wire.encode(scan_message(
+                opts.robot_ids[i], k * dt, scan_seqs[i], pose, geometry, ranges,
+                opts.laser.frame_id), wire.MSGPACK))
+            scan_seqs[i] += 1
         for i, ctl in enumerate(controllers):
             if ctl.gap_started is not None:  # rare: where the references ran out
                 event(i, {"type": "ref_gap", **ctl.gap_started})
@@ -280,6 +357,11 @@ def _loop(
                     "qd": [qd[0], qd[1]],
                 })
         sim.advance()
+        for c in sim.take_collisions():  # rare: the start of a contact episode
+            LOG.info("%s: collision at t=%.3f, pose (%.3f, %.3f), contact (%.3f, %.3f) on %s",
+                     opts.robot_ids[c.index], c.t, c.pose[0], c.pose[1], c.point[0],
+                     c.point[1], c.link)
+            event(c.index, collision_event(c, controllers[c.index].plan_id))
         pacer.wait(sim.steps)
 
 
@@ -287,16 +369,19 @@ def main(argv: list[str] | None = None) -> int:
     """Console entry point ``twr-simulator``."""
     ap = build_parser()
     args = ap.parse_args(argv)
-    opts = options_from_args(args)
     try:
+        opts = options_from_args(args)
         ros = ros2_robot.ros2_options(args, opts.robot_ids)
     except ValueError as exc:
         ap.error(str(exc))
     try:
         robot = load_robot(args.robot_file)
+        grid = load_map(args.map) if args.map else None
         with Daemon(LOG, args.log_level) as daemon:
-            return run(args, opts, ros, robot, daemon)
-    except RobotParamsError as exc:  # a bad robot file, or one that ROS mode cannot drive
+            return run(args, opts, ros, robot, daemon, grid)
+    # A bad robot file, or one that ROS mode cannot drive; a bad map file, or one the robots
+    # cannot start in.
+    except (RobotParamsError, MapError, WorldError, LaserError) as exc:
         print(f"twr-simulator: {exc.code} (field {exc.field}): {exc}", file=sys.stderr)
         return 2
     return 0  # stopped before the router answered (the daemon logged it)

@@ -23,6 +23,16 @@ from .urdf import LEFT_WHEEL_LINK, RIGHT_WHEEL_LINK, UrdfOptions, write_urdf
 WHEELS = [RIGHT_WHEEL_LINK, LEFT_WHEEL_LINK]
 
 
+class WorldError(ValueError):
+    """A world that cannot be built as asked (a map that does not fit the robots); ``code``
+    and ``field`` as on the wire."""
+
+    def __init__(self, message: str, *, code: str, field: str) -> None:
+        super().__init__(message)
+        self.code = code
+        self.field = field
+
+
 @dataclass(frozen=True)
 class WorldParams:
     """Physics settings of one world."""
