@@ -360,3 +360,29 @@ def test_state_without_torques_has_r_tau_unknown_and_r_p_from_speeds(tmp_path: P
     core.on_state("r1", _state(1.005, "r1-1", 3.335, 0.011, 0.2))
     core.flush(force=True)
     assert core.plans("r1")[0]["R_tau_max"] == pytest.approx(0.5)
+
+
+def test_core_counts_collisions_per_plan(tmp_path: Path) -> None:
+    core = _core(tmp_path)
+    for pid, t0 in (("r1-1", 0.0), ("r1-2", 2.0)):
+        core.on_event("r1", {"type": "plan_accepted", "plan_id": pid, "t0": t0,
+                             "duration": 1.0})
+    # A simulator's state says it counts collisions: a plan without any has 0, not null.
+    core.on_state("r1", {**_state(2.1, "r1-2", 1.0, 0.01, 0.1), "collisions": 0})
+    core.on_event("r1", {"type": "collision", "plan_id": "r1-2", "t": 2.2, "count": 1})
+    core.on_event("r1", {"type": "collision", "plan_id": None, "t": 2.4, "count": 2})  # active
+    core.on_event("r1", {"type": "collision", "plan_id": None, "t": 2.5, "count": 3})
+    core.flush()
+    one, two = core.store.get_plan("r1-1"), core.store.get_plan("r1-2")
+    assert one["collisions"] is None and two["collisions"] == 3
+    assert core.summary("r1")["collisions"] == 3
+    # After a restart the count goes on from what was committed.
+    again = MonitorCore(MetricsStore(tmp_path / "core.db"), LIMITS)
+    again.on_event("r1", {"type": "collision", "plan_id": "r1-2", "t": 2.7, "count": 4})
+    again.flush()
+    assert again.store.get_plan("r1-2")["collisions"] == 4
+    # A state without the counter (a ROS 2 robot through the bridge) leaves it unknown.
+    core.on_event("r1", {"type": "plan_accepted", "plan_id": "r1-3", "t0": 3.0, "duration": 1.0})
+    core.on_state("r1", _state(3.1, "r1-3", 1.0, 0.01, 0.2))
+    core.flush()
+    assert core.store.get_plan("r1-3")["collisions"] is None

@@ -54,6 +54,10 @@ class PlanTracker:
     y: array.array = field(default_factory=lambda: array.array("d"))
     yaw: array.array = field(default_factory=lambda: array.array("d"))
     violations: int = 0
+    # Collision events attributed to the plan; known once the robot's endpoint says it counts
+    # them (a state with ``collisions``, or a collision event).
+    collisions: int = 0
+    collisions_known: bool = False
     series: list[tuple[float, float, float, float]] = field(default_factory=list)
     series_written: int = 0
     outcome: str = ACTIVE
@@ -138,11 +142,13 @@ class PlanTracker:
             rec["violations"] = self.violations
             if self.base:
                 _merge_base(rec, self.base)
+        if self.collisions_known or self.base.get("collisions") is not None:
+            rec["collisions"] = int(self.base.get("collisions") or 0) + self.collisions
         return rec
 
 
 RESUMED_KEYS = ("samples", "violations", "R_v_max", "R_tau_max", "R_p_max", "max_pos_error_m",
-                "rbar_p_measured", "measured_span")
+                "rbar_p_measured", "measured_span", "collisions")
 
 
 def _merge_base(rec: dict[str, Any], base: dict[str, Any]) -> None:
@@ -331,6 +337,8 @@ class MonitorCore:
                 return
             if tr.accepts(t):
                 tr.add(t, r_v, r_tau, violated, pose)
+                if "collisions" in msg and not tr.collisions_known:
+                    tr.collisions_known = True  # the simulator counts them: 0 is a count
             if status == "watchdog" and tr.end("watchdog", t):
                 self._write(tr)
 
@@ -458,6 +466,17 @@ class MonitorCore:
                 if tr is not None:
                     tr.merge_info({k: _opt_num(msg.get(k)) for k in (
                         "wall_first_ref", "wall_received", "wall_accepted")})
+                    self._write(tr)
+                return
+            if etype == "collision":
+                # The simulator's contact episode: the plan it names (twr mode), else the
+                # robot's active plan (a ROS 2 robot's simulator does not know the plan).
+                target = plan_id or robot.active_plan
+                tr = self._tracker(target, robot_name) if target else None
+                if tr is not None:
+                    tr.collisions += 1
+                    tr.collisions_known = True
+                    tr.dirty = True
                     self._write(tr)
                 return
             if etype in EVENT_STATUS:

@@ -29,7 +29,7 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
-SCHEMA_VERSION = 2  # 2: mode_used, fallback
+SCHEMA_VERSION = 3  # 2: mode_used, fallback; 3: collisions
 
 # Column name -> SQL type of the ``plans`` table, in CSV order.
 PLAN_COLUMNS: dict[str, str] = {
@@ -63,6 +63,9 @@ PLAN_COLUMNS: dict[str, str] = {
     "max_pos_error_m": "REAL",
     "final_pos_error_m": "REAL",
     "final_heading_error_rad": "REAL",
+    # Contact episodes with obstacles during the plan (the simulator's collision events);
+    # null: the robot's endpoint reports none (a ROS 2 robot without a simulator's world).
+    "collisions": "INTEGER",
     "outcome": "TEXT",  # active / reached / stopped / watchdog / replaced / cancelled
     "wall_ended": "REAL",
     "t_ended": "REAL",
@@ -384,6 +387,7 @@ def summarize(
         "max_R_tau": max(taus) if taus else None,
         "max_tracking_error_m": max(errs) if errs else None,
         "violations": sum(int(p.get("violations") or 0) for p in plans),
+        "collisions": sum(int(p.get("collisions") or 0) for p in plans),
         "outcomes": _count(p.get("outcome") for p in plans),
     }
 

@@ -607,11 +607,11 @@ def cmd_map(args: argparse.Namespace) -> int:
 
 # ---------------------------------------------------------------------- twr metrics
 PLAN_TABLE = ("plan_id", "outcome", "duration", "segments", "rbar_p_planned",
-              "rbar_p_measured", "R_tau_max", "violations", "planning_time_ms",
+              "rbar_p_measured", "R_tau_max", "violations", "collisions", "planning_time_ms",
               "max_pos_error_m")
 SUMMARY_TABLE = ("robot", "plans", "rejected", "last_goal.plan_id", "last_goal.outcome",
                  "rbar_p_measured_mean", "max_R_tau", "planning_time_ms.p50",
-                 "planning_time_ms.p99", "max_tracking_error_m", "violations")
+                 "planning_time_ms.p99", "max_tracking_error_m", "violations", "collisions")
 
 
 def cmd_metrics(args: argparse.Namespace) -> int:
