@@ -184,6 +184,19 @@ def test_command_lines_default() -> None:
     assert argvs["monitor"][argvs["monitor"].index("--db") + 1] == os.path.abspath("x.db")
 
 
+def test_the_map_goes_to_the_simulator_only() -> None:
+    args = launcher.build_parser().parse_args(["--map", "room.yaml", "--robots", "2"])
+    argvs = launcher.command_lines(launcher.options_from_args(args))
+    sim = argvs["simulator"]
+    assert sim[sim.index("--map") + 1] == os.path.abspath("room.yaml")
+    assert all("--map" not in argvs[name] for name in ("router", "planner", "monitor"))
+    parsed = parse_flags(sim[2], sim[3:])
+    assert parsed.map == os.path.abspath("room.yaml")
+    args = launcher.build_parser().parse_args(["--ros2", "--map", "room.yaml"])
+    argvs = launcher.command_lines(launcher.options_from_args(args))
+    assert "--map" in argvs["simulator"] and "--map" not in argvs["bridge"]
+
+
 def test_command_lines_no_router() -> None:
     opts = StackOptions(router=False, connect=["tcp/10.0.0.1:7447"], multicast=False)
     argvs = launcher.command_lines(opts)

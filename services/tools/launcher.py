@@ -83,6 +83,9 @@ class StackOptions:
     robot_file: str | None = None
     time_scale: float | None = None
     gui: bool = False
+    # The simulator's world (its obstacles and lasers), a map_server YAML file.  Not the
+    # planner's: it takes maps only over the wire (twr map, a navigator's discovered map).
+    map_file: str | None = None
     db: str = DEFAULT_DB
     mode: str = "client"  # session mode of planner/simulator/monitor
     config_file: str | None = None  # zenoh config file for planner/simulator/monitor
@@ -178,6 +181,8 @@ def command_lines(opts: StackOptions) -> dict[str, list[str]]:
                 argv += ["--time-scale", repr(float(opts.time_scale))]
             if opts.gui:
                 argv.append("--gui")
+            if opts.map_file:
+                argv += ["--map", os.path.abspath(opts.map_file)]
             if opts.ros2:
                 argv += ["--ros2", *_ros_flags(opts)]
         elif name == "bridge":
@@ -543,6 +548,10 @@ def add_up_arguments(parser: argparse.ArgumentParser) -> None:
     up.add_argument("--time-scale", type=float, default=None, metavar="X",
                     help="simulation seconds per wall second (simulator default if unset)")
     up.add_argument("--gui", action="store_true", help="PyBullet GUI")
+    up.add_argument("--map", default=None, metavar="FILE.yaml",
+                    help="the simulated world: a map_server map whose occupied cells are "
+                    "obstacles (and a laser per robot on twr/<robot>/scan); given to the "
+                    "simulator only, the planner takes maps over the wire (twr map)")
     up.add_argument("--db", default=DEFAULT_DB, metavar="PATH",
                     help=f"monitor's metrics database (default {DEFAULT_DB})")
     up.add_argument("--services", default=None, metavar="LIST",
@@ -592,6 +601,7 @@ def options_from_args(args: argparse.Namespace) -> StackOptions:
         robot_file=args.robot_file or (ROS2_ROBOT if args.ros2 else None),
         time_scale=args.time_scale,
         gui=args.gui,
+        map_file=args.map,
         db=args.db,
         mode=args.zenoh_mode,
         config_file=args.zenoh_config,
