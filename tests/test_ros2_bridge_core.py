@@ -438,3 +438,60 @@ def test_the_loop_brings_a_unicycle_onto_a_turtlebot3_plan() -> None:
     assert math.hypot(pose[0] - goal[0], pose[1] - goal[1]) < 0.01
     assert abs(math.remainder(pose[2] - goal[2], 2 * math.pi)) < 0.03
     assert core.status == "holding" and (cmd_v, cmd_w) == (0.0, 0.0)
+
+
+# ---------------------------------------------------------------------- scans and maps
+def test_a_scan_is_placed_at_the_odometry_pose_of_its_stamp() -> None:
+    from twr.services.ros2.messages import LASER_SCAN, laser_scan_of
+    from twr.services.wire.scans import ScanGeometry, decode_scan
+
+    core = make_core()
+    geo = ScanGeometry(0.0, 2 * math.pi * 359 / 360, 2 * math.pi / 360, 0.0, 0.2, 0.12, 3.5)
+    ranges = np.linspace(0.2, 3.0, 360).astype(np.float32)
+
+    def scan_at(t: float):
+        raw = C.serialize(C.laser_scan(geo, ranges, t, "base_scan"), LASER_SCAN)
+        return laser_scan_of(C.deserialize(raw, LASER_SCAN))
+
+    assert core.on_scan(scan_at(T0), T0, "/r1/scan") is None  # no odometry yet
+    (err,) = core.take_events()
+    assert err["error"]["code"] == "no_odometry" and err["error"]["field"] == "header.stamp"
+    # Odometry along a quarter circle: 0.2 m/s, 1 rad/s, samples 50 ms apart.
+    for k in range(6):
+        th = 0.05 * k
+        core.on_odometry(odom(T0 + 0.05 * k, 0.2 * math.sin(th), 0.2 * (1 - math.cos(th)), th,
+                              0.2, 1.0), T0 + 0.05 * k, "/r1/odom")
+    msg = core.on_scan(scan_at(T0 + 0.125), T0 + 0.13, "/r1/scan")  # between two samples
+    scan = decode_scan(encode(msg, MSGPACK))
+    th = 0.125
+    assert scan.pose == pytest.approx((0.2 * math.sin(th), 0.2 * (1 - math.cos(th)), th),
+                                      abs=2e-4)
+    assert scan.t == pytest.approx(T0 + 0.125) and scan.frame_id == "base_scan"
+    assert scan.geometry.angle_increment == pytest.approx(geo.angle_increment)
+    np.testing.assert_array_equal(scan.ranges, ranges)
+    ahead = decode_scan(encode(core.on_scan(scan_at(T0 + 0.3), T0 + 0.3, "/r1/scan"), MSGPACK))
+    th = 0.3  # after the newest sample: advanced along its arc (stamps in ns of epoch time)
+    assert ahead.pose == pytest.approx((0.2 * math.sin(th), 0.2 * (1 - math.cos(th)), th),
+                                       abs=1e-6)
+    for t in (T0 - 1.0, T0 + 0.25 + 0.31):  # before the history, too far beyond it
+        assert core.on_scan(scan_at(t), t, "/r1/scan") is None
+    assert [e["error"]["code"] for e in core.take_events()] == ["no_odometry"] * 2
+
+
+def test_a_map_goes_to_the_planner_in_the_planner_frame_only() -> None:
+    from twr.planner.occupancy import OccupancyGrid
+    from twr.services.ros2.messages import OCCUPANCY_GRID, occupancy_grid_of
+    from twr.services.wire.maps import decode_map
+
+    core = make_core()
+    grid = OccupancyGrid(0.05, (-1.0, -2.0, 0.25), np.array([[0, 100], [-1, 0]], np.int8),
+                         "odom")
+    raw = C.serialize(C.occupancy_grid(grid, T0), OCCUPANCY_GRID)
+    msg = core.on_map(occupancy_grid_of(C.deserialize(raw, OCCUPANCY_GRID)), T0, "/r1/map")
+    back, ident, _ = decode_map(encode(msg, MSGPACK))
+    assert (back.data == grid.data).all() and back.origin == pytest.approx(grid.origin)
+    assert back.frame_id == "odom" and ident.startswith("ros2-map-")
+    elsewhere = OccupancyGrid(0.05, (0.0, 0.0, 0.0), grid.data, "map")
+    assert core.on_map(elsewhere, T0, "/r1/map") is None
+    (err,) = core.take_events()
+    assert err["error"]["code"] == "unknown_frame" and err["topic"] == "/r1/map"

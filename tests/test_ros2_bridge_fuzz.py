@@ -1,14 +1,17 @@
 """Bad ROS 2 input against a real bridge process behind a real router (the planner and a
 robot stand-in running): at least ``N_PER_INPUT`` generated bad samples on each of the
-bridge's ROS 2 inputs (odom, goal_pose, goal_path, joint_states), each published on the wire
-as an rmw_zenoh peer would (data key, attachment, CDR).  Every one must be accounted for by
+bridge's ROS 2 inputs (odom, goal_pose, goal_path, joint_states) and ``N_PER_WORLD_INPUT`` on
+each of map and scan, each published on the wire as an rmw_zenoh peer would (data key,
+attachment, CDR).  Every one must be accounted for by
 the bridge's error events (one each, or counted in a ``suppressed`` field: the reports are
 rate-limited); afterwards the bridge is alive (process running, liveliness token present),
 the robot was never driven, and a valid goal drives it to its end (cmd_vel nonzero, then
 zero).  What is bad (docs/ROS2.md, "Bad input"): wrong type or type hash, a missing or
 malformed attachment, CDR that does not decode (garbage, truncated, trailing bytes), NaN or
 inf, odometry that jumps or whose clock jumps, a Path of 0 or 100 000 poses, an unknown
-frame, sizes over the limits."""
+frame, sizes over the limits, maps whose cells or sizes disagree, scans whose beams do not
+add up or that cannot be placed on the odometry.  Neither a map nor a scan reaches the
+planner's keys meanwhile; a good map and a good scan afterwards do."""
 
 from __future__ import annotations
 
@@ -28,10 +31,13 @@ import zenoh
 
 from tests.procs import wait_for
 from tests.ros2_robot import UnicycleRobot, bridge_stack
+from twr.planner.occupancy import OccupancyGrid
 from twr.planner.robot import load_robot
 from twr.services.ros2 import attachment, names
 from twr.services.ros2.messages import (
     JOINT_STATE,
+    LASER_SCAN,
+    OCCUPANCY_GRID,
     ODOMETRY,
     PATH,
     POSE_STAMPED,
@@ -39,18 +45,25 @@ from twr.services.ros2.messages import (
     MessageError,
     codec,
     joint_state_of,
+    laser_scan_of,
+    occupancy_grid_of,
     odometry_of,
 )
 from twr.services.ros2.node import RosNode
 from twr.services.ros2_bridge.goals import goal_of_path, goal_of_pose
+from twr.services.wire import decode
+from twr.services.wire.scans import ScanGeometry, decode_scan
 
 pytestmark = pytest.mark.system
 
 N_PER_INPUT = 1000
+N_PER_WORLD_INPUT = 300  # map and scan
 SEED = 20250612
 BLOCK = zenoh.CongestionControl.BLOCK  # lossless bursts: every bad sample must arrive
 TYPES = {"odom": ODOMETRY, "goal_pose": POSE_STAMPED, "goal_path": PATH,
-         "joint_states": JOINT_STATE}
+         "joint_states": JOINT_STATE, "map": OCCUPANCY_GRID, "scan": LASER_SCAN}
+COUNTS = {t: N_PER_WORLD_INPUT if t in ("map", "scan") else N_PER_INPUT for t in TYPES}
+GEOMETRY = ScanGeometry(0.0, 2 * math.pi * 359 / 360, 2 * math.pi / 360, 0.0, 0.2, 0.12, 3.5)
 C = codec("jazzy")
 WHEELS = ["wheel_left_joint", "wheel_right_joint"]
 
@@ -66,6 +79,10 @@ def decodes_to_something_usable(topic: str, raw: bytes) -> bool:
             goal_of_pose(msg, "odom")
         elif topic == "goal_path":
             goal_of_path(msg, "odom", (0.0, 0.0), 0.02, 10_000)
+        elif topic == "map":
+            return occupancy_grid_of(msg).frame_id in ("", "odom")
+        elif topic == "scan":
+            laser_scan_of(msg)  # (whether its stamp can be placed aside)
         else:
             js = joint_state_of(msg)
             js.efforts(("wheel_right_joint", "wheel_left_joint"))
@@ -108,6 +125,14 @@ class BadSamples:
         if topic == "goal_path":
             n = self.rng.randrange(2, 30)
             return C.path(x + np.linspace(0.0, 0.5, n), np.full(n, y), np.zeros(n), now, "odom")
+        if topic == "map":
+            w, h = self.rng.randrange(1, 20), self.rng.randrange(1, 20)
+            cells = np.array([self.rng.choice([-1, 0, 0, 100]) for _ in range(w * h)], np.int8)
+            return C.occupancy_grid(OccupancyGrid(0.05, (x - 0.5, y - 0.5, 0.0),
+                                                  cells.reshape(h, w), "odom"), now)
+        if topic == "scan":
+            ranges = np.array([self.rng.uniform(0.1, 4.0) for _ in range(360)], np.float32)
+            return C.laser_scan(GEOMETRY, ranges, now, "base_scan")
         return C.joint_state(WHEELS, [0.0, 0.0], [0.0, 0.0], [0.01, 0.02], now)
 
     # ------------------------------------------------------------------ wire-level kinds
@@ -221,6 +246,48 @@ class BadSamples:
         else:
             poses[i].header = C.header(time.time(), "map")
 
+    def bad_map(self, msg: Any) -> None:
+        kind = self.rng.choice(["resolution", "size", "cells", "orientation", "frame",
+                                "origin", "nanosec"])
+        info = msg.info
+        if kind == "resolution":
+            info.resolution = self.rng.choice([math.nan, math.inf, 0.0, -0.05, 1e9, 1e-9])
+        elif kind == "size":
+            info.width = info.width + self.rng.choice([-info.width, 1, 7, 5000])
+        elif kind == "cells":
+            data = msg.data.copy()
+            data[self.rng.randrange(len(data))] = self.rng.choice([-128, -2, 101, 127])
+            msg.data = data
+        elif kind == "orientation":
+            info.origin.orientation.x = self.rng.choice([0.3, -0.7, 1.0])
+        elif kind == "frame":
+            msg.header.frame_id = self.rng.choice(["map", "base_link", "world"])
+        elif kind == "origin":
+            info.origin.position.x = self.rng.choice([math.nan, math.inf, 5e6, -1e7])
+        else:
+            msg.header.stamp.nanosec = self.rng.randrange(1_000_000_000, 2**32)
+
+    def bad_scan(self, msg: Any) -> None:
+        kind = self.rng.choice(["number", "increment", "ranges", "limits", "intensities",
+                                "stamp", "nanosec"])
+        if kind == "number":
+            setattr(msg, self.rng.choice(["angle_min", "angle_max", "angle_increment",
+                                          "range_min", "range_max", "scan_time"]),
+                    self.bad_number())
+        elif kind == "increment":
+            msg.angle_increment = self.rng.choice([0.0, -0.0174, 3.0])
+        elif kind == "ranges":
+            msg.ranges = np.ones(self.rng.choice([0, 1, 100, 362, 1000]), np.float32)
+        elif kind == "limits":
+            msg.range_min, msg.range_max = self.rng.choice([(1.0, 0.5), (-1.0, 3.5), (2.0, 2.0)])
+        elif kind == "intensities":
+            msg.intensities = np.ones(self.rng.choice([1, 359, 361]), np.float32)
+        elif kind == "stamp":  # far from any odometry: the scan cannot be placed
+            msg.header = C.header(time.time() + self.rng.choice([-1, 1]) *
+                                  self.rng.uniform(5.0, 1e6), "base_scan")
+        else:
+            msg.header.stamp.nanosec = self.rng.randrange(1_000_000_000, 2**32)
+
     def bad_joint_states(self, msg: Any) -> None:
         kind = self.rng.choice(["effort", "lengths", "nanosec"])
         if kind == "effort":
@@ -287,8 +354,12 @@ def test_bad_ros2_input_against_a_real_bridge(tmp_path: Path) -> None:
         mark = stack.events.mark()
         n_cmd = len(robot.commands)
         t_start = time.monotonic()
+        forwarded: dict[str, list[bytes]] = {"map": [], "scan": []}  # on the planner's keys
+        for name, got_list in forwarded.items():
+            s.declare_subscriber(f"twr/r1/{name}",
+                                 lambda smp, out=got_list: out.append(smp.payload.to_bytes()))
         for topic in TYPES:
-            for key, payload, att in gen.samples(topic, N_PER_INPUT):
+            for key, payload, att in gen.samples(topic, COUNTS[topic]):
                 pub = pubs.get(key)
                 if pub is None:
                     pub = pubs[key] = s.declare_publisher(key, congestion_control=BLOCK)
@@ -314,7 +385,7 @@ def test_bad_ros2_input_against_a_real_bridge(tmp_path: Path) -> None:
         for t in TYPES:
             print(f"  {t:12s} {sent[t]:5d} {codes[t].total():5d}  {dict(codes[t])}")
         for t in TYPES:
-            assert sent[t] >= N_PER_INPUT and codes[t].total() == sent[t], (t, codes[t])
+            assert sent[t] >= COUNTS[t] and codes[t].total() == sent[t], (t, codes[t])
         for e in got:
             if e.get("type") == "error":
                 err = e["error"]
@@ -328,9 +399,13 @@ def test_bad_ros2_input_against_a_real_bridge(tmp_path: Path) -> None:
         assert wire | {"non_finite", "unknown_frame", "payload_too_large",
                        "too_many_points"} <= set(codes["goal_path"])
         assert wire | {"non_finite"} <= set(codes["joint_states"])
-        # Never driven, never a plan, never a rebase; the bridge is alive.
+        assert wire | {"non_finite", "unknown_frame"} <= set(codes["map"])
+        assert wire | {"non_finite", "no_odometry"} <= set(codes["scan"])
+        # Never driven, never a plan, a map or a scan, never a rebase; the bridge is alive.
         assert not [e for e in got if e.get("type") in ("plan_accepted", "goal_forwarded",
-                                                         "odometry_rebased")]
+                                                         "odometry_rebased", "map_accepted",
+                                                         "map_rejected")]
+        assert forwarded == {"map": [], "scan": []}
         assert not any(c.v or c.omega for c in robot.commands[n_cmd:])
         bridge = stack.bridges["bridge"]
         assert bridge.alive() and stack.alive("twr/r1/alive/bridge")
@@ -344,7 +419,21 @@ def test_bad_ros2_input_against_a_real_bridge(tmp_path: Path) -> None:
             goal.publish(user.codec.pose_stamped(x0 + 0.3, y0 + 0.1, 0.3, time.time(), "odom"))
             wait_for(lambda: stack.events.since(mark, type="goal_reached"), 20, "goal reached")
             wait_for(lambda: not robot.moving(), 2.0, "the robot at rest")
-        cmds = robot.commands[n_cmd:]
-        assert max(c.v for c in cmds) > 0.1 and (cmds[-1].v, cmds[-1].omega) == (0.0, 0.0)
-        assert math.hypot(robot.pose[0] - x0 - 0.3, robot.pose[1] - y0 - 0.1) < 0.02
+            cmds = robot.commands[n_cmd:]
+            assert max(c.v for c in cmds) > 0.1 and (cmds[-1].v, cmds[-1].omega) == (0.0, 0.0)
+            assert math.hypot(robot.pose[0] - x0 - 0.3, robot.pose[1] - y0 - 0.1) < 0.02
+            # A good map reaches the planner, a good scan twr/r1/scan at the robot's pose.
+            mark = stack.events.mark()
+            ros_map = user.publisher("map", OCCUPANCY_GRID)
+            ros_scan = user.publisher("scan", LASER_SCAN)
+            time.sleep(0.3)
+            ros_map.publish(gen.valid("map"))
+            ros_scan.publish(gen.valid("scan"))
+            wait_for(lambda: stack.events.since(mark, type="map_accepted"), 10, "map accepted")
+            wait_for(lambda: forwarded["map"] and forwarded["scan"], 10,
+                     "the map and the scan forwarded")
+        msg, _ = decode(forwarded["map"][0])
+        assert msg["frame_id"] == "odom" and msg["id"].startswith("ros2-map-")
+        scan = decode_scan(forwarded["scan"][0])
+        assert math.hypot(scan.pose[0] - robot.pose[0], scan.pose[1] - robot.pose[1]) < 0.01
         assert "Traceback" not in bridge.log()

@@ -24,17 +24,22 @@ Each tick (``cmd_rate``) the command is, in order:
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass
 from typing import Any
 
+from twr.planner.occupancy import OccupancyGrid
 from twr.planner.robot import RobotParams
-from twr.services.ros2.messages import JointState, MessageError, Odometry
+from twr.services.ros2.messages import JointState, LaserScan, MessageError, Odometry
 from twr.services.wire import WireError, decode
+from twr.services.wire.maps import map_message
 from twr.services.wire.references import BadReferenceError, Segment, Timeline, parse_reference
+from twr.services.wire.scans import scan_message
 
 from .limits import CommandLimits
 from .odometry import OdomSample, OdomTracker
+from .poses import PoseHistory
 from .reports import Reporter
 from .settings import Settings
 from .tracking import advance, track
@@ -44,6 +49,8 @@ AT_REST_V = 0.005  # [m/s] the robot is at rest below this speed ...
 AT_REST_OMEGA = 0.02  # [rad/s] ... and this rotation speed (a reference gap then ends)
 REFUSED_KEEP = 64  # plan ids kept of the plans dropped at an odometry rebase
 RETIRED_KEEP = 64  # planner epochs kept as retired
+POSE_KEEP = 2.0  # [s] of odometry kept to place scans (a scan is a fraction of that late)
+_MAP_IDS = itertools.count(1)
 
 
 @dataclass(frozen=True)
@@ -72,6 +79,10 @@ class RobotCore:
         self.limits = CommandLimits.from_robot(robot)
         top = robot.wheel_radius * max(robot.wheel_speed_max)
         self.odometry = OdomTracker(settings.odom, top, top / robot.half_track)
+        # Scans are placed at the odometry's pose at their stamp; ahead of the newest sample
+        # no further than the odometry is trusted at all.
+        self.poses = PoseHistory(POSE_KEEP, settings.odom_timeout)
+        self.scan_seq = 0
         self.reporter = Reporter(settings.error_rate)
         self.timeline = Timeline()
         self.status = "idle"
@@ -150,6 +161,8 @@ class RobotCore:
             return None
         if verdict.rebased:
             self._rebased(verdict.error, wall)
+            self.poses.clear()
+        self.poses.add(sample)
         return self.state_message(sample)
 
     def _rebased(self, cause: MessageError | None, wall: float) -> None:
@@ -197,6 +210,32 @@ class RobotCore:
             "time_scale": 1.0, "lag": 0.0, "late_refs": self.late_refs,
             "late_max": self.late_max, "late_last": self.late_last, "ref_gaps": self.ref_gaps,
         }
+
+    # ------------------------------------------------------------------ the world
+    def on_scan(self, scan: LaserScan, wall: float, topic: str) -> dict[str, Any] | None:
+        """A checked LaserScan -> the ``twr/<robot>/scan`` message, at the odometry's pose at
+        the scan's stamp (None when that pose is not known: refused and reported)."""
+        try:
+            pose = self.poses.pose_at(scan.t)
+        except MessageError as exc:
+            self.bad_input(topic, exc, wall)
+            return None
+        self.scan_seq += 1
+        return scan_message(self.id, scan.t, self.scan_seq, pose, scan.geometry, scan.ranges,
+                            scan.frame)
+
+    def on_map(self, grid: OccupancyGrid, wall: float, topic: str) -> dict[str, Any] | None:
+        """A checked OccupancyGrid -> the planner's ``twr/<robot>/map`` message (packed); a
+        map in another frame than the planner's is refused (the bridge has no TF)."""
+        if grid.frame_id not in ("", self.frame):
+            self.bad_input(topic, MessageError(
+                f"header.frame_id is {grid.frame_id!r}: the planner's frame is "
+                f"{self.frame!r} (--frame; the bridge does not transform)", "header.frame_id",
+                "unknown_frame"), wall)
+            return None
+        out = map_message(grid, ident=f"ros2-map-{next(_MAP_IDS)}")
+        out["frame_id"] = self.frame
+        return out
 
     # ------------------------------------------------------------------ references
     def on_reference(self, payload: bytes, wall: float) -> None:

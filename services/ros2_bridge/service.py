@@ -8,10 +8,14 @@ Per robot (docs/ROS2.md; ``<ns>`` is ``--ros-namespace``, ``/r1`` by default)::
     <ns>/joint_states   sub  sensor_msgs/JointState: wheel efforts, when the robot has them
     <ns>/goal_pose      sub  geometry_msgs/PoseStamped: a goal with a final heading
     <ns>/goal_path      sub  nav_msgs/Path: a chain of way-points
+    <ns>/map            sub  nav_msgs/OccupancyGrid: the robot's map, for the planner
+    <ns>/scan           sub  sensor_msgs/LaserScan: the robot's laser
     {prefix}/<robot>/wheels/ref     sub  the plan's references (ring channel, drained by the loop)
     {prefix}/<robot>/trajectory     sub  the plan (for <ns>/plan)
     {prefix}/<robot>/events         sub  the planner's (cancel, stop, end); pub  the bridge's
     {prefix}/<robot>/state          pub  msgpack, one per good odometry sample
+    {prefix}/<robot>/map            put  the map's cells, to the planner (wire/maps.py)
+    {prefix}/<robot>/scan           pub  the scans, at the odometry's pose at their stamps
     {prefix}/<robot>/plan           get  the goals, to the planner
     {prefix}/<robot>/alive/bridge   liveliness token: the robot's endpoint
 
@@ -35,9 +39,12 @@ from typing import Any
 import zenoh
 
 from twr.planner.errors import PlannerError
+from twr.planner.occupancy import MAX_CELLS
 from twr.planner.robot import RobotParams, load_robot
 from twr.services.ros2.messages import (
     JOINT_STATE,
+    LASER_SCAN,
+    OCCUPANCY_GRID,
     ODOMETRY,
     PATH,
     POSE_STAMPED,
@@ -46,6 +53,8 @@ from twr.services.ros2.messages import (
     MessageError,
     check_path_size,
     joint_state_of,
+    laser_scan_of,
+    occupancy_grid_of,
     odometry_of,
 )
 from twr.services.ros2.node import RosNode, SampleInfo
@@ -63,6 +72,8 @@ REF_RING = 256  # wheels/ref messages kept between two ticks (20 Hz in: plenty)
 TRAJECTORY_MAX_BYTES = 64 << 20  # the planner's documents (as the monitor's limit)
 GOAL_POSE_MAX_BYTES = 64 << 10  # a PoseStamped is about 100 bytes
 PATH_POSE_BYTES = 200  # a generous bound of one PoseStamped in a Path (frame_id included)
+MAP_MAX_BYTES = MAX_CELLS + (1 << 16)  # the planner's largest map (one byte a cell) and a header
+SCAN_MAX_BYTES = 1 << 20  # 65 536 beams of ranges and intensities (float32) and a header
 EXIT_ZEROS = 3  # zero twists sent at exit: the robot keeps its last command for ever
 FLUSH_PERIOD = 1.0  # [s] between the summaries of rate-limited reports
 
@@ -84,7 +95,7 @@ class RobotLink:
         self.pub_cmd = self.node.publisher("cmd_vel", self.cmd_type)
         self.pub_plan = self.node.publisher("plan", PATH)
         self.topics = {name: self.node.topic(name) for name in
-                       ("odom", "joint_states", "goal_pose", "goal_path")}
+                       ("odom", "joint_states", "goal_pose", "goal_path", "map", "scan")}
         self.node.subscription("odom", ODOMETRY, self._on_odom, self._refused("odom"))
         self.node.subscription("joint_states", JOINT_STATE, self._on_joint_state,
                                self._refused("joint_states"))
@@ -95,9 +106,17 @@ class RobotLink:
                                self._refused("goal_path"),
                                max_bytes=PATH_POSE_BYTES * max_poses + 4096,
                                precheck=lambda raw: check_path_size(raw, max_poses))
+        self.node.subscription("map", OCCUPANCY_GRID, self._on_map, self._refused("map"),
+                               max_bytes=MAP_MAX_BYTES)
+        self.node.subscription("scan", LASER_SCAN, self._on_scan, self._refused("scan"),
+                               max_bytes=SCAN_MAX_BYTES)
         self.ref_sub = z.declare_subscriber(self.keys.wheels_ref,
                                             zenoh.handlers.RingChannel(REF_RING))
         self.pub_state = z.declare_publisher(self.keys.state, encoding=zenoh.Encoding(MSGPACK))
+        self.pub_scan = z.declare_publisher(self.keys.scan, encoding=zenoh.Encoding(MSGPACK))
+        # A map is put rarely and must arrive whole: BLOCK rather than drop it.
+        self.pub_map = z.declare_publisher(self.keys.map, encoding=zenoh.Encoding(MSGPACK),
+                                           congestion_control=EVENTS_CONGESTION)
         self.pub_events = z.declare_publisher(self.keys.events,
                                               encoding=zenoh.Encoding.APPLICATION_JSON,
                                               congestion_control=EVENTS_CONGESTION)
@@ -212,6 +231,32 @@ class RobotLink:
                           len(msg.poses), len(goal["points"]))
             self.service.goals.submit(self, topic, goal)
 
+    def _on_scan(self, msg: Any, info: SampleInfo) -> None:
+        topic = self.topics["scan"]
+        with self.lock:
+            try:
+                out = self.core.on_scan(laser_scan_of(msg), info.received, topic)
+            except MessageError as exc:
+                self.core.bad_input(topic, exc, info.received)
+                out = None
+            self.publish_events()
+        if out is not None:
+            self.pub_scan.put(encode(out, MSGPACK))
+
+    def _on_map(self, msg: Any, info: SampleInfo) -> None:
+        topic = self.topics["map"]
+        with self.lock:
+            try:
+                out = self.core.on_map(occupancy_grid_of(msg), info.received, topic)
+            except MessageError as exc:
+                self.core.bad_input(topic, exc, info.received)
+                out = None
+            self.publish_events()
+        if out is not None:
+            self.log.info("%s %s: %d x %d cells of %g m -> %s", self.core.id, topic,
+                          out["width"], out["height"], out["resolution"], self.keys.map)
+            self.pub_map.put(encode(out, MSGPACK))
+
     def _on_event(self, sample: zenoh.Sample) -> None:
         try:
             msg, _ = decode(sample.payload.to_bytes())
@@ -254,7 +299,8 @@ class RobotLink:
             except Exception:
                 self.log.debug("zero twist at exit failed", exc_info=True)
         self.node.close()
-        for obj in (*self._subs, self.ref_sub, self.pub_state, self.pub_events, self.token):
+        for obj in (*self._subs, self.ref_sub, self.pub_state, self.pub_scan, self.pub_map,
+                    self.pub_events, self.token):
             try:
                 obj.undeclare()
             except Exception:
