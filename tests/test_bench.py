@@ -120,6 +120,31 @@ def test_sim_rate(tmp_path: Path) -> None:
 
 
 @pytest.mark.system
+def test_sim_rate_with_a_map(tmp_path: Path) -> None:
+    from tests.test_world_system import room_file
+
+    out = run_bench(tmp_path, "sim_rate", "--robots", "1", "--seconds", "1", "--map",
+                    str(room_file(tmp_path)))
+    rows = lines(out, rf"robots= 1 layout=separate time_scale=(  1|max): state\s+{NUM} msg/s "
+                      rf"per robot \(wall\), real-time factor\s+({NUM}), "
+                      rf"scans\s+({NUM}) msg/s per robot \(wall\)")
+    assert [m.group(1) for m in rows] == ["  1", "max"], out
+    for m in rows:  # 5 scans per sim second, whatever the time scale
+        assert float(m.group(3)) == pytest.approx(5.0 * float(m.group(2)), rel=0.35), out
+
+
+def test_world_bench(tmp_path: Path) -> None:
+    out = run_bench(tmp_path, "world_bench", "--seconds", "0.2", "--robots", "1", "--scans",
+                    "10")
+    one(out, r"map \(200 x 200 cells\)\s+boxes\s+meshes\s+merge \[ms\]\s+pybullet \[ms\]"
+             r"\s+scan p50 \[us\]\s+scan p99 \[us\]")
+    for name in ("flat", "noise"):
+        one(out, rf"{name}\s+\d+\s+\d+(\s+{NUM}){{4}}")
+    for world in ("no map", "flat", r"flat \+ 5 Hz scans"):
+        assert float(one(out, rf"\s+1 {world}\s+({NUM})").group(1)) > 0, out
+
+
+@pytest.mark.system
 def test_fleet(tmp_path: Path) -> None:
     out = run_bench(tmp_path, "fleet", "--robots", "2", "--seconds", "3")
     one(out, r"\s+1 robot\(s\), 1 sim proc\(s\)\s+2 robot\(s\), 1 sim proc\(s\)\s+ratio")
