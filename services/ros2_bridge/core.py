@@ -220,9 +220,10 @@ class RobotCore:
         except MessageError as exc:
             self.bad_input(topic, exc, wall)
             return None
+        msg = scan_message(self.id, scan.t, self.scan_seq, pose, scan.geometry, scan.ranges,
+                           scan.frame)
         self.scan_seq += 1
-        return scan_message(self.id, scan.t, self.scan_seq, pose, scan.geometry, scan.ranges,
-                            scan.frame)
+        return msg
 
     def on_map(self, grid: OccupancyGrid, wall: float, topic: str) -> dict[str, Any] | None:
         """A checked OccupancyGrid -> the planner's ``twr/<robot>/map`` message (packed); a
