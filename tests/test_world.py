@@ -255,3 +255,30 @@ def test_a_large_map_loads_fast_in_a_few_meshes() -> None:
         assert elapsed < 1.0, elapsed
     finally:
         pb.disconnect(client)
+
+
+def test_the_simulator_refuses_a_bad_world_with_code_and_field(tmp_path) -> None:
+    """``twr-simulator --map`` exits 2 with the code and the field before it connects."""
+    import subprocess
+    import sys
+
+    from tests.procs import REPO
+    from tests.test_maps import write_pgm, write_yaml
+
+    px = np.full((40, 40), 254, dtype=np.uint8)
+    px[18:22, 18:22] = 0  # an obstacle on the start
+    write_pgm(tmp_path / "blocked.pgm", px)
+    cases = {
+        "blocked": (write_yaml(tmp_path / "blocked.yaml", "blocked.pgm",
+                               origin=[-1.0, -1.0, 0.0]), "spawn_in_obstacle (field map)"),
+        "missing": (tmp_path / "nowhere.yaml", "invalid_map (field yaml)"),
+        "no image": (write_yaml(tmp_path / "gone.yaml", "gone.pgm"), "invalid_map (field image)"),
+    }
+    for name, (path, said) in cases.items():
+        out = subprocess.run([sys.executable, "-m", "twr.simulator", "--map", str(path),
+                              "--connect", "tcp/127.0.0.1:9", "--no-multicast-scouting"],
+                             cwd=REPO, capture_output=True, text=True, timeout=60)
+        assert out.returncode == 2 and said in out.stderr, (name, out.stderr[-2000:])
+    out = subprocess.run([sys.executable, "-m", "twr.simulator", "--scan-rate", "-1"],
+                         cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2 and "--scan-rate" in out.stderr
