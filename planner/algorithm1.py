@@ -45,6 +45,7 @@ from .model import DiffDriveModel
 from .options import DEFAULT_R, PlanOptions
 from .path import Bezier5, Line, Rotation, wrap_angle
 from .profile import PhaseProfile
+from .reuse import Aligned, FoldTrace, Runs, Spliced, shift_corner, shift_segment
 from .segment_limits import LineLimits, segment_limits
 from .speed_cap import CurveRoom, FreeSpace
 from .timed_segment import TimedSegment
@@ -192,8 +193,10 @@ def fold(
     curves: CurveSpeeds | None = None,
     radii: Sequence[float | None] | None = None,
     space: FreeSpace | None = None,
-) -> tuple[list[TimedSegment], dict[str, Any]]:
-    """Segments (not yet re-timed) from the start through every target, and diagnostics.
+    previous: FoldTrace | None = None,
+) -> tuple[Spliced, dict[str, Any], FoldTrace]:
+    """Segments (not yet re-timed) from the start through every target, diagnostics and
+    the fold's trace (:class:`planner.reuse.FoldTrace`: what a replan may reuse).
 
     ``radii[k]``, where given, is the corner distance r at targets[k] instead of the
     options' one (clipped to the room there, never an error).  ``space``: the map's free
@@ -201,11 +204,19 @@ def fold(
 
     ``targets`` are the way-points after the start, collinear points already merged; a
     moving start must face targets[0] (the caller inserts a corner ahead otherwise).
+
+    ``previous``: the trace of an earlier fold with the same options, robot and map.  Where
+    this fold reaches a corner in the state (A, v_a) that fold had before one of its corners,
+    with the same way-points, end speeds and r from there on, that fold's corners are taken
+    over as they are (each corner depends on nothing else): the result is the same as
+    without ``previous``, bit for bit.
     """
     ctx = FoldContext.of(model, lim, options, curves, space)
-    segs: list[TimedSegment] = []
-    corners: list[dict[str, Any]] = []
+    segs: Runs[TimedSegment] = Runs(shift_segment)
+    corners: Runs[dict[str, Any]] = Runs(shift_corner)
+    trace = _TraceBuilder()
     state = FoldState(np.asarray(start, dtype=float), float(speed))
+    moving = speed > V_EPS
     first_dir = targets[0] - state.a
     first_yaw = math.atan2(first_dir[1], first_dir[0])
     if state.v_a <= V_EPS:
@@ -217,61 +228,28 @@ def fold(
                     rotation_segment(model, state.a, heading, turn, 0, options.wheel_jerk_max)
                 )
     n = len(targets)
-    for k in range(n - 1):
-        p, q = targets[k], targets[k + 1]
-        turn = turn_angle(state.a, p, q)
-        corner = Corner(
-            k, p, q, turn,
-            v_end=options.v_final if k + 1 == n - 1 else 0.0,
-            moving_first=k == 0 and speed > V_EPS,
-            r=radii[k] if radii is not None and k < len(radii) else None,
-        )
-        if abs(turn) > options.pivot_angle:
-            segs.extend(_pivot(ctx, corner, state))
-            corners.append({"index": k, "type": "pivot", "turn": turn})
-            continue
-        curve_state = FoldState(state.a.copy(), state.v_a)
-        try:
-            seg_line, seg_curve, info = _corner(ctx, corner, curve_state)
-        except _NoClearCurveError:  # stop at the way-point and turn in place (clear: checked)
-            segs.extend(_pivot(ctx, corner, state))
-            corners.append({"index": k, "type": "pivot", "turn": turn, "reason": "clearance"})
-            continue
-        except InfeasibleError:
-            if abs(turn) <= COMPARE_PIVOT:
-                raise
-            seg_line = None
-        if abs(turn) > COMPARE_PIVOT:
-            # A sharp turn: a curve whose constant speed collapses can be slower than
-            # stopping at the way-point and turning in place; keep the faster of the two,
-            # timed up to the next way-point.
-            pivot_state = FoldState(state.a.copy(), state.v_a)
-            try:
-                pivot = _pivot(ctx, corner, pivot_state)
-            except InfeasibleError:
-                pivot = None
-            if pivot is not None and (
-                seg_line is None
-                or _time_to(ctx, pivot_state, q, corner.v_end)
-                + sum(s.duration for s in pivot)
-                < _time_to(ctx, curve_state, q, corner.v_end)
-                + sum(s.duration for s in seg_line)
-                + seg_curve.duration
-            ):
-                segs.extend(pivot)
-                corners.append({"index": k, "type": "pivot", "turn": turn})
-                state.a, state.v_a = pivot_state.a, pivot_state.v_a
+    k = 0
+    while k < n - 1:
+        if previous is not None:
+            hit = previous.splice(targets, k, state.a, state.v_a, moving, radii,
+                                  options.v_final)
+            if hit is not None:
+                j, c = hit
+                lo, hi = int(previous.seg_at[j]), int(previous.seg_at[j + c])
+                if trace.taken is None:
+                    trace.taken = Aligned(segs.n, segs.n + hi - lo, lo - segs.n, k - j)
+                trace.take(previous, j, c, segs.n - lo)
+                segs.add(previous.segments, lo, hi, k - j)
+                corners.add(previous.corners, j, j + c, k - j)
+                state = FoldState(np.array((float(previous.x[j + c]),
+                                            float(previous.y[j + c]))),
+                                  float(previous.v[j + c]))
+                k += c
                 continue
-            if seg_line is None:
-                raise InfeasibleError(
-                    f"neither a curve nor a stop fits the corner at way-point {k}",
-                    field="points",
-                )
-        state.a, state.v_a = curve_state.a, curve_state.v_a
-        # Curves may meet back to back (kappa = 0): no line between them.
-        segs.extend(s for s in seg_line if s.geometry.length > MIN_LINE)
-        segs.append(seg_curve)
-        corners.append(info)
+        trace.state(state, segs.n)
+        _fold_corner(ctx, k, n, targets, radii, moving, state, segs, corners)
+        k += 1
+    trace.state(state, segs.n)
     final = Line(tuple(state.a), tuple(targets[-1]))
     after = None
     if space is not None and options.v_final > 0.0:  # the robot goes on: room past the goal
@@ -296,7 +274,118 @@ def fold(
             field="v_final",
         ) from exc
     segs.extend(final_segs)
-    return segs, {"corners": corners}
+    out, corner_info = segs.build(), corners.build()
+    folded = trace.build(np.asarray(targets, dtype=float), out, corner_info, moving,
+                         None if radii is None else tuple(radii), options.v_final)
+    return out, {"corners": corner_info}, folded
+
+
+class _TraceBuilder:
+    """The per-corner states of a fold, as computed or taken over from a previous fold."""
+
+    def __init__(self) -> None:
+        self.parts: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
+        self.x: list[float] = []
+        self.y: list[float] = []
+        self.v: list[float] = []
+        self.at: list[int] = []
+        self.taken: Aligned | None = None
+
+    def state(self, state: FoldState, seg_at: int) -> None:
+        self.x.append(float(state.a[0]))
+        self.y.append(float(state.a[1]))
+        self.v.append(float(state.v_a))
+        self.at.append(seg_at)
+
+    def _flush(self) -> None:
+        if self.x:
+            self.parts.append((np.array(self.x), np.array(self.y), np.array(self.v),
+                               np.array(self.at, dtype=np.int64)))
+            self.x, self.y, self.v, self.at = [], [], [], []
+
+    def take(self, previous: FoldTrace, j: int, c: int, seg_shift: int) -> None:
+        self._flush()
+        self.parts.append((previous.x[j:j + c], previous.y[j:j + c], previous.v[j:j + c],
+                           previous.seg_at[j:j + c] + seg_shift))
+
+    def build(self, targets: np.ndarray, segs: Spliced, corners: Spliced, moving: bool,
+              radii: tuple | None, v_final: float) -> FoldTrace:
+        self._flush()
+        x, y, v, at = (np.concatenate([p[i] for p in self.parts]) for i in range(4))
+        return FoldTrace(targets, x, y, v, at, segs, corners, moving, radii, v_final,
+                         self.taken)
+
+
+def _fold_corner(
+    ctx: FoldContext,
+    k: int,
+    n: int,
+    targets: np.ndarray,
+    radii: Sequence[float | None] | None,
+    moving: bool,
+    state: FoldState,
+    segs: Runs[TimedSegment],
+    corners: Runs[dict[str, Any]],
+) -> None:
+    """Corner k of the fold: its segments and diagnostics appended, ``state`` moved on to
+    the line after it.  A function of (ctx, targets k and k + 1, the end speed, r, whether
+    it is a moving start's first corner, the state) only: :class:`planner.reuse.FoldTrace`
+    relies on it."""
+    options = ctx.options
+    p, q = targets[k], targets[k + 1]
+    turn = turn_angle(state.a, p, q)
+    corner = Corner(
+        k, p, q, turn,
+        v_end=options.v_final if k + 1 == n - 1 else 0.0,
+        moving_first=k == 0 and moving,
+        r=radii[k] if radii is not None and k < len(radii) else None,
+    )
+    if abs(turn) > options.pivot_angle:
+        segs.extend(_pivot(ctx, corner, state))
+        corners.append({"index": k, "type": "pivot", "turn": turn})
+        return
+    curve_state = FoldState(state.a.copy(), state.v_a)
+    try:
+        seg_line, seg_curve, info = _corner(ctx, corner, curve_state)
+    except _NoClearCurveError:  # stop at the way-point and turn in place (clear: checked)
+        segs.extend(_pivot(ctx, corner, state))
+        corners.append({"index": k, "type": "pivot", "turn": turn, "reason": "clearance"})
+        return
+    except InfeasibleError:
+        if abs(turn) <= COMPARE_PIVOT:
+            raise
+        seg_line = None
+    if abs(turn) > COMPARE_PIVOT:
+        # A sharp turn: a curve whose constant speed collapses can be slower than
+        # stopping at the way-point and turning in place; keep the faster of the two,
+        # timed up to the next way-point.
+        pivot_state = FoldState(state.a.copy(), state.v_a)
+        try:
+            pivot = _pivot(ctx, corner, pivot_state)
+        except InfeasibleError:
+            pivot = None
+        if pivot is not None and (
+            seg_line is None
+            or _time_to(ctx, pivot_state, q, corner.v_end)
+            + sum(s.duration for s in pivot)
+            < _time_to(ctx, curve_state, q, corner.v_end)
+            + sum(s.duration for s in seg_line)
+            + seg_curve.duration
+        ):
+            segs.extend(pivot)
+            corners.append({"index": k, "type": "pivot", "turn": turn})
+            state.a, state.v_a = pivot_state.a, pivot_state.v_a
+            return
+        if seg_line is None:
+            raise InfeasibleError(
+                f"neither a curve nor a stop fits the corner at way-point {k}",
+                field="points",
+            )
+    state.a, state.v_a = curve_state.a, curve_state.v_a
+    # Curves may meet back to back (kappa = 0): no line between them.
+    segs.extend(s for s in seg_line if s.geometry.length > MIN_LINE)
+    segs.append(seg_curve)
+    corners.append(info)
 
 
 def _time_to(ctx: FoldContext, state: FoldState, q: np.ndarray, v_end: float) -> float:

@@ -6,7 +6,9 @@ from __future__ import annotations
 
 import functools
 import math
+import threading
 import time
+import weakref
 from collections.abc import Sequence
 
 import numpy as np
@@ -23,10 +25,11 @@ from .optimal import DEFAULT_SETTINGS, RetimeCache
 from .options import DEFAULT_R, PlanOptions, StartState
 from .path import Bezier5, Rotation
 from .profile import PhaseProfile
+from .reuse import PlanRecord, Runs, shift_segment
 from .robot import RobotParams
 from .segment_limits import line_limits
 from .speed_cap import FreeSpace
-from .timed_segment import TimedSegment, chain_segments
+from .timed_segment import SegmentChain, TimedSegment
 from .timing_laws import TIMING_LAWS
 from .trajectory import Trajectory
 from .waypoints import merge_repeated, turn_angle, validate_points
@@ -36,9 +39,15 @@ AHEAD_EPS = 1e-6  # [rad] a moving robot "faces" a point within this angle
 
 
 class Planner:
-    """Plans for one robot; construct once, call many times (thread-safe, immutable)."""
+    """Plans for one robot; construct once, call many times (thread-safe; its caches are its
+    only state).
 
-    def __init__(self, robot: RobotParams) -> None:
+    A replan reuses what planning the trajectory it replaces computed, where the change
+    cannot reach (:mod:`planner.reuse`): the result is the same as without reuse, and its
+    cost depends on the change, not on the length of the path.  The records are kept per
+    trajectory (weakly: a record goes with its trajectory); ``reuse=False`` keeps none."""
+
+    def __init__(self, robot: RobotParams, reuse: bool = True) -> None:
         self.robot = robot
         # Plans use each limit less its reserve (robot.reserve, the feedback's share); the
         # trajectories' own model has the full limits, so their metrics are against those.
@@ -49,6 +58,22 @@ class Planner:
         self.curve_cache = CurveSpeedCache(self.model)
         self.retime_cache = RetimeCache(self.model)
         self.retime_cache.warm(DEFAULT_SETTINGS)
+        self.reuse = reuse
+        self._records: weakref.WeakKeyDictionary[Trajectory, PlanRecord] = (
+            weakref.WeakKeyDictionary())
+        self._records_lock = threading.Lock()
+
+    def _remember(self, traj: Trajectory, record: PlanRecord | None) -> Trajectory:
+        if record is not None and self.reuse:
+            with self._records_lock:
+                self._records[traj] = record
+        return traj
+
+    def record_of(self, traj: Trajectory) -> PlanRecord | None:
+        """What a replan of ``traj`` may reuse (None: it was not planned here, or reuse is
+        off)."""
+        with self._records_lock:
+            return self._records.get(traj)
 
     # ------------------------------------------------------------------ plan
     def plan(
@@ -71,17 +96,18 @@ class Planner:
         t0 = time.perf_counter()
         options = options or PlanOptions()
         options.validate()
-        segs, info, pts = self._segments(start, validate_points(points), options, radii,
-                                         occupancy)
-        return Trajectory(
+        segs, info, pts, record = self._segments(start, validate_points(points), options,
+                                                 radii, occupancy)
+        traj = Trajectory(
             self.robot,
-            chain_segments(segs),
+            _chained([], segs),
             pts,
             options.mode,
             time.perf_counter() - t0,
             info,
             self.full_model,
         )
+        return self._remember(traj, record)
 
     def _segments(
         self,
@@ -90,11 +116,14 @@ class Planner:
         options: PlanOptions,
         radii: Sequence[float | None] | None = None,
         occupancy: OccupancyGrid | None = None,
-    ) -> tuple[list[TimedSegment], dict, np.ndarray]:
+        previous: PlanRecord | None = None,
+    ) -> tuple[Sequence[TimedSegment], dict, np.ndarray, PlanRecord]:
         """The timed segments (not yet chained) of a plan from ``start`` through the
-        validated ``pts`` with validated ``options``; also its info and the points.
-        On a map the route (start, way-points, inserted corners and the lines between
-        them) is checked first: every line of the path lies on it."""
+        validated ``pts`` with validated ``options``; also its info, the points and its
+        record (what a replan may reuse).  On a map the route (start, way-points, inserted
+        corners and the lines between them) is checked first: every line of the path lies
+        on it.  ``previous``: the record of the plan being replaced; it is used only where
+        it was made with the same options and map (the result is the same either way)."""
         start.validate()
         top = self.line_limits.v_max
         for name, value in (("start.speed", start.speed), ("v_final", options.v_final)):
@@ -115,7 +144,11 @@ class Planner:
             space = FreeSpace(clearance, lim.decel(0.0), min(options.creep_speed, lim.v_max),
                               lim.v_max)
         law = TIMING_LAWS[options.mode]
-        segs, info = fold(
+        key = (options, occupancy)
+        if previous is not None and not (previous.key[0] == options
+                                         and previous.key[1] is occupancy):
+            previous = None
+        segs, info, trace = fold(
             self.model,
             route[0],
             start.heading,
@@ -126,8 +159,10 @@ class Planner:
             law.corner_speeds(self, options),
             radii,
             space,
+            previous.fold if previous is not None else None,
         )
-        timed = law.retime(self, segs, start.speed, options)
+        timed = law.retime(self, segs, start.speed, options,
+                           previous.retime if previous is not None else None, trace.taken)
         info["route"] = route.tolist()
         info["mode_used"] = timed.mode_used
         info["fallback"] = timed.fallback
@@ -139,7 +174,7 @@ class Planner:
                 "braking": space.brake,
                 "limited_segments": sum(s.limit is not None for s in segs),
             }
-        return timed.segments, info, pts
+        return timed.segments, info, pts, PlanRecord(key, trace, timed.trace)
 
     def _route(
         self, p0: np.ndarray, start: StartState, pts: np.ndarray, options: PlanOptions
@@ -233,18 +268,20 @@ class Planner:
             # repeat at their junction is left to merge.
             pts = merge_repeated(np.vstack((remaining, pts))) if len(remaining) else pts
         start = StartState((float(pos[0]), float(pos[1])), heading, max(speed, 0.0))
-        segs, info, pts = self._segments(start, pts, options, occupancy=occupancy)
+        segs, info, pts, record = self._segments(start, pts, options, occupancy=occupancy,
+                                                 previous=self.record_of(current))
         info["replanned_at"] = t
         info["branch_at"] = t_branch
-        return Trajectory(
+        traj = Trajectory(
             self.robot,
-            chain_segments(prefix + segs),
+            _chained(prefix, segs),
             pts,
             options.mode,
             time.perf_counter() - t0,
             info,
             self.full_model,
         )
+        return self._remember(traj, record)
 
     # ------------------------------------------------------------------ stop
     def stop(self, current: Trajectory, t: float) -> Trajectory:
@@ -262,8 +299,31 @@ class Planner:
         )
 
 
+def _chained(prefix: list[TimedSegment], segs: Sequence[TimedSegment]) -> SegmentChain:
+    """``prefix`` then ``segs``, each starting where the previous one ends (as
+    :func:`planner.timed_segment.chain_segments`; shared, not copied, when ``segs`` is a
+    :class:`planner.reuse.Spliced`)."""
+    runs: Runs[TimedSegment] = Runs(shift_segment)
+    runs.extend(prefix)
+    if hasattr(segs, "part"):
+        runs.add(segs, 0, len(segs), 0)  # type: ignore[arg-type]
+    else:
+        runs.extend(segs)
+    items = runs.build()
+    return SegmentChain(items, items.durations())
+
+
 def _drop_collinear(route: np.ndarray) -> np.ndarray:
     """Remove interior points where the path goes straight on."""
+    if len(route) > 3:
+        # All turns at once (the same products as turn_angle's); where none is near the
+        # threshold and none is dropped, the loop below would keep every point.
+        u = route[1:-1] - route[:-2]
+        w = route[2:] - route[1:-1]
+        ang = np.abs(np.arctan2(u[:, 0] * w[:, 1] - u[:, 1] * w[:, 0],
+                                u[:, 0] * w[:, 0] + u[:, 1] * w[:, 1]))
+        if np.all(ang > COLLINEAR_EPS + 1e-15):  # (a margin for atan2's last bits)
+            return route.copy()
     keep = [route[0]]
     for i in range(1, len(route) - 1):
         if abs(turn_angle(keep[-1], route[i], route[i + 1])) > COLLINEAR_EPS:

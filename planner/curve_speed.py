@@ -212,7 +212,7 @@ class CurveSpeedCache:
     recomputed.  Bounded (least recently used out) and thread-safe.
     """
 
-    def __init__(self, model: DiffDriveModel, size: int = 256) -> None:
+    def __init__(self, model: DiffDriveModel, size: int = 1024) -> None:
         self.model = model
         self.size = size
         self._items: OrderedDict[tuple, CurveSpeed] = OrderedDict()

@@ -104,6 +104,7 @@ from .model import DiffDriveModel
 from .path import Bezier5, Line, Rotation
 from .profile import PhaseProfile
 from .reference import SINGULAR_RTOL, solve_time_optimal_path, torque_mvc
+from .reuse import Aligned, RetimeTrace, RoundTrace, Runs, Spliced, same_float, shift_segment
 from .segment_limits import constant_coefficients
 from .speed_cap import speed_bound
 from .timed_segment import SpeedLimit, TimedSegment
@@ -464,7 +465,8 @@ class RetimeCache:
       same for rotations in angular units (one staircase per direction of rotation);
     * each curve's grid and pass tables, keyed by the curve's shape: zeta'(s) and zeta''(s)
       (|f'|, kappa, kappa') do not change under a rigid motion, so the key is the control
-      polygon moved to start at the origin along +x (rounded to 1e-12 m).  A replan that meets
+      polygon moved to start at the origin along +x (rounded to 1e-12 m; the entry is
+      computed from that polygon, so it depends on the key only).  A replan that meets
       the same corner again skips that work.  At most ``max_curves`` entries (the oldest go).
 
     Thread-safe: two threads may compute the same entry at once (the same value); the
@@ -555,7 +557,10 @@ class RetimeCache:
         hit = self._curves.get(key)
         if hit is not None:
             return hit
-        cv = _curve(self.model, curve, tau, st)
+        # From the key's own polygon, not from this curve: an entry is then a function of
+        # its key alone, whichever curve of that shape came first or after an eviction
+        # (a replan's reuse, planner.reuse, needs the same values where the shape repeats).
+        cv = _curve(self.model, Bezier5(np.array(canon).reshape(6, 2)), tau, st)
         out = (cv, _tables(cv, _interval_limits(tau, cv.h.size)))
         with self._lock:
             while len(self._curves) >= self.max_curves:
@@ -637,14 +642,34 @@ def retime_or_keep(
 ) -> tuple[list[TimedSegment], str | None]:
     """:func:`retime` and why it kept the input: ``(segments, None)`` when the retiming
     succeeded, ``(the input, reason)`` when it found no feasible retiming."""
+    out, why, _ = retime_traced(model, segments, v_start, v_end, settings, cache)
+    return list(out), why
+
+
+def retime_traced(
+    model: DiffDriveModel,
+    segments: Sequence[TimedSegment],
+    v_start: float,
+    v_end: float,
+    settings: RetimeSettings = DEFAULT_SETTINGS,
+    cache: RetimeCache | None = None,
+    previous: RetimeTrace | None = None,
+    aligned: Aligned | None = None,
+) -> tuple[Sequence[TimedSegment], str | None, RetimeTrace | None]:
+    """:func:`retime_or_keep` with the retiming's trace (None when it kept the input), for a
+    replan to reuse: ``previous`` is the trace of the plan being replaced and ``aligned``
+    where this plan's segments are that plan's (:class:`planner.reuse.Aligned`); the result
+    is the same as without them (module docstring of :mod:`planner.reuse`)."""
     if cache is None:
         cache = RetimeCache(model)
     elif cache.model is not model:
         raise ValueError("the cache belongs to another robot model")
     try:
-        return _retime(cache, list(segments), float(v_start), float(v_end), settings), None
+        out, trace = _retime(cache, segments, float(v_start), float(v_end), settings,
+                             previous if aligned is not None else None, aligned)
+        return out, None, trace
     except RetimeInfeasibleError as exc:
-        return list(segments), str(exc)
+        return segments, str(exc), None
 
 
 def _interval_limits(tau: np.ndarray, n: int) -> np.ndarray:
@@ -656,57 +681,91 @@ def _interval_limits(tau: np.ndarray, n: int) -> np.ndarray:
 
 @dataclass
 class _CurveState:
-    """Mutable per-curve pass data: caps and per-interval torque limits (repairs lower them)."""
+    """Per-curve pass data: caps and per-interval torque limits (a repair makes a new state
+    with them lowered: a round's states stay as they were, for :class:`RoundTrace`)."""
 
     cv: _Curve
     tau: np.ndarray  # (N-1, 2)
-    cap: np.ndarray  # (N,) (a copy: repairs lower it)
+    cap: np.ndarray  # (N,)
     h: np.ndarray  # (N-1,)
     tables: _Tables
     version: int = 0
 
 
+def _item(cache: RetimeCache, seg: TimedSegment, tau: np.ndarray, st: RetimeSettings
+          ) -> _ConstSeg | _CurveState | None:
+    """What the passes need of one segment (None: a zero-length line, kept as it is)."""
+    g = seg.geometry
+    if isinstance(g, Bezier5):
+        cv, tables = cache.curve(g, tau, st)
+        tau_int = _interval_limits(tau, cv.h.size)
+        cap = cv.cap.copy()
+        if seg.limit is not None:
+            np.minimum(cap, (seg.limit.top / speed_bound(g)) ** 2, out=cap)
+            # The tables' kept steps start from the curve's own caps: none apply now.
+            n = cv.h.size
+            tables = _Tables(tables.fwd, tables.bwd, np.full(n, np.nan), np.full(n, np.nan))
+        return _CurveState(cv, tau_int, cap, cv.h, tables)
+    if isinstance(g, Line) and g.length <= 1e-12:
+        return None
+    if isinstance(g, Line):
+        line = cache.line(g, tau, st)
+        return line if seg.limit is None else _limited(line, seg.limit)
+    if isinstance(g, Rotation):
+        return cache.rotation(g, tau, st)
+    raise TypeError(f"unknown segment type {type(g).__name__}")
+
+
 def _retime(
     cache: RetimeCache,
-    segments: list[TimedSegment],
+    segments: Sequence[TimedSegment],
     v_start: float,
     v_end: float,
     st: RetimeSettings,
-) -> list[TimedSegment]:
+    previous: RetimeTrace | None = None,
+    aligned: Aligned | None = None,
+) -> tuple[Spliced, RetimeTrace]:
+    """The rounds of backward pass, forward pass and repairs (module docstring).
+
+    With ``previous`` (the trace of a plan whose segments ``aligned.lo + delta : aligned.hi
+    + delta`` are this plan's ``aligned.lo : aligned.hi``), each round r reuses that plan's
+    round r (its last round when it had fewer) on the segments of ``same``, the range whose
+    states are that plan's in this round: the backward pass from where its limit at a
+    junction is the previous one to the start of ``same``, the forward pass from where its
+    speed at a junction is the previous one to the end of that backward splice, and the
+    repairs that round made there.  A state computed here that can differ from the
+    previous plan's (a repair on one side only) leaves ``same`` for the later rounds."""
     model = cache.model
     tau = model.tau_max * (1.0 - st.torque_margin)
-    items: list[_ConstSeg | _CurveState | None] = []
-    for seg in segments:
-        g = seg.geometry
-        if isinstance(g, Bezier5):
-            cv, tables = cache.curve(g, tau, st)
-            tau_int = _interval_limits(tau, cv.h.size)
-            cap = cv.cap.copy()
-            if seg.limit is not None:
-                np.minimum(cap, (seg.limit.top / speed_bound(g)) ** 2, out=cap)
-                # The tables' kept steps start from the curve's own caps: none apply now.
-                n = cv.h.size
-                tables = _Tables(tables.fwd, tables.bwd, np.full(n, np.nan),
-                                 np.full(n, np.nan))
-            items.append(_CurveState(cv, tau_int, cap, cv.h, tables))
-        elif isinstance(g, Line) and g.length <= 1e-12:
-            items.append(None)
-        elif isinstance(g, Line):
-            line = cache.line(g, tau, st)
-            items.append(line if seg.limit is None else _limited(line, seg.limit))
-        elif isinstance(g, Rotation):
-            items.append(cache.rotation(g, tau, st))
-        else:
-            raise TypeError(f"unknown segment type {type(g).__name__}")
+    n = len(segments)
+    if previous is not None and aligned is not None:
+        delta = aligned.delta
+        lo0, hi0 = aligned.lo, aligned.hi
+        old0 = previous.rounds[0].items
+        items: list = ([_item(cache, segments[k], tau, st) for k in range(lo0)]
+                       + old0[lo0 + delta:hi0 + delta]
+                       + [_item(cache, segments[k], tau, st) for k in range(hi0, n)])
+        same = (lo0, hi0)
+    else:
+        delta = 0
+        items = [_item(cache, seg, tau, st) for seg in segments]
+        same = (0, 0)
     # A repair is due where an interval's torque exceeds tau_max (1 - margin / 2): the other
     # half of the margin is left for what the sub-samples do not see.
     tol = 0.5 * st.torque_margin / (1.0 - st.torque_margin)
     memo: dict = {}
     passed: dict[int, np.ndarray] = {}  # curves whose profile (the memo's array) was checked
-    brakes = _backward_chain(items, v_end, memo)
-    for _ in range(_REPAIRS):
-        out, grids = _forward_chain(items, segments, brakes, v_start, v_end, memo)
-        repaired = False
+    rounds: list[RoundTrace] = []
+    for r in range(_REPAIRS):
+        old = None
+        if previous is not None and same[0] < same[1]:
+            old = previous.rounds[min(r, len(previous.rounds) - 1)]
+            old_final = r >= len(previous.rounds) - 1
+        brakes, vb, spliced_b = _backward_chain(items, v_end, memo, old, same, delta)
+        outs, vf, grids, spliced_f = _forward_chain(
+            items, segments, brakes, vb, v_start, v_end, memo, old, spliced_b, delta,
+            aligned.d if aligned is not None else 0)
+        new_items: dict[int, _CurveState] = {}
         for k, q in grids.items():
             if passed.get(k) is q:
                 continue
@@ -718,23 +777,59 @@ def _retime(
             if not bad.size:
                 passed[k] = q
                 continue
-            repaired = True
             # Interior excess (the coefficients vary between the nodes): lower that interval's
             # torque limit by the excess; a conflict at the nodes themselves (where m_i(s)
             # changes fast, near zero effective inertia): lower the caps of both nodes.
             excess = np.maximum(ratio[bad] - 1.0, 0.0)
-            cs.tau[bad] = cs.tau[bad] * (1.0 - 3.0 * excess - 0.5 * tol)
+            tau_k = cs.tau.copy()
+            tau_k[bad] = cs.tau[bad] * (1.0 - 3.0 * excess - 0.5 * tol)
+            cap_k = cs.cap.copy()
             for j in bad.tolist():
                 if _node_excess(cs.cv, q, j, tau) > tol:
                     shrink = 1.0 - max(0.02, 2.0 * (float(worst[j]) - 1.0))
                     for node in (j, j + 1):
-                        cs.cap[node] = min(cs.cap[node], float(q[node]) * shrink)
-            cs.tables = _patched(cs.tables, cs.cv, cs.tau, bad)
-            cs.version += 1
-        if not repaired:
-            return out
-        brakes = _backward_chain(items, v_end, memo)
+                        cap_k[node] = min(cap_k[node], float(q[node]) * shrink)
+            new_items[k] = _CurveState(cs.cv, tau_k, cap_k, cs.h,
+                                       _patched(cs.tables, cs.cv, tau_k, bad), cs.version + 1)
+        repairs = set(new_items)
+        if old is not None and not old_final:
+            # The previous plan's repairs of this round where its forward pass was taken over.
+            after = previous.rounds[r + 1].items
+            for a, b in spliced_f:
+                for j in old.repairs:
+                    if a + delta <= j < b + delta:
+                        new_items[j - delta] = after[j]
+            # A segment computed here inside ``same`` stays the previous plan's only if
+            # neither plan repaired it.
+            computed = [k for k in grids if same[0] <= k < same[1]
+                        and not any(a <= k < b for a, b in spliced_f)]
+            diverged = sorted(k for k in computed if k in repairs or k + delta in old.repairs)
+        elif old is not None:
+            computed = [k for k in grids if same[0] <= k < same[1]
+                        and not any(a <= k < b for a, b in spliced_f)]
+            diverged = sorted(k for k in computed if k in repairs)
+        else:
+            diverged = []
+        rounds.append(RoundTrace(items, brakes, vb, vf, outs, frozenset(new_items)))
+        if not new_items:
+            return outs, RetimeTrace(rounds)
+        items = items.copy()
+        for k, it in new_items.items():
+            items[k] = it
+        if diverged:
+            same = _widest_gap(same, diverged)
     raise RetimeInfeasibleError("torque violations remain after repairing the caps")
+
+
+def _widest_gap(same: tuple[int, int], cut: list[int]) -> tuple[int, int]:
+    """The widest range inside ``same`` that holds none of the sorted indices ``cut``."""
+    best = (same[0], same[0])
+    lo = same[0]
+    for k in [*cut, same[1]]:
+        if k - lo > best[1] - best[0]:
+            best = (lo, k)
+        lo = k + 1
+    return best
 
 
 def _node_excess(cv: _Curve, q: np.ndarray, j: int, tau: np.ndarray) -> float:
@@ -749,59 +844,107 @@ def _node_excess(cv: _Curve, q: np.ndarray, j: int, tau: np.ndarray) -> float:
 
 
 def _backward_chain(
-    items: list[_ConstSeg | _CurveState | None], v_end: float, memo: dict
-) -> list[_Ramp | list[float] | None]:
+    items: list[_ConstSeg | _CurveState | None],
+    v_end: float,
+    memo: dict,
+    old: RoundTrace | None = None,
+    same: tuple[int, int] = (0, 0),
+    delta: int = 0,
+) -> tuple[list, list[float], tuple[int, int]]:
     """Braking limits of every segment, from the end: a ramp (line, rotation) or the
-    node values q_back (curve).  Linear speeds carry the limit across the junctions.
-    ``memo`` keeps the results of segments whose inputs did not change (repair rounds)."""
+    node values q_back (curve), and ``vb``, the limit speed at each segment's start
+    (``vb[n]`` = v_end).  Linear speeds carry the limit across the junctions.  ``memo``
+    keeps the results of segments whose inputs did not change (repair rounds).
+
+    ``old``: the previous plan's round; inside ``same``, from the first junction (from the
+    end) where the limit equals its limit there, its limits are taken over down to the
+    start of ``same`` (the range returned; (0, 0): none)."""
     n = len(items)
-    brakes: list[_Ramp | list[float] | None] = [None] * n
-    v_b = v_end
-    for k in range(n - 1, -1, -1):
+    brakes: list = [None] * n
+    vb = [0.0] * (n + 1)
+    vb[n] = v_b = v_end
+    spliced = (0, 0)
+    k = n - 1
+    while k >= 0:
+        if old is not None and same[0] <= k < same[1] and same_float(v_b, old.vb[k + 1 + delta]):
+            lo = same[0]
+            brakes[lo:k + 1] = old.brakes[lo + delta:k + 1 + delta]
+            vb[lo:k + 1] = old.vb[lo + delta:k + 1 + delta]
+            spliced = (lo, k + 1)
+            v_b = vb[lo]
+            old = None  # (one splice: the range ends at the start of ``same``)
+            k = lo - 1
+            continue
         it = items[k]
-        if it is None:
-            continue
-        key = ("b", k, v_b, it.version if isinstance(it, _CurveState) else 0)
-        hit = memo.get(key)
-        if hit is not None:
-            brakes[k], v_b = hit
-            continue
-        if isinstance(it, _CurveState):
-            qb = _backward(it.tables, it.h, (v_b / it.cv.scale1) ** 2, it.cap)
-            brakes[k] = qb
-            v_b = math.sqrt(qb[0]) * it.cv.scale0
-        elif it.rotation:  # rest to rest
-            brakes[k] = _ramp(it, 0.0, False)
-            v_b = 0.0
-        else:
-            ramp = _ramp(it, min(v_b, it.top), False)
-            brakes[k] = ramp
-            v_b = math.sqrt(float(np.interp(it.length, ramp.dist, ramp.q, right=it.top**2)))
-        memo[key] = (brakes[k], v_b)
-    brakes.append(v_b)  # type: ignore[arg-type]  # the limit at the very start
-    return brakes
+        if it is not None:
+            key = ("b", k, v_b, it.version if isinstance(it, _CurveState) else 0)
+            hit = memo.get(key)
+            if hit is not None:
+                brakes[k], v_b = hit
+            else:
+                if isinstance(it, _CurveState):
+                    qb = _backward(it.tables, it.h, (v_b / it.cv.scale1) ** 2, it.cap)
+                    brakes[k] = qb
+                    v_b = math.sqrt(qb[0]) * it.cv.scale0
+                elif it.rotation:  # rest to rest
+                    brakes[k] = _ramp(it, 0.0, False)
+                    v_b = 0.0
+                else:
+                    ramp = _ramp(it, min(v_b, it.top), False)
+                    brakes[k] = ramp
+                    v_b = math.sqrt(float(np.interp(it.length, ramp.dist, ramp.q,
+                                                    right=it.top**2)))
+                memo[key] = (brakes[k], v_b)
+        vb[k] = v_b
+        k -= 1
+    return brakes, vb, spliced
 
 
 def _forward_chain(
     items: list[_ConstSeg | _CurveState | None],
-    segments: list[TimedSegment],
-    brakes: list[_Ramp | list[float] | None],
+    segments: Sequence[TimedSegment],
+    brakes: list,
+    vb: list[float],
     v_start: float,
     v_end: float,
     memo: dict,
-) -> tuple[list[TimedSegment], dict[int, np.ndarray]]:
+    old: RoundTrace | None = None,
+    spliced_b: tuple[int, int] = (0, 0),
+    delta: int = 0,
+    d: int = 0,
+) -> tuple[Spliced, list[float], dict[int, np.ndarray], list[tuple[int, int]]]:
     """Profiles of every segment from v_start, capped by the braking limits (``memo`` as in
-    :func:`_backward_chain`)."""
-    v_b = float(brakes[-1])  # type: ignore[arg-type]
+    :func:`_backward_chain`); also the speed at every segment's start (``vf[n]``: the end),
+    the curves' node values computed here and the ranges taken over from ``old``: inside the
+    range ``spliced_b`` whose braking limits are the previous plan's, from a junction where
+    the speed equals the one it had there to the end of that range (its way-point indices
+    shifted by ``d``)."""
+    v_b = vb[0]
     if v_start > v_b * (1.0 + _TOL) + 1e-12:
         raise RetimeInfeasibleError("start speed above the braking limit")
-    out: list[TimedSegment] = []
+    n = len(segments)
+    out: Runs[TimedSegment] = Runs(shift_segment)
+    vf = [0.0] * (n + 1)
     grids: dict[int, np.ndarray] = {}
-    v = min(v_start, v_b)
-    for k, seg in enumerate(segments):
+    spliced: list[tuple[int, int]] = []
+    v = vf[0] = min(v_start, v_b)
+    k = 0
+    while k < n:
+        if (old is not None and spliced_b[0] <= k < spliced_b[1]
+                and same_float(v, old.vf[k + delta])):
+            e = spliced_b[1]
+            out.add(old.outs, k + delta, e + delta, d)
+            vf[k + 1:e + 1] = old.vf[k + 1 + delta:e + 1 + delta]
+            spliced.append((k, e))
+            v = vf[e]
+            k = e
+            continue
         it = items[k]
+        seg = segments[k]
         if it is None:
             out.append(seg)
+            vf[k + 1] = v
+            k += 1
             continue
         key = ("f", k, v, id(brakes[k]))
         hit = memo.get(key)
@@ -810,6 +953,8 @@ def _forward_chain(
             out.append(new)
             if q is not None:
                 grids[k] = q
+            vf[k + 1] = v
+            k += 1
             continue
         q = None
         if isinstance(it, _CurveState):
@@ -836,9 +981,11 @@ def _forward_chain(
         new = TimedSegment(seg.geometry, prof, 0.0, seg.target, seg.corner_r)
         memo[key] = (new, v, q)
         out.append(new)
+        vf[k + 1] = v
+        k += 1
     if abs(v - v_end) > 1e-6 * max(1.0, v_end):
         raise RetimeInfeasibleError(f"final speed {v:.6g} instead of {v_end:.6g}")
-    return out, grids
+    return out.build(), vf, grids, spliced
 
 
 # ---------------------------------------------------------------------- reference

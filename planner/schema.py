@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
 import msgpack
@@ -187,8 +188,8 @@ def _plain(value: Any) -> Any:
     """Diagnostics as JSON-safe plain data (inf becomes null)."""
     if isinstance(value, dict):
         return {str(k): _plain(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_plain(v) for v in value]
+    if isinstance(value, list | tuple | Sequence) and not isinstance(value, str | bytes):
+        return [_plain(v) for v in value]  # (a Sequence: a replan's shared corners)
     if isinstance(value, np.ndarray):
         return _plain(value.tolist())
     if isinstance(value, np.generic):

@@ -3,7 +3,10 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
+
+import numpy as np
 
 from .path import Segment
 from .profile import PhaseProfile
@@ -52,3 +55,46 @@ def chain_segments(parts: list[TimedSegment]) -> tuple[TimedSegment, ...]:
         out.append(seg.shifted(t))
         t += seg.duration
     return tuple(out)
+
+
+class SegmentChain(Sequence[TimedSegment]):
+    """Segments chained end to end without copying them: ``items[k]`` (any sequence, e.g.
+    a :class:`planner.reuse.Spliced` that shares another plan's segments) starts at
+    ``starts[k]``, the running sum of the durations (in order, as :func:`chain_segments`
+    adds them: the same doubles).  A segment is made when it is first read, then kept."""
+
+    __slots__ = ("items", "starts", "_cache")
+
+    def __init__(self, items: Sequence[TimedSegment], durations: np.ndarray) -> None:
+        self.items = items
+        starts = np.empty(len(durations) + 1)
+        starts[0] = 0.0
+        np.cumsum(durations, out=starts[1:])
+        self.starts = starts
+        self._cache: list[TimedSegment | None] = [None] * len(durations)
+
+    def __len__(self) -> int:
+        return len(self._cache)
+
+    def __getitem__(self, i):  # type: ignore[override]
+        if isinstance(i, slice):
+            return tuple(self[j] for j in range(*i.indices(len(self))))
+        n = len(self._cache)
+        if i < 0:
+            i += n
+        if not 0 <= i < n:
+            raise IndexError("SegmentChain index out of range")
+        hit = self._cache[i]
+        if hit is None:
+            hit = self._cache[i] = self.items[i].shifted(float(self.starts[i]))
+        return hit
+
+    def __iter__(self):
+        for i in range(len(self._cache)):
+            yield self[i]
+
+    def __add__(self, other):
+        return tuple(self) + tuple(other)
+
+    def __radd__(self, other):
+        return tuple(other) + tuple(self)

@@ -19,17 +19,18 @@ get.  A new law is one more entry in :data:`TIMING_LAWS`.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 from .jerk_ramps import retime_lines_or_keep
-from .optimal import retime_or_keep
+from .optimal import retime_traced
 
 if TYPE_CHECKING:
     from .algorithm1 import CurveSpeeds
     from .api import Planner
     from .options import PlanOptions
+    from .reuse import Aligned, RetimeTrace
     from .timed_segment import TimedSegment
 
 
@@ -37,27 +38,30 @@ if TYPE_CHECKING:
 class Retimed:
     """The segments a timing law produced, the law actually used and why it fell back."""
 
-    segments: list[TimedSegment]
+    segments: Sequence[TimedSegment]
     mode_used: str
     fallback: str | None = None
+    trace: RetimeTrace | None = None  # what a replan may reuse (planner.reuse)
 
 
 @dataclass(frozen=True)
 class TimingLaw:
     """``corner_speeds(planner, options)``: where the fold takes its corner speeds;
-    ``retime(planner, segments, start_speed, options)``: the final segments."""
+    ``retime(planner, segments, start_speed, options, previous, aligned)``: the final
+    segments (``previous``: the retiming trace of the plan being replaced, ``aligned``: where
+    ``segments`` are its segments; a law may use them or not, its result is the same)."""
 
     name: str
     corner_speeds: Callable[[Planner, PlanOptions], CurveSpeeds]
-    retime: Callable[[Planner, list[TimedSegment], float, PlanOptions], Retimed]
+    retime: Callable[..., Retimed]
 
 
 def _paper_speeds(planner: Planner, options: PlanOptions) -> CurveSpeeds:
     return planner.curve_cache
 
 
-def _paper(planner: Planner, segs: list[TimedSegment], v0: float, options: PlanOptions
-           ) -> Retimed:
+def _paper(planner: Planner, segs: Sequence[TimedSegment], v0: float, options: PlanOptions,
+           previous: RetimeTrace | None = None, aligned: Aligned | None = None) -> Retimed:
     return Retimed(segs, "paper")
 
 
@@ -66,19 +70,20 @@ def _optimal_speeds(planner: Planner, options: PlanOptions) -> CurveSpeeds:
     return planner.curve_cache if options.wheel_jerk_max is not None else planner.retime_cache
 
 
-def _optimal(planner: Planner, segs: list[TimedSegment], v0: float, options: PlanOptions
-             ) -> Retimed:
+def _optimal(planner: Planner, segs: Sequence[TimedSegment], v0: float, options: PlanOptions,
+             previous: RetimeTrace | None = None, aligned: Aligned | None = None) -> Retimed:
     if options.wheel_jerk_max is not None:
         linear_jerk = options.wheel_jerk_max * planner.robot.wheel_radius
-        out, why = retime_lines_or_keep(segs, planner.line_bounds, linear_jerk)
+        out, why = retime_lines_or_keep(list(segs), planner.line_bounds, linear_jerk)
         # Lines that kept the paper's profile: the plan is still optimal mode's elsewhere.
         return Retimed(out, "optimal", why)
-    out, why = retime_or_keep(planner.model, segs, v0, options.v_final,
-                              cache=planner.retime_cache)
+    out, why, trace = retime_traced(planner.model, segs, v0, options.v_final,
+                                    cache=planner.retime_cache, previous=previous,
+                                    aligned=aligned)
     if why is not None:
         return Retimed(out, "paper", f"no feasible optimal retiming ({why}): the paper's "
                        "timing law is used")
-    return Retimed(out, "optimal")
+    return Retimed(out, "optimal", trace=trace)
 
 
 TIMING_LAWS: dict[str, TimingLaw] = {

@@ -18,7 +18,7 @@ from . import schema
 from .model import DiffDriveModel
 from .robot import RobotParams
 from .saturation import MAX_SAMPLES, METRICS_RATE, Metrics, time_average, wheel_ratios
-from .timed_segment import TimedSegment
+from .timed_segment import SegmentChain, TimedSegment
 
 
 @dataclass(frozen=True, eq=False)
@@ -54,7 +54,7 @@ class Trajectory:
     """Time-parametrised path; its own time runs from 0 to :attr:`duration`."""
 
     robot: RobotParams
-    segments: tuple[TimedSegment, ...]
+    segments: tuple[TimedSegment, ...] | SegmentChain
     waypoints: np.ndarray  # (N, 2): the points passed, the last is the goal
     mode: str = "paper"
     planning_time: float = 0.0
@@ -69,12 +69,19 @@ class Trajectory:
         wp = np.array(self.waypoints, dtype=float).reshape(-1, 2)
         wp.setflags(write=False)
         object.__setattr__(self, "waypoints", wp)
-        starts = [seg.t_start for seg in self.segments] + [self.duration]
-        object.__setattr__(self, "_starts", np.array(starts))
+        if isinstance(self.segments, SegmentChain):  # (a replan's: shares its segments)
+            starts_arr = self.segments.starts
+            starts = starts_arr.tolist()
+        else:
+            starts = [seg.t_start for seg in self.segments] + [self.duration]
+            starts_arr = np.array(starts)
+        object.__setattr__(self, "_starts", starts_arr)
         object.__setattr__(self, "_starts_list", starts)
 
     @property
     def duration(self) -> float:
+        if isinstance(self.segments, SegmentChain):
+            return float(self.segments.starts[-1])
         return self.segments[-1].t_end if self.segments else 0.0
 
     @property

@@ -231,7 +231,7 @@ def test_paper_mode_does_not_call_the_retiming(monkeypatch: pytest.MonkeyPatch) 
     def boom(*args, **kwargs):
         raise AssertionError("retime called in paper mode")
 
-    monkeypatch.setattr(twr.planner.timing_laws, "retime_or_keep", boom)
+    monkeypatch.setattr(twr.planner.timing_laws, "retime_traced", boom)
     traj = PLANNER.plan(StartState(), [[0.5, 0.0], [0.8, 0.4]])
     assert traj.mode == "paper"
     with pytest.raises(AssertionError, match="paper mode"):
