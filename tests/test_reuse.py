@@ -1,0 +1,215 @@
+"""Incremental replanning (planner/reuse.py): a replan that reuses what planning the previous
+trajectory computed gives the trajectory a plan from scratch gives on the same inputs.
+
+The scratch side is a second Planner with ``reuse=False`` replanning the same trajectory (the
+same start state and points, the same committed prefix), so the only difference is the reuse.
+Durations and samples (pose, wheel speeds, torques at many times) must agree to 1e-9
+relative; in practice they are the same doubles.  Random chains of 2-500 corners, both modes,
+replans mid-line, mid-curve and with appended way-points, replans of replans, and on a map.
+"""
+
+from __future__ import annotations
+
+import gc
+
+import numpy as np
+import pytest
+from test_timing import ROBOT, check_limits
+
+from twr.planner import Planner, PlanOptions, StartState, Trajectory
+from twr.planner.errors import PlannerError
+from twr.planner.occupancy import OccupancyGrid
+from twr.planner.reuse import MAX_RUNS, Block, Run, Spliced, shift_corner
+from twr.planner.waypoints import polyline_from_turns
+
+REUSE = Planner(ROBOT)
+SCRATCH = Planner(ROBOT, reuse=False)
+REL = 1e-9
+
+
+def random_chain(rng: np.random.Generator, n: int, sharp: bool = True) -> np.ndarray:
+    """n corners of 5-178 degrees (pivots, stop-or-curve comparisons) or 10-150, lines
+    0.15-1.8 m."""
+    lo, hi = (5.0, 178.0) if sharp else (10.0, 150.0)
+    turns = list(rng.uniform(lo, hi, n) * rng.choice([-1.0, 1.0], n))
+    return polyline_from_turns(turns, list(rng.uniform(0.15, 1.8, n + 1)))
+
+
+def same(a: Trajectory, b: Trajectory, n_t: int = 400) -> None:
+    assert a.duration == pytest.approx(b.duration, rel=REL, abs=0.0)
+    assert len(a.segments) == len(b.segments)
+    assert [s.target for s in a.segments] == [s.target for s in b.segments]
+    assert a.info["corners"] == b.info["corners"] or all(
+        x["index"] == y["index"] and x["type"] == y["type"]
+        for x, y in zip(a.info["corners"], b.info["corners"], strict=True))
+    t = np.sort(np.random.default_rng(0).uniform(0.0, b.duration, n_t))
+    sa, sb = a.sample(t), b.sample(t)
+    for name in ("x", "y", "yaw", "v", "omega", "qd", "tau"):
+        x, y = getattr(sa, name), getattr(sb, name)
+        scale = max(1.0, float(np.max(np.abs(y))))
+        assert np.max(np.abs(x - y)) <= REL * scale, name
+
+
+def replan_time(rng: np.random.Generator, traj: Trajectory, where: str) -> float:
+    """A time on a random line ("line"), curve ("curve") or anywhere, in the first 70 %."""
+    kinds = traj.segment_kinds()
+    want = {"line": "line", "curve": "bezier5"}.get(where)
+    early = 0.7 * traj.duration  # (near the goal a replan may find no room to stop)
+    idx = [k for k, kind in enumerate(kinds)
+           if (want is None or kind == want) and traj.segments[k].t_start < early]
+    seg = traj.segments[int(rng.choice(idx))] if idx else traj.segments[0]
+    return seg.t_start + rng.uniform(0.05, 0.95) * seg.duration
+
+
+def replan_both(rng: np.random.Generator, cur: Trajectory, options: PlanOptions,
+                occupancy: OccupancyGrid | None = None) -> tuple[Trajectory, Trajectory]:
+    """The same random replan with and without reuse; where one is refused (too close to a
+    sharp corner at speed, say) the other must be refused with the same error, and another
+    replan is drawn."""
+    for _ in range(20):
+        try:
+            a = _replan(rng, cur, options, occupancy, REUSE)
+        except PlannerError as exc:
+            with pytest.raises(type(exc)) as info:
+                _replan(rng, cur, options, occupancy, SCRATCH, again=True)
+            assert str(info.value) == str(exc)
+            continue
+        return a, _replan(rng, cur, options, occupancy, SCRATCH, again=True)
+    raise AssertionError("no feasible replan drawn")
+
+
+_LAST: dict = {}
+
+
+def _replan(rng: np.random.Generator, cur: Trajectory, options: PlanOptions,
+            occupancy: OccupancyGrid | None, planner: Planner, again: bool = False
+            ) -> Trajectory:
+    if again:  # the same draw as the last call
+        t, new, append = _LAST["args"]
+        return planner.replan(cur, t, new, options, append=append, occupancy=occupancy)
+    where = str(rng.choice(["line", "curve", "any"]))
+    t = replan_time(rng, cur, where)
+    route = np.asarray(cur.info["route"])
+    if rng.uniform() < 0.4:  # way-points appended after the remaining ones
+        new = route[-1] + rng.uniform(-1.0, 1.0, (int(rng.integers(1, 4)), 2))
+        append = True
+    else:  # the remaining way-points again (as a goal update re-sends them)
+        k = cur.segments[cur.segment_index(t)].target
+        new = route[max(k, 0) + 1:]
+        append = False
+    _LAST["args"] = (t, new, append)
+    return planner.replan(cur, t, new, options, append=append, occupancy=occupancy)
+
+
+@pytest.mark.parametrize("mode", ["paper", "optimal"])
+@pytest.mark.parametrize("n, seed", [(2, 1), (7, 2), (30, 3), (120, 4), (500, 5)])
+def test_replan_with_reuse_is_the_plan_from_scratch(mode: str, n: int, seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    options = PlanOptions(mode=mode)
+    pts = random_chain(rng, n, sharp=n < 200)
+    cur = REUSE.plan(StartState((0.0, 0.0), 0.0, 0.0), pts[1:], options)
+    same(cur, SCRATCH.plan(StartState((0.0, 0.0), 0.0, 0.0), pts[1:], options))
+    reused = 0
+    for _ in range(4 if n < 200 else 2):
+        a, b = replan_both(rng, cur, options)
+        same(a, b)
+        reused += REUSE.record_of(a).fold.taken is not None
+        cur = a  # the next replan reuses this replan's record
+    if n >= 30:
+        assert reused > 0
+
+
+@pytest.mark.parametrize("mode", ["paper", "optimal"])
+def test_reuse_with_moving_starts_final_headings_and_v_final(mode: str) -> None:
+    rng = np.random.default_rng(11)
+    for _ in range(6):
+        options = PlanOptions(mode=mode, v_final=float(rng.choice([0.0, 0.05])),
+                              final_heading=float(rng.uniform(-3, 3)) if rng.uniform() < 0.5
+                              else None)
+        pts = random_chain(rng, int(rng.integers(3, 12)))
+        start = StartState((0.0, 0.0), float(rng.uniform(-0.5, 0.5)), 0.1)
+        cur = REUSE.plan(start, pts[1:], options)
+        same(cur, SCRATCH.plan(start, pts[1:], options))
+        for _ in range(3):
+            a, b = replan_both(rng, cur, options)
+            same(a, b)
+            cur = a
+
+
+def open_map(pts: np.ndarray, unknown: bool) -> OccupancyGrid:
+    """Free space around the chain (0.5 m margin), with an unknown block beside its middle
+    (speed caps near it) when ``unknown``."""
+    res = 0.05
+    lo = pts.min(axis=0) - 0.8
+    hi = pts.max(axis=0) + 0.8
+    w, h = (np.ceil((hi - lo) / res)).astype(int)
+    data = np.zeros((h, w), dtype=np.int8)
+    if unknown:
+        mid = pts[len(pts) // 2]
+        i, j = ((mid - lo) / res).astype(int)
+        data[max(j - 14, 0):max(j - 6, 1), max(i - 4, 0):i + 4] = -1
+    return OccupancyGrid(res, (float(lo[0]), float(lo[1]), 0.0), data)
+
+
+@pytest.mark.parametrize("mode", ["paper", "optimal"])
+def test_reuse_on_a_map_is_exact(mode: str) -> None:
+    rng = np.random.default_rng(21)
+    options = PlanOptions(mode=mode)
+    done = taken = limited = 0
+    for trial in range(8):
+        pts = random_chain(rng, 12, sharp=False)
+        grid = open_map(pts, unknown=trial % 2 == 0)
+        try:
+            cur = REUSE.plan(StartState((0.0, 0.0), 0.0, 0.0), pts[1:], options,
+                             occupancy=grid)
+        except Exception:  # a chain that crosses itself near the unknown block
+            continue
+        same(cur, SCRATCH.plan(StartState((0.0, 0.0), 0.0, 0.0), pts[1:], options,
+                               occupancy=grid))
+        limited += cur.info["map"]["limited_segments"]
+        for _ in range(2):
+            a, b = replan_both(rng, cur, options, grid)
+            same(a, b)
+            taken += REUSE.record_of(a).fold.taken is not None
+            cur = a
+        done += 1
+    assert done >= 4 and taken >= done and limited > 0  # reuse on the map, speed caps too
+
+
+def test_replans_obey_the_limits() -> None:
+    rng = np.random.default_rng(31)
+    pts = random_chain(rng, 25)
+    cur = REUSE.plan(StartState(), pts[1:], PlanOptions(mode="optimal"))
+    for _ in range(3):
+        cur, _ = replan_both(rng, cur, PlanOptions(mode="optimal"))
+        check_limits(cur)
+
+
+def test_no_reuse_across_options_and_the_record_goes_with_its_trajectory() -> None:
+    rng = np.random.default_rng(41)
+    pts = random_chain(rng, 20, sharp=False)
+    cur = REUSE.plan(StartState(), pts[1:], PlanOptions(mode="optimal"))
+    assert REUSE.record_of(cur) is not None and SCRATCH.record_of(cur) is None
+    t = 0.3 * cur.duration
+    k = cur.segments[cur.segment_index(t)].target
+    other = PlanOptions(mode="optimal", r=0.05)
+    a = REUSE.replan(cur, t, pts[1:][k:], other)
+    assert REUSE.record_of(a).fold.taken is None  # other options: nothing taken over
+    same(a, SCRATCH.replan(cur, t, pts[1:][k:], other))
+    n = len(REUSE._records)
+    del cur, a
+    gc.collect()
+    assert len(REUSE._records) < n
+
+
+def test_spliced_sequences_shift_on_read_and_stay_bounded() -> None:
+    items = [{"index": i, "type": "curve"} for i in range(10)]
+    base = Spliced.of(items, shift_corner)
+    runs = [Run(Block(items), 2, 5, 3), Run(Block(items), 0, 2, -1)]
+    seq = Spliced(runs + base.part(8, 10, 1), shift_corner)
+    assert [c["index"] for c in seq] == [5, 6, 7, -1, 0, 9, 10]
+    assert seq[1:3] == ({"index": 6, "type": "curve"}, {"index": 7, "type": "curve"})
+    assert [r.d for r in seq.part(2, 6, 1)] == [4, 0, 2]
+    many = Spliced([Run(Block(items), i % 10, i % 10 + 1, 0) for i in range(3 * MAX_RUNS)],
+                   shift_corner)
+    assert len(many.runs) == 1 and len(many) == 3 * MAX_RUNS
