@@ -95,6 +95,20 @@ def test_optimal_bench(tmp_path: Path) -> None:
     assert (tmp_path / "optimal_bench.png").stat().st_size > 0
 
 
+def test_scaling(tmp_path: Path) -> None:
+    png = tmp_path / "scaling.png"
+    out = run_bench(tmp_path, "scaling", "--sizes", "2,5,10,20", "--runs", "1", "--replans", "3",
+                    "--grid-per-corner", "20", "--png", str(png))
+    one(out, r"corners\s+segs \| paper plan\s+replan\s+p90 \| opt\. plan\s+replan\s+p90 \| .*")
+    cells = rf"\s+{NUM}\s+{NUM}\s+{NUM} \|"
+    for n in (2, 5, 10, 20):
+        one(out, rf"\s+{n}\s+\d+ \|{cells}{cells}\s+{NUM}\s+\d+ \|\s+{NUM}x\s+{NUM}")
+    for name in ("paper plan", "optimal plan", "optimal replan \\(n >= 10\\)", "toppra"):
+        one(out, rf"{name}\s+-?{NUM}\s+-?{NUM}\s+({NUM}|nan)")
+    one(out, rf"toppra / optimal plan per path: min {NUM}x, max {NUM}x .*")
+    assert png.stat().st_size > 0
+
+
 def test_reference_convergence(tmp_path: Path) -> None:
     out = run_bench(tmp_path, "reference_convergence", "--max-nodes", "1000")
     exp = r"[+-]\d\.\d+e[+-]\d\d"

@@ -1,0 +1,234 @@
+"""Plan and replan cost against the number of corners: paper mode, optimal mode and toppra
+on the same seeded random chains (2 to 500 corners).
+
+    python bench/scaling.py [--sizes 2,5,10,20,50,100,200,500] [--runs 5] [--replans 40]
+        [--toppra-runs 1] [--grid-per-corner 100] [--png out/scaling.png]
+
+Per size: one chain (turns of 10-150 degrees of random sign, lines of 0.3-1.5 m, seeded by its
+size).  ``plan``: p50 over ``--runs`` plans from rest with the Planner's curve caches cleared
+before each (every corner new to the planner, as to toppra).  ``replan``: p50 (and p90) of
+``--replans`` replans of that plan at random times (5-95 % of its duration, mid-line or
+mid-curve), re-sending the remaining way-points (a goal update), each on the plan's own
+record (planner/reuse.py).  toppra: TOPP-RA on the optimal plan's path (wheel space, as
+bench/optimal_bench.py), ``--grid-per-corner`` grid points per corner of each piece between
+rest points (at least that many per piece), p50 of ``--toppra-runs``.  The modes and toppra
+are timed in turns, size by size.  Then per series the least-squares line
+T = a + b n over the sizes (b: ms per corner, with its standard error; the replan fit uses the
+sizes from 10 on) and the ratios, as a table, and a plot (``--png``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import statistics
+import time
+from pathlib import Path
+
+import numpy as np
+
+from twr.planner import Planner, PlanOptions, StartState, load_robot
+from twr.planner.optimal import path_chains
+from twr.planner.toppra_adapter import duration, toppra_profile
+from twr.planner.waypoints import polyline_from_turns
+
+MODES = ("paper", "optimal")
+
+
+def chain(n: int) -> np.ndarray:
+    """n corners of 10-150 degrees (random sign), lines 0.3-1.5 m, seeded by n."""
+    rng = np.random.default_rng(1000 + n)
+    turns = list(rng.uniform(10.0, 150.0, n) * rng.choice([-1.0, 1.0], n))
+    return polyline_from_turns(turns, list(rng.uniform(0.3, 1.5, n + 1)))
+
+
+def p50(samples: list[float]) -> float:
+    return 1e3 * statistics.median(samples)
+
+
+def p90(samples: list[float]) -> float:
+    return 1e3 * float(np.percentile(samples, 90))
+
+
+def fit(ns: list[int], ms: list[float]) -> tuple[float, float, float]:
+    """(a, b, stderr of b) of the least-squares line ms = a + b n."""
+    x = np.asarray(ns, dtype=float)
+    y = np.asarray(ms, dtype=float)
+    A = np.stack((np.ones_like(x), x), axis=1)
+    coef, *_ = np.linalg.lstsq(A, y, rcond=None)
+    a, b = (float(c) for c in coef)
+    dof = len(x) - 2
+    if dof <= 0:
+        return a, b, math.nan
+    s2 = float(np.sum((y - A @ coef) ** 2)) / dof
+    return a, b, math.sqrt(s2 / float(np.sum((x - x.mean()) ** 2)))
+
+
+def toppra_solver(planner: Planner, traj, per_corner: int):
+    """TOPP-RA on ``traj``'s path, per_corner grid points per corner of each piece."""
+    v0 = float(traj.sample(0.0).v[0])
+    v1 = float(traj.sample(traj.duration).v[0])
+    pieces = path_chains(planner.model, traj.segments, v0, v1)
+    model = planner.model
+
+    def solve() -> tuple[float, int]:
+        total, points = 0.0, 0
+        for path, kinds in pieces:
+            n = per_corner * max(1, sum(kinds))
+            out = toppra_profile(model, lambda ss, p=path: p.zeta(ss)[0],
+                                 lambda ss, p=path: p.zeta(ss)[1], path.length, n,
+                                 path.sd0, path.sd1)
+            total += duration(out[0], out[1]) if out is not None else math.nan
+            points += n
+        return total, points
+
+    return solve
+
+
+def measure(planner: Planner, n: int, args) -> dict:
+    pts = chain(n)
+    opts = {mode: PlanOptions(mode=mode) for mode in MODES}
+    start = StartState((0.0, 0.0), 0.0, 0.0)
+    plans: dict[str, list[float]] = {m: [] for m in MODES}
+    trajs = {}
+    for _ in range(args.runs):
+        for mode in MODES:
+            planner.curve_cache.clear()
+            planner.retime_cache.clear_curves()
+            t0 = time.perf_counter()
+            trajs[mode] = planner.plan(start, pts[1:], opts[mode])
+            plans[mode].append(time.perf_counter() - t0)
+    row = {"n": n, "segments": len(trajs["optimal"].segments)}
+    rng = np.random.default_rng(n)
+    fracs = rng.uniform(0.05, 0.95, args.replans)
+    replans: dict[str, list[float]] = {m: [] for m in MODES}
+    for frac in fracs.tolist():
+        for mode in MODES:
+            cur = trajs[mode]
+            t = frac * cur.duration
+            k = cur.segments[cur.segment_index(t)].target
+            rest = pts[1:][max(k, 0):]
+            t0 = time.perf_counter()
+            planner.replan(cur, t, rest, opts[mode])
+            replans[mode].append(time.perf_counter() - t0)
+    solve = toppra_solver(planner, trajs["optimal"], args.grid_per_corner)
+    tops = []
+    for _ in range(args.toppra_runs):
+        t0 = time.perf_counter()
+        T_top, points = solve()
+        tops.append(time.perf_counter() - t0)
+    for mode in MODES:
+        row[f"{mode}_plan"] = p50(plans[mode])
+        row[f"{mode}_replan"] = p50(replans[mode])
+        row[f"{mode}_replan90"] = p90(replans[mode])
+    row["toppra"] = p50(tops)
+    row["toppra_points"] = points
+    row["T_opt"] = trajs["optimal"].duration
+    row["T_toppra"] = T_top
+    return row
+
+
+def table(rows: list[dict]) -> str:
+    head = (f"{'corners':>7} {'segs':>5} | {'paper plan':>10} {'replan':>7} {'p90':>6} | "
+            f"{'opt. plan':>9} {'replan':>7} {'p90':>6} | {'toppra':>9} {'grid':>6} | "
+            f"{'toppra/opt':>10} {'opt/paper':>9}")
+    out = [head, "-" * len(head)]
+    for r in rows:
+        out.append(
+            f"{r['n']:>7} {r['segments']:>5} | {r['paper_plan']:>10.3f} {r['paper_replan']:>7.3f} "
+            f"{r['paper_replan90']:>6.3f} | {r['optimal_plan']:>9.3f} "
+            f"{r['optimal_replan']:>7.3f} {r['optimal_replan90']:>6.3f} | {r['toppra']:>9.1f} "
+            f"{r['toppra_points']:>6} | {r['toppra'] / r['optimal_plan']:>9.1f}x "
+            f"{r['optimal_plan'] / r['paper_plan']:>9.2f}")
+    return "\n".join(out)
+
+
+def fits(rows: list[dict]) -> tuple[str, dict]:
+    ns = [r["n"] for r in rows]
+    flat = [i for i, n in enumerate(ns) if n >= 10]
+    series = [
+        ("paper plan", "paper_plan", range(len(rows))),
+        ("paper replan (n >= 10)", "paper_replan", flat),
+        ("optimal plan", "optimal_plan", range(len(rows))),
+        ("optimal replan (n >= 10)", "optimal_replan", flat),
+        ("toppra", "toppra", range(len(rows))),
+    ]
+    lines = [f"{'fit: T = a + b n':<26} {'a [ms]':>9} {'b [ms/corner]':>14} {'+-':>8}"]
+    out = {}
+    for name, key, idx in series:
+        idx = list(idx)
+        if len(idx) < 2:
+            continue
+        a, b, err = fit([ns[i] for i in idx], [rows[i][key] for i in idx])
+        out[key] = (a, b, err)
+        lines.append(f"{name:<26} {a:>9.3f} {b:>14.4f} {err:>8.4f}")
+    if "toppra" in out and "optimal_plan" in out:
+        top, opt, pap = out["toppra"][1], out["optimal_plan"][1], out["paper_plan"][1]
+        lines.append(f"slope ratio toppra / optimal plan: {top / opt:.1f}x; "
+                     f"optimal / paper plan: {opt / pap:.2f}")
+    ratios = [r["toppra"] / r["optimal_plan"] for r in rows]
+    lines.append(f"toppra / optimal plan per path: min {min(ratios):.1f}x, max {max(ratios):.1f}x "
+                 f"({sum(x >= 20 for x in ratios)} of {len(ratios)} paths >= 20x)")
+    return "\n".join(lines), out
+
+
+def plot(rows: list[dict], fitted: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ns = np.array([r["n"] for r in rows], dtype=float)
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
+    for ax, log in zip(axes, (False, True), strict=True):
+        for key, label, style in (
+            ("paper_plan", "paper plan", "C0-o"), ("paper_replan", "paper replan", "C0--s"),
+            ("optimal_plan", "optimal plan", "C1-o"), ("optimal_replan", "optimal replan", "C1--s"),
+            ("toppra", "toppra", "C2-^"),
+        ):
+            ax.plot(ns, [r[key] for r in rows], style, label=label, ms=4)
+        ax.set_xlabel("corners")
+        ax.set_ylabel("p50 [ms]")
+        if log:
+            ax.set_xscale("log")
+            ax.set_yscale("log")
+            ax.set_title("log-log")
+        else:
+            ax.set_title("plan and replan cost against the number of corners")
+        ax.grid(True, alpha=0.3)
+    axes[0].legend(fontsize=8)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--sizes", default="2,5,10,20,50,100,200,500")
+    parser.add_argument("--runs", type=int, default=5)
+    parser.add_argument("--replans", type=int, default=40)
+    parser.add_argument("--toppra-runs", type=int, default=1)
+    parser.add_argument("--grid-per-corner", type=int, default=100)
+    parser.add_argument("--png", type=Path, default=Path("out/scaling.png"))
+    args = parser.parse_args(argv)
+    sizes = [int(s) for s in args.sizes.split(",") if s]
+    planner = Planner(load_robot())
+    # toppra's first call imports and sets it up (about 0.5 s): not part of a plan.
+    warm = planner.plan(StartState(), chain(2)[1:], PlanOptions(mode="optimal"))
+    toppra_solver(planner, warm, 20)()
+    rows = []
+    for n in sizes:
+        rows.append(measure(planner, n, args))
+    print("p50 times in ms; plans with every corner new (caches cleared), replans warm on the "
+          f"plan's record; toppra at {args.grid_per_corner} grid points per corner")
+    print(table(rows))
+    print()
+    text, fitted = fits(rows)
+    print(text)
+    plot(rows, fitted, args.png)
+    print(f"plot: {args.png}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
