@@ -44,7 +44,7 @@ from .errors import InfeasibleError, PathParameterError
 from .model import DiffDriveModel
 from .options import DEFAULT_R, PlanOptions
 from .path import Bezier5, Line, Rotation, wrap_angle
-from .profile import PhaseProfile
+from .profile import LazyProfile, PhaseProfile
 from .reuse import Aligned, FoldTrace, Runs, Spliced, shift_corner, shift_segment
 from .segment_limits import LineLimits, segment_limits
 from .speed_cap import CurveRoom, FreeSpace
@@ -95,13 +95,30 @@ class FoldContext:
     curves: CurveSpeeds | None = None
     jerk: float | None = None
     space: FreeSpace | None = None
+    # Optimal mode without a jerk limit: the fold's TVPs only decide the corners (by their
+    # durations) and are replaced by the retiming, so their phases are made only if used
+    # (planner.profile.LazyProfile), and a sharp turn's stop-and-turn alternative is timed
+    # from durations alone, its rotation in units of the unit rotation of its sign
+    # (``rotations``: their TVP limits); paper mode builds everything as it goes.
+    lazy: bool = False
+    rotations: tuple[AccelLimits, AccelLimits] | None = None
 
     @classmethod
     def of(cls, model: DiffDriveModel, lim: LineLimits, options: PlanOptions,
-           curves: CurveSpeeds | None = None, space: FreeSpace | None = None) -> FoldContext:
+           curves: CurveSpeeds | None = None, space: FreeSpace | None = None,
+           rotations: tuple[AccelLimits, AccelLimits] | None = None) -> FoldContext:
         jerk = (None if options.wheel_jerk_max is None
                 else options.wheel_jerk_max * model.robot.wheel_radius)
-        return cls(model, lim, options, curves, jerk, space)
+        lazy = options.mode == "optimal" and jerk is None
+        return cls(model, lim, options, curves, jerk, space, lazy,
+                   rotations if lazy and space is None else None)
+
+
+def rotation_units(model: DiffDriveModel) -> tuple[AccelLimits, AccelLimits]:
+    """TVP limits of the unit rotations (+1 and -1 rad): a rotation by angle a takes as long
+    as the unit rotation of its sign over |a| rad (w, m, c scale with a, b with a^2)."""
+    return tuple(segment_limits(model, Rotation((0.0, 0.0), 0.0, sign), 0.0)
+                 for sign in (1.0, -1.0))  # type: ignore[return-value]
 
 
 @dataclass(frozen=True)
@@ -135,6 +152,17 @@ def _line_profile(
     return plan_tvp(1.0, v0 / length, v1 / length, acc)
 
 
+def _lazy_line_profile(lim: LineLimits, line: Line, v0: float, v1: float) -> PhaseProfile:
+    """:func:`_line_profile` (no jerk limit) with its phases made at their first use; its
+    feasibility (TVPInfeasibleError) and duration now, from the same TVP phases."""
+    length = line.length
+    if length <= MIN_LINE:
+        return _line_profile(lim, line, v0, v1)
+    acc = AccelLimits(lim.accel / length, lim.decel(v1) / length, lim.v_max / length)
+    sd0, sd1 = v0 / length, v1 / length
+    return LazyProfile(lambda: plan_tvp(1.0, sd0, sd1, acc), tvp_duration(1.0, sd0, sd1, acc))
+
+
 def _line_segments(ctx: FoldContext, line: Line, v0: float, v1: float, target: int,
                    after: float | None = None) -> list[TimedSegment]:
     """The timed line from v0 to v1: one segment with the TVP of :func:`_line_profile`, or
@@ -146,6 +174,8 @@ def _line_segments(ctx: FoldContext, line: Line, v0: float, v1: float, target: i
         capped = ctx.space.line(line, after)
         if not capped.plain:
             return capped.segments(v0, v1, ctx.lim, ctx.jerk, target)
+    if ctx.lazy:
+        return [TimedSegment(line, _lazy_line_profile(ctx.lim, line, v0, v1), 0.0, target)]
     return [TimedSegment(line, _line_profile(ctx.lim, line, v0, v1, ctx.jerk), 0.0, target)]
 
 
@@ -194,6 +224,7 @@ def fold(
     radii: Sequence[float | None] | None = None,
     space: FreeSpace | None = None,
     previous: FoldTrace | None = None,
+    rotations: tuple[AccelLimits, AccelLimits] | None = None,
 ) -> tuple[Spliced, dict[str, Any], FoldTrace]:
     """Segments (not yet re-timed) from the start through every target, diagnostics and
     the fold's trace (:class:`planner.reuse.FoldTrace`: what a replan may reuse).
@@ -209,9 +240,10 @@ def fold(
     this fold reaches a corner in the state (A, v_a) that fold had before one of its corners,
     with the same way-points, end speeds and r from there on, that fold's corners are taken
     over as they are (each corner depends on nothing else): the result is the same as
-    without ``previous``, bit for bit.
+    without ``previous``, bit for bit.  ``rotations``: :func:`rotation_units` of the model
+    (optimal mode times its stop-and-turn alternatives with them; None: as paper mode).
     """
-    ctx = FoldContext.of(model, lim, options, curves, space)
+    ctx = FoldContext.of(model, lim, options, curves, space, rotations)
     segs: Runs[TimedSegment] = Runs(shift_segment)
     corners: Runs[dict[str, Any]] = Runs(shift_corner)
     trace = _TraceBuilder()
@@ -360,12 +392,24 @@ def _fold_corner(
         # stopping at the way-point and turning in place; keep the faster of the two,
         # timed up to the next way-point.
         pivot_state = FoldState(state.a.copy(), state.v_a)
-        try:
-            pivot = _pivot(ctx, corner, pivot_state)
-        except InfeasibleError:
-            pivot = None
+        if ctx.rotations is not None and seg_line is not None:
+            # Durations only; the stop and the rotation are made if they win.
+            pivot_time = _pivot_time(ctx, corner, state)
+            wins = pivot_time is not None and (
+                _time_to(ctx, FoldState(np.asarray(p, dtype=float), 0.0), q, corner.v_end)
+                + pivot_time
+                < _time_to(ctx, curve_state, q, corner.v_end)
+                + sum(s.duration for s in seg_line)
+                + seg_curve.duration)
+            pivot = _pivot(ctx, corner, pivot_state) if wins else None
+        else:
+            try:
+                pivot = _pivot(ctx, corner, pivot_state)
+            except InfeasibleError:
+                pivot = None
         if pivot is not None and (
             seg_line is None
+            or ctx.rotations is not None  # (it won above)
             or _time_to(ctx, pivot_state, q, corner.v_end)
             + sum(s.duration for s in pivot)
             < _time_to(ctx, curve_state, q, corner.v_end)
@@ -400,6 +444,17 @@ def _time_to(ctx: FoldContext, state: FoldState, q: np.ndarray, v_end: float) ->
         return tvp_duration(1.0, state.v_a / length, v_end / length, acc)  # = _line_profile's
     except TVPInfeasibleError:
         return math.inf
+
+
+def _pivot_time(ctx: FoldContext, corner: Corner, state: FoldState) -> float | None:
+    """Duration of :func:`_pivot`'s stop and rotation (None where it cannot stop), from the
+    TVP durations, the rotation as the unit rotation of its sign over |turn| rad."""
+    stop = _time_to(ctx, state, corner.p, 0.0)
+    if stop == math.inf:
+        return None
+    assert ctx.rotations is not None
+    unit = ctx.rotations[0 if corner.turn >= 0.0 else 1]
+    return stop + tvp_duration(abs(corner.turn), 0.0, 0.0, unit)
 
 
 def _pivot(ctx: FoldContext, corner: Corner, state: FoldState) -> list[TimedSegment]:
@@ -481,7 +536,9 @@ def _corner(
             # Steps 6-7 on the same corner in a canonical pose (apex at the origin, arriving
             # along +x): the speed depends only on (turn, r, m), and the knot march, which
             # is not continuous in kappa, then gives the same knots wherever the corner is.
-            canonical = Bezier5.corner(
+            # (Optimal mode's tables are keyed by the curve's shape, rigid-motion invariant
+            # already: the curve itself is looked up.)
+            canonical = curve if ctx.lazy else Bezier5.corner(
                 (-r, 0.0), (0.0, 0.0), (r * math.cos(turn), r * math.sin(turn)), options.m
             )
             cs = (
@@ -499,8 +556,9 @@ def _corner(
             if v_c <= V_EPS:
                 raise TVPInfeasibleError("no speed left for the curve", needs_decel=True)
             if space is None:
-                line_segs = [TimedSegment(line, _line_profile(lim, line, state.v_a, v_c, jerk),
-                                          0.0, k)]  # step 9
+                prof = (_lazy_line_profile(lim, line, state.v_a, v_c) if ctx.lazy
+                        else _line_profile(lim, line, state.v_a, v_c, jerk))
+                line_segs = [TimedSegment(line, prof, 0.0, k)]  # step 9
             else:
                 line_segs = _line_segments(ctx, line, state.v_a, v_c, k, cap.after)
         except _BlockedError:
@@ -523,7 +581,9 @@ def _corner(
                 ) from exc
             continue
         break
-    curve_seg = TimedSegment(curve, constant_speed(1.0, sd_c), 0.0, k + 1, corner_r=r,
+    speed = (LazyProfile(lambda: constant_speed(1.0, sd_c), 1.0 / sd_c) if ctx.lazy
+             else constant_speed(1.0, sd_c))
+    curve_seg = TimedSegment(curve, speed, 0.0, k + 1, corner_r=r,
                              limit=cap.limit if cap is not None else None)
     state.a = np.array(jj)
     state.v_a = v_c

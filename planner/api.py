@@ -13,7 +13,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from .algorithm1 import V_EPS, fold
+from .algorithm1 import V_EPS, fold, rotation_units
 from .braking import brake
 from .clearance import Clearance
 from .curve_speed import CurveSpeedCache
@@ -55,6 +55,7 @@ class Planner:
         self.full_model = DiffDriveModel(robot)
         self.line_limits = line_limits(self.model)
         self.line_bounds = LineBounds.of(self.line_limits)
+        self.rotation_units = rotation_units(self.model)
         self.curve_cache = CurveSpeedCache(self.model)
         self.retime_cache = RetimeCache(self.model)
         self.retime_cache.warm(DEFAULT_SETTINGS)
@@ -160,6 +161,7 @@ class Planner:
             radii,
             space,
             previous.fold if previous is not None else None,
+            self.rotation_units,
         )
         timed = law.retime(self, segs, start.speed, options,
                            previous.retime if previous is not None else None, trace.taken)

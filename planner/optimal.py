@@ -101,7 +101,7 @@ import numpy as np
 
 from .curve_speed import CurveSpeed
 from .model import DiffDriveModel
-from .path import Bezier5, Line, Rotation
+from .path import _D5, Bezier5, Line, Rotation
 from .profile import PhaseProfile
 from .reference import SINGULAR_RTOL, solve_time_optimal_path, torque_mvc
 from .reuse import Aligned, RetimeTrace, RoundTrace, Runs, Spliced, same_float, shift_segment
@@ -416,6 +416,17 @@ class _Tables:
 
 
 _GRID_U = np.linspace(0.0, 1.0, 49)  # samples of the curvature for the node density
+_EMPTY = np.zeros(0)
+_EMPTY.setflags(write=False)
+_NANS = np.full(1024, np.nan)
+_NANS.setflags(write=False)
+_ROWS = np.arange(1024)  # (writable, as the kernels' own: one compiled signature)
+_amin, _amax = np.minimum.reduce, np.maximum.reduce  # (the array methods cost more)
+
+
+def _nans(n: int) -> np.ndarray:
+    """A new array of n NaNs."""
+    return _NANS[:n].copy() if n <= _NANS.size else np.full(n, np.nan)
 
 
 def _curve_grid(curve: Bezier5, st: RetimeSettings) -> np.ndarray:
@@ -423,22 +434,31 @@ def _curve_grid(curve: Bezier5, st: RetimeSettings) -> np.ndarray:
     mean |kappa'| (w = curvature_weight): kappa' is largest where the curve leaves its lines,
     where the coefficients change fastest; then the first and last ``end_splits`` intervals
     halved (:func:`planner.optimal_kernels.curve_grid`)."""
-    return kernels.curve_grid(curve.power_basis, _GRID_U, st.curve_nodes, st.curvature_weight,
+    power = kernels.power_basis(np.array(curve.control_points), _D5)
+    return kernels.curve_grid(power, _GRID_U, st.curve_nodes, st.curvature_weight,
                               st.end_splits)
 
 
-def _curve(model: DiffDriveModel, curve: Bezier5, tau: np.ndarray, st: RetimeSettings) -> _Curve:
+def _curve(model: DiffDriveModel, curve: Bezier5, tau: np.ndarray, st: RetimeSettings,
+           consts: np.ndarray | None = None) -> _Curve:
     """A curve on its grid (:func:`_curve_grid`): coefficients at the nodes and sub-samples,
     caps (module docstring: the speed limit's chords, the torque MVC, the sdd = 0 limit where
     a wheel's m_i(s) changes sign inside an interval) and the constant curve speed."""
-    s = _curve_grid(curve, st)
-    (h, m, b, c, sing, cap, fine_m, fine_b, fine_c, scale0, scale1, sd_kin, sd_boundary,
-     sd_dyn, any_singular) = kernels.curve_terms(
-        curve.power_basis, s, st.fine, _model_constants(model), tau, st.mvc_margin,
-        SINGULAR_RTOL)
+    return _new_curve(np.array(curve.control_points), tau, st,
+                      _model_constants(model) if consts is None else consts)[0]
+
+
+def _new_curve(cp: np.ndarray, tau: np.ndarray, st: RetimeSettings, consts: np.ndarray
+               ) -> tuple[_Curve, _Tables]:
+    """:func:`_curve` of the control points ``cp`` (6, 2) and its pass tables with every
+    interval at ``tau``, in one compiled call (:func:`planner.optimal_kernels.curve_entry`)."""
+    (s, h, m, b, c, sing, cap, fine_m, fine_b, fine_c, F, B, lo_cap, hi_cap, scale0, scale1,
+     sd_kin, sd_boundary, sd_dyn, any_singular) = kernels.curve_entry(
+        cp, _D5, _GRID_U, st.curve_nodes, st.curvature_weight, st.end_splits, st.fine, consts,
+        tau, st.mvc_margin, SINGULAR_RTOL)
     if any_singular:  # a wheel with m_i ~ 0 at a node: the exact MVC criterion there
         np.minimum(cap, ((1.0 - st.mvc_margin) * torque_mvc(m, b, c, tau)) ** 2, out=cap)
-    lo_cap, hi_cap = float(cap.min()), float(cap.max())
+        lo_cap, hi_cap = float(_amin(cap)), float(_amax(cap))
     if not (lo_cap > 0.0 and hi_cap < math.inf):
         raise RetimeInfeasibleError("maximum velocity curve not positive on a curve")
     sd_table = min(sd_kin, sd_boundary, sd_dyn)
@@ -446,9 +466,11 @@ def _curve(model: DiffDriveModel, curve: Bezier5, tau: np.ndarray, st: RetimeSet
     # Eq. 24 on the true coefficients at every sub-sample (no splines): optimal mode's fold
     # takes its corner decisions (step 9's back-off of r, curve or stop) with this constant
     # speed; the retiming then replaces it by a variable one.
-    speed = CurveSpeed(sd, sd_kin, sd_boundary, sd_dyn, sd_table, sd / sd_table, np.zeros(0), ())
-    return _Curve(s=s, h=h, m=m, b=b, c=c, sing=sing, cap=cap, scale0=scale0, scale1=scale1,
-                  fine_m=fine_m, fine_b=fine_b, fine_c=fine_c, speed=speed)
+    speed = CurveSpeed(sd, sd_kin, sd_boundary, sd_dyn, sd_table, sd / sd_table, _EMPTY, ())
+    cv = _Curve(s=s, h=h, m=m, b=b, c=c, sing=sing, cap=cap, scale0=scale0, scale1=scale1,
+                fine_m=fine_m, fine_b=fine_b, fine_c=fine_c, speed=speed)
+    n = h.size
+    return cv, _Tables(F, B, _nans(n), _nans(n))
 
 
 def _model_constants(model: DiffDriveModel) -> np.ndarray:
@@ -476,6 +498,7 @@ class RetimeCache:
     def __init__(self, model: DiffDriveModel, max_curves: int = 256) -> None:
         self.model = model
         self.max_curves = max_curves
+        self._consts = _model_constants(model)
         self._lines: dict[tuple, _ConstSeg] = {}
         self._curves: dict[tuple, tuple[_Curve, _Tables]] = {}
         self._lock = threading.Lock()
@@ -544,24 +567,27 @@ class RetimeCache:
 
     def curve(self, curve: Bezier5, tau: np.ndarray, st: RetimeSettings
               ) -> tuple[_Curve, _Tables]:
-        pts = curve.control_points.tolist()  # (plain floats: six points, no numpy calls)
-        x0, y0 = pts[0]
-        ang = math.atan2(pts[1][1] - y0, pts[1][0] - x0)
-        ca, sa = math.cos(ang), math.sin(ang)
-        canon = []
-        for x, y in pts:
-            dx, dy = x - x0, y - y0
-            canon.append(round(ca * dx + sa * dy, 12) + 0.0)  # + 0.0: no -0.0 in the key
-            canon.append(round(ca * dy - sa * dx, 12) + 0.0)
-        key = (tuple(tau.tolist()), st, tuple(canon))
+        canon = curve.__dict__.get("_shape")  # (the fold's lookup of the same curve left it)
+        if canon is None:
+            pts = curve.control_points.tolist()  # (plain floats: six points, no numpy calls)
+            x0, y0 = pts[0]
+            ang = math.atan2(pts[1][1] - y0, pts[1][0] - x0)
+            ca, sa = math.cos(ang), math.sin(ang)
+            shape = []
+            for x, y in pts:
+                dx, dy = x - x0, y - y0
+                shape.append(round(ca * dx + sa * dy, 12) + 0.0)  # + 0.0: no -0.0 in the key
+                shape.append(round(ca * dy - sa * dx, 12) + 0.0)
+            canon = tuple(shape)
+            object.__setattr__(curve, "_shape", canon)  # a rigid-motion invariant of it
+        key = (tau.tobytes(), st, canon)
         hit = self._curves.get(key)
         if hit is not None:
             return hit
         # From the key's own polygon, not from this curve: an entry is then a function of
         # its key alone, whichever curve of that shape came first or after an eviction
         # (a replan's reuse, planner.reuse, needs the same values where the shape repeats).
-        cv = _curve(self.model, Bezier5(np.array(canon).reshape(6, 2)), tau, st)
-        out = (cv, _tables(cv, _interval_limits(tau, cv.h.size)))
+        out = _new_curve(np.array(canon).reshape(6, 2), tau, st, self._consts)
         with self._lock:
             while len(self._curves) >= self.max_curves:
                 del self._curves[next(iter(self._curves))]
@@ -572,8 +598,9 @@ class RetimeCache:
 def _tables(cv: _Curve, tau_int: np.ndarray) -> _Tables:
     """Pass tables of a curve for per-interval torque limits ``tau_int`` (N-1, 2)."""
     n = cv.h.size
-    F, B = kernels.table_rows(cv.m, cv.b, cv.c, cv.sing, cv.h, tau_int, np.arange(n))
-    return _Tables(F, B, np.full(n, np.nan), np.full(n, np.nan))
+    rows = _ROWS[:n] if n <= _ROWS.size else np.arange(n)
+    F, B = kernels.table_rows(cv.m, cv.b, cv.c, cv.sing, cv.h, tau_int, rows)
+    return _Tables(F, B, _nans(n), _nans(n))
 
 
 def _patched(tb: _Tables, cv: _Curve, tau_int: np.ndarray, rows: np.ndarray) -> _Tables:
@@ -704,7 +731,7 @@ def _item(cache: RetimeCache, seg: TimedSegment, tau: np.ndarray, st: RetimeSett
             np.minimum(cap, (seg.limit.top / speed_bound(g)) ** 2, out=cap)
             # The tables' kept steps start from the curve's own caps: none apply now.
             n = cv.h.size
-            tables = _Tables(tables.fwd, tables.bwd, np.full(n, np.nan), np.full(n, np.nan))
+            tables = _Tables(tables.fwd, tables.bwd, _nans(n), _nans(n))
         return _CurveState(cv, tau_int, cap, cv.h, tables)
     if isinstance(g, Line) and g.length <= 1e-12:
         return None

@@ -604,3 +604,47 @@ def curve_grid(power: np.ndarray, u: np.ndarray, n: int, weight: float,
             out[pos] = 0.5 * (s[j] + s[j + 1])
             pos += 1
     return out
+
+
+# ---------------------------------------------------------------------- a new curve at once
+@njit(**_JIT)
+def power_basis(cp: np.ndarray, d5: np.ndarray) -> np.ndarray:
+    """(6, 8) power-basis matrix of a Bezier curve with control points ``cp`` (6, 2):
+    column pairs (x, y) of f, f', f'', f''' (as planner.path.Bezier5.power_basis, d5 its
+    (24, 6) derivative rows)."""
+    out = np.empty((6, 8))
+    for d in range(4):
+        for q in range(6):
+            for xy in range(2):
+                acc = 0.0
+                for j in range(6):
+                    acc += d5[6 * d + q, j] * cp[j, xy]
+                out[q, 2 * d + xy] = acc
+    return out
+
+
+@njit(**_JIT)
+def curve_entry(cp: np.ndarray, d5: np.ndarray, u: np.ndarray, nodes: int, weight: float,
+                end_splits: int, f: int, consts: np.ndarray, tau: np.ndarray,
+                mvc_margin: float, singular_rtol: float):
+    """A new curve in one call (its power basis, :func:`curve_grid`, :func:`curve_terms`,
+    :func:`table_rows` with every interval at ``tau``): a new corner of optimal mode pays
+    one call and one set of returned arrays.  Returns curve_terms' values with the tables
+    (F, B) and the least and largest cap inserted after fine_c."""
+    power = power_basis(cp, d5)
+    s = curve_grid(power, u, nodes, weight, end_splits)
+    (h, m, b, c, sing, cap, fine_m, fine_b, fine_c, scale0, scale1, sd_kin, sd_boundary,
+     sd_dyn, any_singular) = curve_terms(power, s, f, consts, tau, mvc_margin, singular_rtol)
+    n1 = h.shape[0]
+    tau_int = np.empty((n1, 2))
+    for k in range(n1):
+        tau_int[k, 0] = tau[0]
+        tau_int[k, 1] = tau[1]
+    F, B = table_rows(m, b, c, sing, h, tau_int, np.arange(n1))
+    lo = math.inf
+    hi = -math.inf
+    for k in range(cap.shape[0]):
+        lo = min(lo, cap[k])
+        hi = max(hi, cap[k])
+    return (s, h, m, b, c, sing, cap, fine_m, fine_b, fine_c, F, B, lo, hi, scale0, scale1,
+            sd_kin, sd_boundary, sd_dyn, any_singular)

@@ -164,11 +164,18 @@ class Bezier5:
         cp = np.array(self.control_points, dtype=float).reshape(6, 2)
         cp.setflags(write=False)
         object.__setattr__(self, "control_points", cp)
+
+    def __getattr__(self, name: str) -> Any:
         # Power-basis coefficients of f and its first three derivatives, side by side in one
-        # (6, 8) matrix, so that all four come out of a single product with the powers of s.
-        stacked = (_D5 @ cp).reshape(4, 6, 2).transpose(1, 0, 2).reshape(6, 8)
+        # (6, 8) matrix, so that all four come out of a single product with the powers of s;
+        # made at the first use (the fold makes curves whose shape is looked up in a cache
+        # and which are evaluated only when sampled).
+        if name != "_a":
+            raise AttributeError(name)
+        stacked = (_D5 @ self.control_points).reshape(4, 6, 2).transpose(1, 0, 2).reshape(6, 8)
         stacked.setflags(write=False)
         object.__setattr__(self, "_a", stacked)
+        return stacked
 
     @classmethod
     def corner(cls, start: np.ndarray, corner: np.ndarray, end: np.ndarray, m: int = 3) -> Bezier5:

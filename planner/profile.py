@@ -197,3 +197,35 @@ class PhaseProfile:
             np.asarray(data["sdd"], dtype=float),
             None if jerk is None else np.asarray(jerk, dtype=float),
         )
+
+
+class LazyProfile(PhaseProfile):
+    """A profile made by ``make()`` at the first use of its phases, with its ``duration``
+    known before (optimal mode's fold: its paper-mode TVPs decide the corners by their
+    durations, and their phases are needed only if the retiming falls back to them).  It
+    pickles as the plain profile."""
+
+    def __init__(self, make: Any, duration: float) -> None:  # (no dataclass __init__)
+        object.__setattr__(self, "_make", make)
+        object.__setattr__(self, "_duration", float(duration))
+
+    def _real(self) -> PhaseProfile:
+        real = self.__dict__.get("_done")
+        if real is None:
+            real = self._make()
+            object.__setattr__(self, "_done", real)
+        return real
+
+    t = property(lambda self: self._real().t)  # type: ignore[assignment]
+    s = property(lambda self: self._real().s)  # type: ignore[assignment]
+    sd = property(lambda self: self._real().sd)  # type: ignore[assignment]
+    sdd = property(lambda self: self._real().sdd)  # type: ignore[assignment]
+    sddd = property(lambda self: self._real().sddd)  # type: ignore[assignment]
+
+    @property
+    def duration(self) -> float:
+        return self._duration
+
+    def __reduce__(self):
+        real = self._real()
+        return (PhaseProfile.adopt, (real.t, real.s, real.sd, real.sdd, real.sddd))

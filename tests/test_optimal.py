@@ -482,8 +482,10 @@ def test_kernels_are_compiled_once() -> None:
                 [[0.4, 0.0], [0.4, -0.4], [-0.2, -0.4]]):
         traj = planner.plan(StartState(), pts, OPT)
         planner.replan(traj, 0.4 * traj.duration, [[1.0, 1.0]], OPT, append=True)
-    names = ("backward_pass", "forward_pass", "table_rows", "curve_terms", "torque_ratio",
-             "grid_profile", "line_profile", "curve_grid")
+    # (curve_terms, curve_grid and power_basis are compiled inside curve_entry, a new curve's
+    # one call.)
+    names = ("backward_pass", "forward_pass", "table_rows", "curve_entry", "torque_ratio",
+             "grid_profile", "line_profile")
     kernel = [getattr(kernels, name) for name in names]
     if not hasattr(kernel[0], "signatures"):
         pytest.skip("numba is not installed: the kernels run as plain Python")
