@@ -436,9 +436,11 @@ def _time_to(ctx: FoldContext, state: FoldState, q: np.ndarray, v_end: float) ->
     """Duration of the line from the fold state to q (ending at v_end), inf if none fits."""
     lim, jerk = ctx.lim, ctx.jerk
     try:
-        line = Line(tuple(state.a), tuple(q))
-        length = line.length
+        ax, ay = float(state.a[0]), float(state.a[1])
+        qx, qy = float(q[0]), float(q[1])
+        length = math.hypot(qx - ax, qy - ay)  # (= Line.length, without the Line)
         if jerk is not None or length <= MIN_LINE:
+            line = Line((ax, ay), (qx, qy))
             return _line_profile(lim, line, state.v_a, v_end, jerk).duration
         acc = AccelLimits(lim.accel / length, lim.decel(v_end) / length, lim.v_max / length)
         return tvp_duration(1.0, state.v_a / length, v_end / length, acc)  # = _line_profile's

@@ -799,9 +799,12 @@ def _retime(
             cs = items[k]
             assert isinstance(cs, _CurveState)
             ratio = _violation(cs.cv, q, tau)  # (N-1, 2), against tau (1 - margin)
+            if float(_amax(ratio, axis=None)) <= 1.0 + tol:  # (the usual case: one reduction)
+                passed[k] = q
+                continue
             worst = np.maximum(ratio[:, 0], ratio[:, 1])
             bad = np.nonzero(worst > 1.0 + tol)[0]
-            if not bad.size:
+            if not bad.size:  # (NaN ratios: no excess, as before)
                 passed[k] = q
                 continue
             # Interior excess (the coefficients vary between the nodes): lower that interval's

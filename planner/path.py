@@ -184,7 +184,12 @@ class Bezier5:
         (sx, sy), (cx, cy), (ex, ey) = ((float(p[0]), float(p[1])) for p in (start, corner, end))
         pts = [(sx + k / m * (cx - sx), sy + k / m * (cy - sy)) for k in range(3)]
         pts += [(ex + (5 - k) / m * (cx - ex), ey + (5 - k) / m * (cy - ey)) for k in range(3, 6)]
-        return cls(np.array(pts))
+        cp = np.array(pts)  # (a new (6, 2) float array: adopted, not copied again)
+        cp.setflags(write=False)
+        out = object.__new__(cls)
+        object.__setattr__(out, "control_points", cp)
+        object.__setattr__(out, "kind", "bezier5")
+        return out
 
     @property
     def power_basis(self) -> np.ndarray:

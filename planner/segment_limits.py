@@ -42,9 +42,8 @@ class LineLimits:
 
     def decel(self, v_final: float) -> float:
         """eq. 23-2: deceleration magnitude [m/s^2] of a ramp-down ending at v_final."""
-        return min(
-            (t + c * v_final) / m for t, c, m in zip(self.tau_max, self.c, self.m, strict=True)
-        )
+        (t0, t1), (c0, c1), (m0, m1) = self.tau_max, self.c, self.m  # (two wheels)
+        return min((t0 + c0 * v_final) / m0, (t1 + c1 * v_final) / m1)
 
     def stopping_distance(self, v: float) -> float:
         return v * v / (2.0 * self.decel(0.0))
