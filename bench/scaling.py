@@ -9,7 +9,8 @@ size).  ``plan``: p50 over ``--runs`` plans from rest with the Planner's curve c
 before each (every corner new to the planner, as to toppra).  ``replan``: p50 (and p90) of
 ``--replans`` replans of that plan at random times (5-95 % of its duration, mid-line or
 mid-curve), re-sending the remaining way-points (a goal update), each on the plan's own
-record (planner/reuse.py).  toppra: TOPP-RA on the optimal plan's path (wheel space, as
+record (planner/reuse.py); a replan the planner refuses (at speed too close to a sharp
+corner) is counted, not timed.  toppra: TOPP-RA on the optimal plan's path (wheel space, as
 bench/optimal_bench.py), ``--grid-per-corner`` grid points per corner of each piece between
 rest points (at least that many per piece), p50 of ``--toppra-runs``.  The modes and toppra
 are timed in turns, size by size.  Then per series the least-squares line
@@ -28,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from twr.planner import Planner, PlanOptions, StartState, load_robot
+from twr.planner.errors import PlannerError
 from twr.planner.optimal import path_chains
 from twr.planner.toppra_adapter import duration, toppra_profile
 from twr.planner.waypoints import polyline_from_turns
@@ -102,6 +104,7 @@ def measure(planner: Planner, n: int, args) -> dict:
     rng = np.random.default_rng(n)
     fracs = rng.uniform(0.05, 0.95, args.replans)
     replans: dict[str, list[float]] = {m: [] for m in MODES}
+    refused = dict.fromkeys(MODES, 0)
     for frac in fracs.tolist():
         for mode in MODES:
             cur = trajs[mode]
@@ -109,7 +112,11 @@ def measure(planner: Planner, n: int, args) -> dict:
             k = cur.segments[cur.segment_index(t)].target
             rest = pts[1:][max(k, 0):]
             t0 = time.perf_counter()
-            planner.replan(cur, t, rest, opts[mode])
+            try:
+                planner.replan(cur, t, rest, opts[mode])
+            except PlannerError:  # (at speed too close to a sharp corner: refused)
+                refused[mode] += 1
+                continue
             replans[mode].append(time.perf_counter() - t0)
     solve = toppra_solver(planner, trajs["optimal"], args.grid_per_corner)
     tops = []
@@ -121,6 +128,7 @@ def measure(planner: Planner, n: int, args) -> dict:
         row[f"{mode}_plan"] = p50(plans[mode])
         row[f"{mode}_replan"] = p50(replans[mode])
         row[f"{mode}_replan90"] = p90(replans[mode])
+    row["refused"] = sum(refused.values())
     row["toppra"] = p50(tops)
     row["toppra_points"] = points
     row["T_opt"] = trajs["optimal"].duration
@@ -222,6 +230,10 @@ def main(argv: list[str] | None = None) -> int:
     print("p50 times in ms; plans with every corner new (caches cleared), replans warm on the "
           f"plan's record; toppra at {args.grid_per_corner} grid points per corner")
     print(table(rows))
+    refused = sum(r["refused"] for r in rows)
+    if refused:
+        print(f"({refused} of {len(rows) * 2 * args.replans} replans refused, too close to a "
+              "sharp corner at speed: not timed)")
     print()
     text, fitted = fits(rows)
     print(text)

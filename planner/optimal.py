@@ -94,6 +94,7 @@ from __future__ import annotations
 import bisect
 import math
 import threading
+from collections import OrderedDict
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -489,18 +490,20 @@ class RetimeCache:
       (|f'|, kappa, kappa') do not change under a rigid motion, so the key is the control
       polygon moved to start at the origin along +x (rounded to 1e-12 m; the entry is
       computed from that polygon, so it depends on the key only).  A replan that meets
-      the same corner again skips that work.  At most ``max_curves`` entries (the oldest go).
+      the same corner again skips that work.  At most ``max_curves`` entries (the oldest go;
+      an entry is about 33 kB: 1024 of them, 34 MB, hold the corners of a 500-corner plan
+      from its fold to its retiming, and those a replan of it meets first).
 
     Thread-safe: two threads may compute the same entry at once (the same value); the
     dictionaries are only changed under a lock.
     """
 
-    def __init__(self, model: DiffDriveModel, max_curves: int = 256) -> None:
+    def __init__(self, model: DiffDriveModel, max_curves: int = 1024) -> None:
         self.model = model
         self.max_curves = max_curves
         self._consts = _model_constants(model)
         self._lines: dict[tuple, _ConstSeg] = {}
-        self._curves: dict[tuple, tuple[_Curve, _Tables]] = {}
+        self._curves: OrderedDict[tuple, tuple[_Curve, _Tables]] = OrderedDict()
         self._lock = threading.Lock()
 
     def clear(self) -> None:
@@ -590,7 +593,7 @@ class RetimeCache:
         out = _new_curve(np.array(canon).reshape(6, 2), tau, st, self._consts)
         with self._lock:
             while len(self._curves) >= self.max_curves:
-                del self._curves[next(iter(self._curves))]
+                self._curves.popitem(last=False)  # (O(1): a dict's first key is not)
             self._curves[key] = out
         return out
 
