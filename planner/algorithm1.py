@@ -44,7 +44,8 @@ from .errors import InfeasibleError, PathParameterError
 from .model import DiffDriveModel
 from .options import DEFAULT_R, PlanOptions
 from .path import Bezier5, Line, Rotation, wrap_angle
-from .profile import PhaseProfile
+from .profile import LazyProfile, PhaseProfile
+from .reuse import Aligned, FoldTrace, Runs, Spliced, shift_corner, shift_segment
 from .segment_limits import LineLimits, segment_limits
 from .speed_cap import CurveRoom, FreeSpace
 from .timed_segment import TimedSegment
@@ -94,13 +95,30 @@ class FoldContext:
     curves: CurveSpeeds | None = None
     jerk: float | None = None
     space: FreeSpace | None = None
+    # Optimal mode without a jerk limit: the fold's TVPs only decide the corners (by their
+    # durations) and are replaced by the retiming, so their phases are made only if used
+    # (planner.profile.LazyProfile), and a sharp turn's stop-and-turn alternative is timed
+    # from durations alone, its rotation in units of the unit rotation of its sign
+    # (``rotations``: their TVP limits); paper mode builds everything as it goes.
+    lazy: bool = False
+    rotations: tuple[AccelLimits, AccelLimits] | None = None
 
     @classmethod
     def of(cls, model: DiffDriveModel, lim: LineLimits, options: PlanOptions,
-           curves: CurveSpeeds | None = None, space: FreeSpace | None = None) -> FoldContext:
+           curves: CurveSpeeds | None = None, space: FreeSpace | None = None,
+           rotations: tuple[AccelLimits, AccelLimits] | None = None) -> FoldContext:
         jerk = (None if options.wheel_jerk_max is None
                 else options.wheel_jerk_max * model.robot.wheel_radius)
-        return cls(model, lim, options, curves, jerk, space)
+        lazy = options.mode == "optimal" and jerk is None
+        return cls(model, lim, options, curves, jerk, space, lazy,
+                   rotations if lazy and space is None else None)
+
+
+def rotation_units(model: DiffDriveModel) -> tuple[AccelLimits, AccelLimits]:
+    """TVP limits of the unit rotations (+1 and -1 rad): a rotation by angle a takes as long
+    as the unit rotation of its sign over |a| rad (w, m, c scale with a, b with a^2)."""
+    return tuple(segment_limits(model, Rotation((0.0, 0.0), 0.0, sign), 0.0)
+                 for sign in (1.0, -1.0))  # type: ignore[return-value]
 
 
 @dataclass(frozen=True)
@@ -134,6 +152,17 @@ def _line_profile(
     return plan_tvp(1.0, v0 / length, v1 / length, acc)
 
 
+def _lazy_line_profile(lim: LineLimits, line: Line, v0: float, v1: float) -> PhaseProfile:
+    """:func:`_line_profile` (no jerk limit) with its phases made at their first use; its
+    feasibility (TVPInfeasibleError) and duration now, from the same TVP phases."""
+    length = line.length
+    if length <= MIN_LINE:
+        return _line_profile(lim, line, v0, v1)
+    acc = AccelLimits(lim.accel / length, lim.decel(v1) / length, lim.v_max / length)
+    sd0, sd1 = v0 / length, v1 / length
+    return LazyProfile(lambda: plan_tvp(1.0, sd0, sd1, acc), tvp_duration(1.0, sd0, sd1, acc))
+
+
 def _line_segments(ctx: FoldContext, line: Line, v0: float, v1: float, target: int,
                    after: float | None = None) -> list[TimedSegment]:
     """The timed line from v0 to v1: one segment with the TVP of :func:`_line_profile`, or
@@ -145,6 +174,8 @@ def _line_segments(ctx: FoldContext, line: Line, v0: float, v1: float, target: i
         capped = ctx.space.line(line, after)
         if not capped.plain:
             return capped.segments(v0, v1, ctx.lim, ctx.jerk, target)
+    if ctx.lazy:
+        return [TimedSegment(line, _lazy_line_profile(ctx.lim, line, v0, v1), 0.0, target)]
     return [TimedSegment(line, _line_profile(ctx.lim, line, v0, v1, ctx.jerk), 0.0, target)]
 
 
@@ -192,8 +223,11 @@ def fold(
     curves: CurveSpeeds | None = None,
     radii: Sequence[float | None] | None = None,
     space: FreeSpace | None = None,
-) -> tuple[list[TimedSegment], dict[str, Any]]:
-    """Segments (not yet re-timed) from the start through every target, and diagnostics.
+    previous: FoldTrace | None = None,
+    rotations: tuple[AccelLimits, AccelLimits] | None = None,
+) -> tuple[Spliced, dict[str, Any], FoldTrace]:
+    """Segments (not yet re-timed) from the start through every target, diagnostics and
+    the fold's trace (:class:`planner.reuse.FoldTrace`: what a replan may reuse).
 
     ``radii[k]``, where given, is the corner distance r at targets[k] instead of the
     options' one (clipped to the room there, never an error).  ``space``: the map's free
@@ -201,11 +235,20 @@ def fold(
 
     ``targets`` are the way-points after the start, collinear points already merged; a
     moving start must face targets[0] (the caller inserts a corner ahead otherwise).
+
+    ``previous``: the trace of an earlier fold with the same options, robot and map.  Where
+    this fold reaches a corner in the state (A, v_a) that fold had before one of its corners,
+    with the same way-points, end speeds and r from there on, that fold's corners are taken
+    over as they are (each corner depends on nothing else): the result is the same as
+    without ``previous``, bit for bit.  ``rotations``: :func:`rotation_units` of the model
+    (optimal mode times its stop-and-turn alternatives with them; None: as paper mode).
     """
-    ctx = FoldContext.of(model, lim, options, curves, space)
-    segs: list[TimedSegment] = []
-    corners: list[dict[str, Any]] = []
+    ctx = FoldContext.of(model, lim, options, curves, space, rotations)
+    segs: Runs[TimedSegment] = Runs(shift_segment)
+    corners: Runs[dict[str, Any]] = Runs(shift_corner)
+    trace = _TraceBuilder()
     state = FoldState(np.asarray(start, dtype=float), float(speed))
+    moving = speed > V_EPS
     first_dir = targets[0] - state.a
     first_yaw = math.atan2(first_dir[1], first_dir[0])
     if state.v_a <= V_EPS:
@@ -217,61 +260,28 @@ def fold(
                     rotation_segment(model, state.a, heading, turn, 0, options.wheel_jerk_max)
                 )
     n = len(targets)
-    for k in range(n - 1):
-        p, q = targets[k], targets[k + 1]
-        turn = turn_angle(state.a, p, q)
-        corner = Corner(
-            k, p, q, turn,
-            v_end=options.v_final if k + 1 == n - 1 else 0.0,
-            moving_first=k == 0 and speed > V_EPS,
-            r=radii[k] if radii is not None and k < len(radii) else None,
-        )
-        if abs(turn) > options.pivot_angle:
-            segs.extend(_pivot(ctx, corner, state))
-            corners.append({"index": k, "type": "pivot", "turn": turn})
-            continue
-        curve_state = FoldState(state.a.copy(), state.v_a)
-        try:
-            seg_line, seg_curve, info = _corner(ctx, corner, curve_state)
-        except _NoClearCurveError:  # stop at the way-point and turn in place (clear: checked)
-            segs.extend(_pivot(ctx, corner, state))
-            corners.append({"index": k, "type": "pivot", "turn": turn, "reason": "clearance"})
-            continue
-        except InfeasibleError:
-            if abs(turn) <= COMPARE_PIVOT:
-                raise
-            seg_line = None
-        if abs(turn) > COMPARE_PIVOT:
-            # A sharp turn: a curve whose constant speed collapses can be slower than
-            # stopping at the way-point and turning in place; keep the faster of the two,
-            # timed up to the next way-point.
-            pivot_state = FoldState(state.a.copy(), state.v_a)
-            try:
-                pivot = _pivot(ctx, corner, pivot_state)
-            except InfeasibleError:
-                pivot = None
-            if pivot is not None and (
-                seg_line is None
-                or _time_to(ctx, pivot_state, q, corner.v_end)
-                + sum(s.duration for s in pivot)
-                < _time_to(ctx, curve_state, q, corner.v_end)
-                + sum(s.duration for s in seg_line)
-                + seg_curve.duration
-            ):
-                segs.extend(pivot)
-                corners.append({"index": k, "type": "pivot", "turn": turn})
-                state.a, state.v_a = pivot_state.a, pivot_state.v_a
+    k = 0
+    while k < n - 1:
+        if previous is not None:
+            hit = previous.splice(targets, k, state.a, state.v_a, moving, radii,
+                                  options.v_final)
+            if hit is not None:
+                j, c = hit
+                lo, hi = int(previous.seg_at[j]), int(previous.seg_at[j + c])
+                if trace.taken is None:
+                    trace.taken = Aligned(segs.n, segs.n + hi - lo, lo - segs.n, k - j)
+                trace.take(previous, j, c, segs.n - lo)
+                segs.add(previous.segments, lo, hi, k - j)
+                corners.add(previous.corners, j, j + c, k - j)
+                state = FoldState(np.array((float(previous.x[j + c]),
+                                            float(previous.y[j + c]))),
+                                  float(previous.v[j + c]))
+                k += c
                 continue
-            if seg_line is None:
-                raise InfeasibleError(
-                    f"neither a curve nor a stop fits the corner at way-point {k}",
-                    field="points",
-                )
-        state.a, state.v_a = curve_state.a, curve_state.v_a
-        # Curves may meet back to back (kappa = 0): no line between them.
-        segs.extend(s for s in seg_line if s.geometry.length > MIN_LINE)
-        segs.append(seg_curve)
-        corners.append(info)
+        trace.state(state, segs.n)
+        _fold_corner(ctx, k, n, targets, radii, moving, state, segs, corners)
+        k += 1
+    trace.state(state, segs.n)
     final = Line(tuple(state.a), tuple(targets[-1]))
     after = None
     if space is not None and options.v_final > 0.0:  # the robot goes on: room past the goal
@@ -296,21 +306,157 @@ def fold(
             field="v_final",
         ) from exc
     segs.extend(final_segs)
-    return segs, {"corners": corners}
+    out, corner_info = segs.build(), corners.build()
+    folded = trace.build(np.asarray(targets, dtype=float), out, corner_info, moving,
+                         None if radii is None else tuple(radii), options.v_final)
+    return out, {"corners": corner_info}, folded
+
+
+class _TraceBuilder:
+    """The per-corner states of a fold, as computed or taken over from a previous fold."""
+
+    def __init__(self) -> None:
+        self.parts: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
+        self.x: list[float] = []
+        self.y: list[float] = []
+        self.v: list[float] = []
+        self.at: list[int] = []
+        self.taken: Aligned | None = None
+
+    def state(self, state: FoldState, seg_at: int) -> None:
+        self.x.append(float(state.a[0]))
+        self.y.append(float(state.a[1]))
+        self.v.append(float(state.v_a))
+        self.at.append(seg_at)
+
+    def _flush(self) -> None:
+        if self.x:
+            self.parts.append((np.array(self.x), np.array(self.y), np.array(self.v),
+                               np.array(self.at, dtype=np.int64)))
+            self.x, self.y, self.v, self.at = [], [], [], []
+
+    def take(self, previous: FoldTrace, j: int, c: int, seg_shift: int) -> None:
+        self._flush()
+        self.parts.append((previous.x[j:j + c], previous.y[j:j + c], previous.v[j:j + c],
+                           previous.seg_at[j:j + c] + seg_shift))
+
+    def build(self, targets: np.ndarray, segs: Spliced, corners: Spliced, moving: bool,
+              radii: tuple | None, v_final: float) -> FoldTrace:
+        self._flush()
+        x, y, v, at = (np.concatenate([p[i] for p in self.parts]) for i in range(4))
+        return FoldTrace(targets, x, y, v, at, segs, corners, moving, radii, v_final,
+                         self.taken)
+
+
+def _fold_corner(
+    ctx: FoldContext,
+    k: int,
+    n: int,
+    targets: np.ndarray,
+    radii: Sequence[float | None] | None,
+    moving: bool,
+    state: FoldState,
+    segs: Runs[TimedSegment],
+    corners: Runs[dict[str, Any]],
+) -> None:
+    """Corner k of the fold: its segments and diagnostics appended, ``state`` moved on to
+    the line after it.  A function of (ctx, targets k and k + 1, the end speed, r, whether
+    it is a moving start's first corner, the state) only: :class:`planner.reuse.FoldTrace`
+    relies on it."""
+    options = ctx.options
+    p, q = targets[k], targets[k + 1]
+    turn = turn_angle(state.a, p, q)
+    corner = Corner(
+        k, p, q, turn,
+        v_end=options.v_final if k + 1 == n - 1 else 0.0,
+        moving_first=k == 0 and moving,
+        r=radii[k] if radii is not None and k < len(radii) else None,
+    )
+    if abs(turn) > options.pivot_angle:
+        segs.extend(_pivot(ctx, corner, state))
+        corners.append({"index": k, "type": "pivot", "turn": turn})
+        return
+    curve_state = FoldState(state.a.copy(), state.v_a)
+    try:
+        seg_line, seg_curve, info = _corner(ctx, corner, curve_state)
+    except _NoClearCurveError:  # stop at the way-point and turn in place (clear: checked)
+        segs.extend(_pivot(ctx, corner, state))
+        corners.append({"index": k, "type": "pivot", "turn": turn, "reason": "clearance"})
+        return
+    except InfeasibleError:
+        if abs(turn) <= COMPARE_PIVOT:
+            raise
+        seg_line = None
+    if abs(turn) > COMPARE_PIVOT:
+        # A sharp turn: a curve whose constant speed collapses can be slower than
+        # stopping at the way-point and turning in place; keep the faster of the two,
+        # timed up to the next way-point.
+        pivot_state = FoldState(state.a.copy(), state.v_a)
+        if ctx.rotations is not None and seg_line is not None:
+            # Durations only; the stop and the rotation are made if they win.
+            pivot_time = _pivot_time(ctx, corner, state)
+            wins = pivot_time is not None and (
+                _time_to(ctx, FoldState(np.asarray(p, dtype=float), 0.0), q, corner.v_end)
+                + pivot_time
+                < _time_to(ctx, curve_state, q, corner.v_end)
+                + sum(s.duration for s in seg_line)
+                + seg_curve.duration)
+            pivot = _pivot(ctx, corner, pivot_state) if wins else None
+        else:
+            try:
+                pivot = _pivot(ctx, corner, pivot_state)
+            except InfeasibleError:
+                pivot = None
+        if pivot is not None and (
+            seg_line is None
+            or ctx.rotations is not None  # (it won above)
+            or _time_to(ctx, pivot_state, q, corner.v_end)
+            + sum(s.duration for s in pivot)
+            < _time_to(ctx, curve_state, q, corner.v_end)
+            + sum(s.duration for s in seg_line)
+            + seg_curve.duration
+        ):
+            segs.extend(pivot)
+            corners.append({"index": k, "type": "pivot", "turn": turn})
+            state.a, state.v_a = pivot_state.a, pivot_state.v_a
+            return
+        if seg_line is None:
+            raise InfeasibleError(
+                f"neither a curve nor a stop fits the corner at way-point {k}",
+                field="points",
+            )
+    state.a, state.v_a = curve_state.a, curve_state.v_a
+    # Curves may meet back to back (kappa = 0): no line between them.
+    segs.extend(s for s in seg_line if s.geometry.length > MIN_LINE)
+    segs.append(seg_curve)
+    corners.append(info)
 
 
 def _time_to(ctx: FoldContext, state: FoldState, q: np.ndarray, v_end: float) -> float:
     """Duration of the line from the fold state to q (ending at v_end), inf if none fits."""
     lim, jerk = ctx.lim, ctx.jerk
     try:
-        line = Line(tuple(state.a), tuple(q))
-        length = line.length
+        ax, ay = float(state.a[0]), float(state.a[1])
+        qx, qy = float(q[0]), float(q[1])
+        length = math.hypot(qx - ax, qy - ay)  # (= Line.length, without the Line)
         if jerk is not None or length <= MIN_LINE:
+            line = Line((ax, ay), (qx, qy))
             return _line_profile(lim, line, state.v_a, v_end, jerk).duration
         acc = AccelLimits(lim.accel / length, lim.decel(v_end) / length, lim.v_max / length)
         return tvp_duration(1.0, state.v_a / length, v_end / length, acc)  # = _line_profile's
     except TVPInfeasibleError:
         return math.inf
+
+
+def _pivot_time(ctx: FoldContext, corner: Corner, state: FoldState) -> float | None:
+    """Duration of :func:`_pivot`'s stop and rotation (None where it cannot stop), from the
+    TVP durations, the rotation as the unit rotation of its sign over |turn| rad."""
+    stop = _time_to(ctx, state, corner.p, 0.0)
+    if stop == math.inf:
+        return None
+    assert ctx.rotations is not None
+    unit = ctx.rotations[0 if corner.turn >= 0.0 else 1]
+    return stop + tvp_duration(abs(corner.turn), 0.0, 0.0, unit)
 
 
 def _pivot(ctx: FoldContext, corner: Corner, state: FoldState) -> list[TimedSegment]:
@@ -392,7 +538,9 @@ def _corner(
             # Steps 6-7 on the same corner in a canonical pose (apex at the origin, arriving
             # along +x): the speed depends only on (turn, r, m), and the knot march, which
             # is not continuous in kappa, then gives the same knots wherever the corner is.
-            canonical = Bezier5.corner(
+            # (Optimal mode's tables are keyed by the curve's shape, rigid-motion invariant
+            # already: the curve itself is looked up.)
+            canonical = curve if ctx.lazy else Bezier5.corner(
                 (-r, 0.0), (0.0, 0.0), (r * math.cos(turn), r * math.sin(turn)), options.m
             )
             cs = (
@@ -410,8 +558,9 @@ def _corner(
             if v_c <= V_EPS:
                 raise TVPInfeasibleError("no speed left for the curve", needs_decel=True)
             if space is None:
-                line_segs = [TimedSegment(line, _line_profile(lim, line, state.v_a, v_c, jerk),
-                                          0.0, k)]  # step 9
+                prof = (_lazy_line_profile(lim, line, state.v_a, v_c) if ctx.lazy
+                        else _line_profile(lim, line, state.v_a, v_c, jerk))
+                line_segs = [TimedSegment(line, prof, 0.0, k)]  # step 9
             else:
                 line_segs = _line_segments(ctx, line, state.v_a, v_c, k, cap.after)
         except _BlockedError:
@@ -434,7 +583,9 @@ def _corner(
                 ) from exc
             continue
         break
-    curve_seg = TimedSegment(curve, constant_speed(1.0, sd_c), 0.0, k + 1, corner_r=r,
+    speed = (LazyProfile(lambda: constant_speed(1.0, sd_c), 1.0 / sd_c) if ctx.lazy
+             else constant_speed(1.0, sd_c))
+    curve_seg = TimedSegment(curve, speed, 0.0, k + 1, corner_r=r,
                              limit=cap.limit if cap is not None else None)
     state.a = np.array(jj)
     state.v_a = v_c

@@ -94,6 +94,7 @@ from __future__ import annotations
 import bisect
 import math
 import threading
+from collections import OrderedDict
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -101,9 +102,10 @@ import numpy as np
 
 from .curve_speed import CurveSpeed
 from .model import DiffDriveModel
-from .path import Bezier5, Line, Rotation
+from .path import _D5, Bezier5, Line, Rotation
 from .profile import PhaseProfile
 from .reference import SINGULAR_RTOL, solve_time_optimal_path, torque_mvc
+from .reuse import Aligned, RetimeTrace, RoundTrace, Runs, Spliced, same_float, shift_segment
 from .segment_limits import constant_coefficients
 from .speed_cap import speed_bound
 from .timed_segment import SpeedLimit, TimedSegment
@@ -415,6 +417,17 @@ class _Tables:
 
 
 _GRID_U = np.linspace(0.0, 1.0, 49)  # samples of the curvature for the node density
+_EMPTY = np.zeros(0)
+_EMPTY.setflags(write=False)
+_NANS = np.full(1024, np.nan)
+_NANS.setflags(write=False)
+_ROWS = np.arange(1024)  # (writable, as the kernels' own: one compiled signature)
+_amin, _amax = np.minimum.reduce, np.maximum.reduce  # (the array methods cost more)
+
+
+def _nans(n: int) -> np.ndarray:
+    """A new array of n NaNs."""
+    return _NANS[:n].copy() if n <= _NANS.size else np.full(n, np.nan)
 
 
 def _curve_grid(curve: Bezier5, st: RetimeSettings) -> np.ndarray:
@@ -422,22 +435,31 @@ def _curve_grid(curve: Bezier5, st: RetimeSettings) -> np.ndarray:
     mean |kappa'| (w = curvature_weight): kappa' is largest where the curve leaves its lines,
     where the coefficients change fastest; then the first and last ``end_splits`` intervals
     halved (:func:`planner.optimal_kernels.curve_grid`)."""
-    return kernels.curve_grid(curve.power_basis, _GRID_U, st.curve_nodes, st.curvature_weight,
+    power = kernels.power_basis(np.array(curve.control_points), _D5)
+    return kernels.curve_grid(power, _GRID_U, st.curve_nodes, st.curvature_weight,
                               st.end_splits)
 
 
-def _curve(model: DiffDriveModel, curve: Bezier5, tau: np.ndarray, st: RetimeSettings) -> _Curve:
+def _curve(model: DiffDriveModel, curve: Bezier5, tau: np.ndarray, st: RetimeSettings,
+           consts: np.ndarray | None = None) -> _Curve:
     """A curve on its grid (:func:`_curve_grid`): coefficients at the nodes and sub-samples,
     caps (module docstring: the speed limit's chords, the torque MVC, the sdd = 0 limit where
     a wheel's m_i(s) changes sign inside an interval) and the constant curve speed."""
-    s = _curve_grid(curve, st)
-    (h, m, b, c, sing, cap, fine_m, fine_b, fine_c, scale0, scale1, sd_kin, sd_boundary,
-     sd_dyn, any_singular) = kernels.curve_terms(
-        curve.power_basis, s, st.fine, _model_constants(model), tau, st.mvc_margin,
-        SINGULAR_RTOL)
+    return _new_curve(np.array(curve.control_points), tau, st,
+                      _model_constants(model) if consts is None else consts)[0]
+
+
+def _new_curve(cp: np.ndarray, tau: np.ndarray, st: RetimeSettings, consts: np.ndarray
+               ) -> tuple[_Curve, _Tables]:
+    """:func:`_curve` of the control points ``cp`` (6, 2) and its pass tables with every
+    interval at ``tau``, in one compiled call (:func:`planner.optimal_kernels.curve_entry`)."""
+    (s, h, m, b, c, sing, cap, fine_m, fine_b, fine_c, F, B, lo_cap, hi_cap, scale0, scale1,
+     sd_kin, sd_boundary, sd_dyn, any_singular) = kernels.curve_entry(
+        cp, _D5, _GRID_U, st.curve_nodes, st.curvature_weight, st.end_splits, st.fine, consts,
+        tau, st.mvc_margin, SINGULAR_RTOL)
     if any_singular:  # a wheel with m_i ~ 0 at a node: the exact MVC criterion there
         np.minimum(cap, ((1.0 - st.mvc_margin) * torque_mvc(m, b, c, tau)) ** 2, out=cap)
-    lo_cap, hi_cap = float(cap.min()), float(cap.max())
+        lo_cap, hi_cap = float(_amin(cap)), float(_amax(cap))
     if not (lo_cap > 0.0 and hi_cap < math.inf):
         raise RetimeInfeasibleError("maximum velocity curve not positive on a curve")
     sd_table = min(sd_kin, sd_boundary, sd_dyn)
@@ -445,9 +467,11 @@ def _curve(model: DiffDriveModel, curve: Bezier5, tau: np.ndarray, st: RetimeSet
     # Eq. 24 on the true coefficients at every sub-sample (no splines): optimal mode's fold
     # takes its corner decisions (step 9's back-off of r, curve or stop) with this constant
     # speed; the retiming then replaces it by a variable one.
-    speed = CurveSpeed(sd, sd_kin, sd_boundary, sd_dyn, sd_table, sd / sd_table, np.zeros(0), ())
-    return _Curve(s=s, h=h, m=m, b=b, c=c, sing=sing, cap=cap, scale0=scale0, scale1=scale1,
-                  fine_m=fine_m, fine_b=fine_b, fine_c=fine_c, speed=speed)
+    speed = CurveSpeed(sd, sd_kin, sd_boundary, sd_dyn, sd_table, sd / sd_table, _EMPTY, ())
+    cv = _Curve(s=s, h=h, m=m, b=b, c=c, sing=sing, cap=cap, scale0=scale0, scale1=scale1,
+                fine_m=fine_m, fine_b=fine_b, fine_c=fine_c, speed=speed)
+    n = h.size
+    return cv, _Tables(F, B, _nans(n), _nans(n))
 
 
 def _model_constants(model: DiffDriveModel) -> np.ndarray:
@@ -464,18 +488,22 @@ class RetimeCache:
       same for rotations in angular units (one staircase per direction of rotation);
     * each curve's grid and pass tables, keyed by the curve's shape: zeta'(s) and zeta''(s)
       (|f'|, kappa, kappa') do not change under a rigid motion, so the key is the control
-      polygon moved to start at the origin along +x (rounded to 1e-12 m).  A replan that meets
-      the same corner again skips that work.  At most ``max_curves`` entries (the oldest go).
+      polygon moved to start at the origin along +x (rounded to 1e-12 m; the entry is
+      computed from that polygon, so it depends on the key only).  A replan that meets
+      the same corner again skips that work.  At most ``max_curves`` entries (the oldest go;
+      an entry is about 33 kB: 1024 of them, 34 MB, hold the corners of a 500-corner plan
+      from its fold to its retiming, and those a replan of it meets first).
 
     Thread-safe: two threads may compute the same entry at once (the same value); the
     dictionaries are only changed under a lock.
     """
 
-    def __init__(self, model: DiffDriveModel, max_curves: int = 256) -> None:
+    def __init__(self, model: DiffDriveModel, max_curves: int = 1024) -> None:
         self.model = model
         self.max_curves = max_curves
+        self._consts = _model_constants(model)
         self._lines: dict[tuple, _ConstSeg] = {}
-        self._curves: dict[tuple, tuple[_Curve, _Tables]] = {}
+        self._curves: OrderedDict[tuple, tuple[_Curve, _Tables]] = OrderedDict()
         self._lock = threading.Lock()
 
     def clear(self) -> None:
@@ -542,24 +570,30 @@ class RetimeCache:
 
     def curve(self, curve: Bezier5, tau: np.ndarray, st: RetimeSettings
               ) -> tuple[_Curve, _Tables]:
-        pts = curve.control_points.tolist()  # (plain floats: six points, no numpy calls)
-        x0, y0 = pts[0]
-        ang = math.atan2(pts[1][1] - y0, pts[1][0] - x0)
-        ca, sa = math.cos(ang), math.sin(ang)
-        canon = []
-        for x, y in pts:
-            dx, dy = x - x0, y - y0
-            canon.append(round(ca * dx + sa * dy, 12) + 0.0)  # + 0.0: no -0.0 in the key
-            canon.append(round(ca * dy - sa * dx, 12) + 0.0)
-        key = (tuple(tau.tolist()), st, tuple(canon))
+        canon = curve.__dict__.get("_shape")  # (the fold's lookup of the same curve left it)
+        if canon is None:
+            pts = curve.control_points.tolist()  # (plain floats: six points, no numpy calls)
+            x0, y0 = pts[0]
+            ang = math.atan2(pts[1][1] - y0, pts[1][0] - x0)
+            ca, sa = math.cos(ang), math.sin(ang)
+            shape = []
+            for x, y in pts:
+                dx, dy = x - x0, y - y0
+                shape.append(round(ca * dx + sa * dy, 12) + 0.0)  # + 0.0: no -0.0 in the key
+                shape.append(round(ca * dy - sa * dx, 12) + 0.0)
+            canon = tuple(shape)
+            object.__setattr__(curve, "_shape", canon)  # a rigid-motion invariant of it
+        key = (tau.tobytes(), st, canon)
         hit = self._curves.get(key)
         if hit is not None:
             return hit
-        cv = _curve(self.model, curve, tau, st)
-        out = (cv, _tables(cv, _interval_limits(tau, cv.h.size)))
+        # From the key's own polygon, not from this curve: an entry is then a function of
+        # its key alone, whichever curve of that shape came first or after an eviction
+        # (a replan's reuse, planner.reuse, needs the same values where the shape repeats).
+        out = _new_curve(np.array(canon).reshape(6, 2), tau, st, self._consts)
         with self._lock:
             while len(self._curves) >= self.max_curves:
-                del self._curves[next(iter(self._curves))]
+                self._curves.popitem(last=False)  # (O(1): a dict's first key is not)
             self._curves[key] = out
         return out
 
@@ -567,8 +601,9 @@ class RetimeCache:
 def _tables(cv: _Curve, tau_int: np.ndarray) -> _Tables:
     """Pass tables of a curve for per-interval torque limits ``tau_int`` (N-1, 2)."""
     n = cv.h.size
-    F, B = kernels.table_rows(cv.m, cv.b, cv.c, cv.sing, cv.h, tau_int, np.arange(n))
-    return _Tables(F, B, np.full(n, np.nan), np.full(n, np.nan))
+    rows = _ROWS[:n] if n <= _ROWS.size else np.arange(n)
+    F, B = kernels.table_rows(cv.m, cv.b, cv.c, cv.sing, cv.h, tau_int, rows)
+    return _Tables(F, B, _nans(n), _nans(n))
 
 
 def _patched(tb: _Tables, cv: _Curve, tau_int: np.ndarray, rows: np.ndarray) -> _Tables:
@@ -637,14 +672,34 @@ def retime_or_keep(
 ) -> tuple[list[TimedSegment], str | None]:
     """:func:`retime` and why it kept the input: ``(segments, None)`` when the retiming
     succeeded, ``(the input, reason)`` when it found no feasible retiming."""
+    out, why, _ = retime_traced(model, segments, v_start, v_end, settings, cache)
+    return list(out), why
+
+
+def retime_traced(
+    model: DiffDriveModel,
+    segments: Sequence[TimedSegment],
+    v_start: float,
+    v_end: float,
+    settings: RetimeSettings = DEFAULT_SETTINGS,
+    cache: RetimeCache | None = None,
+    previous: RetimeTrace | None = None,
+    aligned: Aligned | None = None,
+) -> tuple[Sequence[TimedSegment], str | None, RetimeTrace | None]:
+    """:func:`retime_or_keep` with the retiming's trace (None when it kept the input), for a
+    replan to reuse: ``previous`` is the trace of the plan being replaced and ``aligned``
+    where this plan's segments are that plan's (:class:`planner.reuse.Aligned`); the result
+    is the same as without them (module docstring of :mod:`planner.reuse`)."""
     if cache is None:
         cache = RetimeCache(model)
     elif cache.model is not model:
         raise ValueError("the cache belongs to another robot model")
     try:
-        return _retime(cache, list(segments), float(v_start), float(v_end), settings), None
+        out, trace = _retime(cache, segments, float(v_start), float(v_end), settings,
+                             previous if aligned is not None else None, aligned)
+        return out, None, trace
     except RetimeInfeasibleError as exc:
-        return list(segments), str(exc)
+        return segments, str(exc), None
 
 
 def _interval_limits(tau: np.ndarray, n: int) -> np.ndarray:
@@ -656,85 +711,158 @@ def _interval_limits(tau: np.ndarray, n: int) -> np.ndarray:
 
 @dataclass
 class _CurveState:
-    """Mutable per-curve pass data: caps and per-interval torque limits (repairs lower them)."""
+    """Per-curve pass data: caps and per-interval torque limits (a repair makes a new state
+    with them lowered: a round's states stay as they were, for :class:`RoundTrace`)."""
 
     cv: _Curve
     tau: np.ndarray  # (N-1, 2)
-    cap: np.ndarray  # (N,) (a copy: repairs lower it)
+    cap: np.ndarray  # (N,)
     h: np.ndarray  # (N-1,)
     tables: _Tables
     version: int = 0
 
 
+def _item(cache: RetimeCache, seg: TimedSegment, tau: np.ndarray, st: RetimeSettings
+          ) -> _ConstSeg | _CurveState | None:
+    """What the passes need of one segment (None: a zero-length line, kept as it is)."""
+    g = seg.geometry
+    if isinstance(g, Bezier5):
+        cv, tables = cache.curve(g, tau, st)
+        tau_int = _interval_limits(tau, cv.h.size)
+        cap = cv.cap.copy()
+        if seg.limit is not None:
+            np.minimum(cap, (seg.limit.top / speed_bound(g)) ** 2, out=cap)
+            # The tables' kept steps start from the curve's own caps: none apply now.
+            n = cv.h.size
+            tables = _Tables(tables.fwd, tables.bwd, _nans(n), _nans(n))
+        return _CurveState(cv, tau_int, cap, cv.h, tables)
+    if isinstance(g, Line) and g.length <= 1e-12:
+        return None
+    if isinstance(g, Line):
+        line = cache.line(g, tau, st)
+        return line if seg.limit is None else _limited(line, seg.limit)
+    if isinstance(g, Rotation):
+        return cache.rotation(g, tau, st)
+    raise TypeError(f"unknown segment type {type(g).__name__}")
+
+
 def _retime(
     cache: RetimeCache,
-    segments: list[TimedSegment],
+    segments: Sequence[TimedSegment],
     v_start: float,
     v_end: float,
     st: RetimeSettings,
-) -> list[TimedSegment]:
+    previous: RetimeTrace | None = None,
+    aligned: Aligned | None = None,
+) -> tuple[Spliced, RetimeTrace]:
+    """The rounds of backward pass, forward pass and repairs (module docstring).
+
+    With ``previous`` (the trace of a plan whose segments ``aligned.lo + delta : aligned.hi
+    + delta`` are this plan's ``aligned.lo : aligned.hi``), each round r reuses that plan's
+    round r (its last round when it had fewer) on the segments of ``same``, the range whose
+    states are that plan's in this round: the backward pass from where its limit at a
+    junction is the previous one to the start of ``same``, the forward pass from where its
+    speed at a junction is the previous one to the end of that backward splice, and the
+    repairs that round made there.  A state computed here that can differ from the
+    previous plan's (a repair on one side only) leaves ``same`` for the later rounds."""
     model = cache.model
     tau = model.tau_max * (1.0 - st.torque_margin)
-    items: list[_ConstSeg | _CurveState | None] = []
-    for seg in segments:
-        g = seg.geometry
-        if isinstance(g, Bezier5):
-            cv, tables = cache.curve(g, tau, st)
-            tau_int = _interval_limits(tau, cv.h.size)
-            cap = cv.cap.copy()
-            if seg.limit is not None:
-                np.minimum(cap, (seg.limit.top / speed_bound(g)) ** 2, out=cap)
-                # The tables' kept steps start from the curve's own caps: none apply now.
-                n = cv.h.size
-                tables = _Tables(tables.fwd, tables.bwd, np.full(n, np.nan),
-                                 np.full(n, np.nan))
-            items.append(_CurveState(cv, tau_int, cap, cv.h, tables))
-        elif isinstance(g, Line) and g.length <= 1e-12:
-            items.append(None)
-        elif isinstance(g, Line):
-            line = cache.line(g, tau, st)
-            items.append(line if seg.limit is None else _limited(line, seg.limit))
-        elif isinstance(g, Rotation):
-            items.append(cache.rotation(g, tau, st))
-        else:
-            raise TypeError(f"unknown segment type {type(g).__name__}")
+    n = len(segments)
+    if previous is not None and aligned is not None:
+        delta = aligned.delta
+        lo0, hi0 = aligned.lo, aligned.hi
+        old0 = previous.rounds[0].items
+        items: list = ([_item(cache, segments[k], tau, st) for k in range(lo0)]
+                       + old0[lo0 + delta:hi0 + delta]
+                       + [_item(cache, segments[k], tau, st) for k in range(hi0, n)])
+        same = (lo0, hi0)
+    else:
+        delta = 0
+        items = [_item(cache, seg, tau, st) for seg in segments]
+        same = (0, 0)
     # A repair is due where an interval's torque exceeds tau_max (1 - margin / 2): the other
     # half of the margin is left for what the sub-samples do not see.
     tol = 0.5 * st.torque_margin / (1.0 - st.torque_margin)
     memo: dict = {}
     passed: dict[int, np.ndarray] = {}  # curves whose profile (the memo's array) was checked
-    brakes = _backward_chain(items, v_end, memo)
-    for _ in range(_REPAIRS):
-        out, grids = _forward_chain(items, segments, brakes, v_start, v_end, memo)
-        repaired = False
+    rounds: list[RoundTrace] = []
+    for r in range(_REPAIRS):
+        old = None
+        if previous is not None and same[0] < same[1]:
+            old = previous.rounds[min(r, len(previous.rounds) - 1)]
+            old_final = r >= len(previous.rounds) - 1
+        brakes, vb, spliced_b = _backward_chain(items, v_end, memo, old, same, delta)
+        outs, vf, grids, spliced_f = _forward_chain(
+            items, segments, brakes, vb, v_start, v_end, memo, old, spliced_b, delta,
+            aligned.d if aligned is not None else 0)
+        new_items: dict[int, _CurveState] = {}
         for k, q in grids.items():
             if passed.get(k) is q:
                 continue
             cs = items[k]
             assert isinstance(cs, _CurveState)
             ratio = _violation(cs.cv, q, tau)  # (N-1, 2), against tau (1 - margin)
-            worst = np.maximum(ratio[:, 0], ratio[:, 1])
-            bad = np.nonzero(worst > 1.0 + tol)[0]
-            if not bad.size:
+            if float(_amax(ratio, axis=None)) <= 1.0 + tol:  # (the usual case: one reduction)
                 passed[k] = q
                 continue
-            repaired = True
+            worst = np.maximum(ratio[:, 0], ratio[:, 1])
+            bad = np.nonzero(worst > 1.0 + tol)[0]
+            if not bad.size:  # (NaN ratios: no excess, as before)
+                passed[k] = q
+                continue
             # Interior excess (the coefficients vary between the nodes): lower that interval's
             # torque limit by the excess; a conflict at the nodes themselves (where m_i(s)
             # changes fast, near zero effective inertia): lower the caps of both nodes.
             excess = np.maximum(ratio[bad] - 1.0, 0.0)
-            cs.tau[bad] = cs.tau[bad] * (1.0 - 3.0 * excess - 0.5 * tol)
+            tau_k = cs.tau.copy()
+            tau_k[bad] = cs.tau[bad] * (1.0 - 3.0 * excess - 0.5 * tol)
+            cap_k = cs.cap.copy()
             for j in bad.tolist():
                 if _node_excess(cs.cv, q, j, tau) > tol:
                     shrink = 1.0 - max(0.02, 2.0 * (float(worst[j]) - 1.0))
                     for node in (j, j + 1):
-                        cs.cap[node] = min(cs.cap[node], float(q[node]) * shrink)
-            cs.tables = _patched(cs.tables, cs.cv, cs.tau, bad)
-            cs.version += 1
-        if not repaired:
-            return out
-        brakes = _backward_chain(items, v_end, memo)
+                        cap_k[node] = min(cap_k[node], float(q[node]) * shrink)
+            new_items[k] = _CurveState(cs.cv, tau_k, cap_k, cs.h,
+                                       _patched(cs.tables, cs.cv, tau_k, bad), cs.version + 1)
+        repairs = set(new_items)
+        if old is not None and not old_final:
+            # The previous plan's repairs of this round where its forward pass was taken over.
+            after = previous.rounds[r + 1].items
+            for a, b in spliced_f:
+                for j in old.repairs:
+                    if a + delta <= j < b + delta:
+                        new_items[j - delta] = after[j]
+            # A segment computed here inside ``same`` stays the previous plan's only if
+            # neither plan repaired it.
+            computed = [k for k in grids if same[0] <= k < same[1]
+                        and not any(a <= k < b for a, b in spliced_f)]
+            diverged = sorted(k for k in computed if k in repairs or k + delta in old.repairs)
+        elif old is not None:
+            computed = [k for k in grids if same[0] <= k < same[1]
+                        and not any(a <= k < b for a, b in spliced_f)]
+            diverged = sorted(k for k in computed if k in repairs)
+        else:
+            diverged = []
+        rounds.append(RoundTrace(items, brakes, vb, vf, outs, frozenset(new_items)))
+        if not new_items:
+            return outs, RetimeTrace(rounds)
+        items = items.copy()
+        for k, it in new_items.items():
+            items[k] = it
+        if diverged:
+            same = _widest_gap(same, diverged)
     raise RetimeInfeasibleError("torque violations remain after repairing the caps")
+
+
+def _widest_gap(same: tuple[int, int], cut: list[int]) -> tuple[int, int]:
+    """The widest range inside ``same`` that holds none of the sorted indices ``cut``."""
+    best = (same[0], same[0])
+    lo = same[0]
+    for k in [*cut, same[1]]:
+        if k - lo > best[1] - best[0]:
+            best = (lo, k)
+        lo = k + 1
+    return best
 
 
 def _node_excess(cv: _Curve, q: np.ndarray, j: int, tau: np.ndarray) -> float:
@@ -749,59 +877,107 @@ def _node_excess(cv: _Curve, q: np.ndarray, j: int, tau: np.ndarray) -> float:
 
 
 def _backward_chain(
-    items: list[_ConstSeg | _CurveState | None], v_end: float, memo: dict
-) -> list[_Ramp | list[float] | None]:
+    items: list[_ConstSeg | _CurveState | None],
+    v_end: float,
+    memo: dict,
+    old: RoundTrace | None = None,
+    same: tuple[int, int] = (0, 0),
+    delta: int = 0,
+) -> tuple[list, list[float], tuple[int, int]]:
     """Braking limits of every segment, from the end: a ramp (line, rotation) or the
-    node values q_back (curve).  Linear speeds carry the limit across the junctions.
-    ``memo`` keeps the results of segments whose inputs did not change (repair rounds)."""
+    node values q_back (curve), and ``vb``, the limit speed at each segment's start
+    (``vb[n]`` = v_end).  Linear speeds carry the limit across the junctions.  ``memo``
+    keeps the results of segments whose inputs did not change (repair rounds).
+
+    ``old``: the previous plan's round; inside ``same``, from the first junction (from the
+    end) where the limit equals its limit there, its limits are taken over down to the
+    start of ``same`` (the range returned; (0, 0): none)."""
     n = len(items)
-    brakes: list[_Ramp | list[float] | None] = [None] * n
-    v_b = v_end
-    for k in range(n - 1, -1, -1):
+    brakes: list = [None] * n
+    vb = [0.0] * (n + 1)
+    vb[n] = v_b = v_end
+    spliced = (0, 0)
+    k = n - 1
+    while k >= 0:
+        if old is not None and same[0] <= k < same[1] and same_float(v_b, old.vb[k + 1 + delta]):
+            lo = same[0]
+            brakes[lo:k + 1] = old.brakes[lo + delta:k + 1 + delta]
+            vb[lo:k + 1] = old.vb[lo + delta:k + 1 + delta]
+            spliced = (lo, k + 1)
+            v_b = vb[lo]
+            old = None  # (one splice: the range ends at the start of ``same``)
+            k = lo - 1
+            continue
         it = items[k]
-        if it is None:
-            continue
-        key = ("b", k, v_b, it.version if isinstance(it, _CurveState) else 0)
-        hit = memo.get(key)
-        if hit is not None:
-            brakes[k], v_b = hit
-            continue
-        if isinstance(it, _CurveState):
-            qb = _backward(it.tables, it.h, (v_b / it.cv.scale1) ** 2, it.cap)
-            brakes[k] = qb
-            v_b = math.sqrt(qb[0]) * it.cv.scale0
-        elif it.rotation:  # rest to rest
-            brakes[k] = _ramp(it, 0.0, False)
-            v_b = 0.0
-        else:
-            ramp = _ramp(it, min(v_b, it.top), False)
-            brakes[k] = ramp
-            v_b = math.sqrt(float(np.interp(it.length, ramp.dist, ramp.q, right=it.top**2)))
-        memo[key] = (brakes[k], v_b)
-    brakes.append(v_b)  # type: ignore[arg-type]  # the limit at the very start
-    return brakes
+        if it is not None:
+            key = ("b", k, v_b, it.version if isinstance(it, _CurveState) else 0)
+            hit = memo.get(key)
+            if hit is not None:
+                brakes[k], v_b = hit
+            else:
+                if isinstance(it, _CurveState):
+                    qb = _backward(it.tables, it.h, (v_b / it.cv.scale1) ** 2, it.cap)
+                    brakes[k] = qb
+                    v_b = math.sqrt(qb[0]) * it.cv.scale0
+                elif it.rotation:  # rest to rest
+                    brakes[k] = _ramp(it, 0.0, False)
+                    v_b = 0.0
+                else:
+                    ramp = _ramp(it, min(v_b, it.top), False)
+                    brakes[k] = ramp
+                    v_b = math.sqrt(float(np.interp(it.length, ramp.dist, ramp.q,
+                                                    right=it.top**2)))
+                memo[key] = (brakes[k], v_b)
+        vb[k] = v_b
+        k -= 1
+    return brakes, vb, spliced
 
 
 def _forward_chain(
     items: list[_ConstSeg | _CurveState | None],
-    segments: list[TimedSegment],
-    brakes: list[_Ramp | list[float] | None],
+    segments: Sequence[TimedSegment],
+    brakes: list,
+    vb: list[float],
     v_start: float,
     v_end: float,
     memo: dict,
-) -> tuple[list[TimedSegment], dict[int, np.ndarray]]:
+    old: RoundTrace | None = None,
+    spliced_b: tuple[int, int] = (0, 0),
+    delta: int = 0,
+    d: int = 0,
+) -> tuple[Spliced, list[float], dict[int, np.ndarray], list[tuple[int, int]]]:
     """Profiles of every segment from v_start, capped by the braking limits (``memo`` as in
-    :func:`_backward_chain`)."""
-    v_b = float(brakes[-1])  # type: ignore[arg-type]
+    :func:`_backward_chain`); also the speed at every segment's start (``vf[n]``: the end),
+    the curves' node values computed here and the ranges taken over from ``old``: inside the
+    range ``spliced_b`` whose braking limits are the previous plan's, from a junction where
+    the speed equals the one it had there to the end of that range (its way-point indices
+    shifted by ``d``)."""
+    v_b = vb[0]
     if v_start > v_b * (1.0 + _TOL) + 1e-12:
         raise RetimeInfeasibleError("start speed above the braking limit")
-    out: list[TimedSegment] = []
+    n = len(segments)
+    out: Runs[TimedSegment] = Runs(shift_segment)
+    vf = [0.0] * (n + 1)
     grids: dict[int, np.ndarray] = {}
-    v = min(v_start, v_b)
-    for k, seg in enumerate(segments):
+    spliced: list[tuple[int, int]] = []
+    v = vf[0] = min(v_start, v_b)
+    k = 0
+    while k < n:
+        if (old is not None and spliced_b[0] <= k < spliced_b[1]
+                and same_float(v, old.vf[k + delta])):
+            e = spliced_b[1]
+            out.add(old.outs, k + delta, e + delta, d)
+            vf[k + 1:e + 1] = old.vf[k + 1 + delta:e + 1 + delta]
+            spliced.append((k, e))
+            v = vf[e]
+            k = e
+            continue
         it = items[k]
+        seg = segments[k]
         if it is None:
             out.append(seg)
+            vf[k + 1] = v
+            k += 1
             continue
         key = ("f", k, v, id(brakes[k]))
         hit = memo.get(key)
@@ -810,6 +986,8 @@ def _forward_chain(
             out.append(new)
             if q is not None:
                 grids[k] = q
+            vf[k + 1] = v
+            k += 1
             continue
         q = None
         if isinstance(it, _CurveState):
@@ -836,9 +1014,11 @@ def _forward_chain(
         new = TimedSegment(seg.geometry, prof, 0.0, seg.target, seg.corner_r)
         memo[key] = (new, v, q)
         out.append(new)
+        vf[k + 1] = v
+        k += 1
     if abs(v - v_end) > 1e-6 * max(1.0, v_end):
         raise RetimeInfeasibleError(f"final speed {v:.6g} instead of {v_end:.6g}")
-    return out, grids
+    return out.build(), vf, grids, spliced
 
 
 # ---------------------------------------------------------------------- reference

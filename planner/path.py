@@ -164,11 +164,18 @@ class Bezier5:
         cp = np.array(self.control_points, dtype=float).reshape(6, 2)
         cp.setflags(write=False)
         object.__setattr__(self, "control_points", cp)
+
+    def __getattr__(self, name: str) -> Any:
         # Power-basis coefficients of f and its first three derivatives, side by side in one
-        # (6, 8) matrix, so that all four come out of a single product with the powers of s.
-        stacked = (_D5 @ cp).reshape(4, 6, 2).transpose(1, 0, 2).reshape(6, 8)
+        # (6, 8) matrix, so that all four come out of a single product with the powers of s;
+        # made at the first use (the fold makes curves whose shape is looked up in a cache
+        # and which are evaluated only when sampled).
+        if name != "_a":
+            raise AttributeError(name)
+        stacked = (_D5 @ self.control_points).reshape(4, 6, 2).transpose(1, 0, 2).reshape(6, 8)
         stacked.setflags(write=False)
         object.__setattr__(self, "_a", stacked)
+        return stacked
 
     @classmethod
     def corner(cls, start: np.ndarray, corner: np.ndarray, end: np.ndarray, m: int = 3) -> Bezier5:
@@ -177,7 +184,12 @@ class Bezier5:
         (sx, sy), (cx, cy), (ex, ey) = ((float(p[0]), float(p[1])) for p in (start, corner, end))
         pts = [(sx + k / m * (cx - sx), sy + k / m * (cy - sy)) for k in range(3)]
         pts += [(ex + (5 - k) / m * (cx - ex), ey + (5 - k) / m * (cy - ey)) for k in range(3, 6)]
-        return cls(np.array(pts))
+        cp = np.array(pts)  # (a new (6, 2) float array: adopted, not copied again)
+        cp.setflags(write=False)
+        out = object.__new__(cls)
+        object.__setattr__(out, "control_points", cp)
+        object.__setattr__(out, "kind", "bezier5")
+        return out
 
     @property
     def power_basis(self) -> np.ndarray:
