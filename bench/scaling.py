@@ -16,6 +16,12 @@ rest points (at least that many per piece), p50 of ``--toppra-runs``.  The modes
 are timed in turns, size by size.  Then per series the least-squares line
 T = a + b n over the sizes (b: ms per corner, with its standard error; the replan fit uses the
 sizes from 10 on) and the ratios, as a table, and a plot (``--png``).
+
+Then dense paths, as Nav2's planners give them: ``--dense`` seeded routes of 400 poses (a
+smooth random route through 8 control points, a pose every 2.5-5 cm, 2 mm of noise),
+simplified (planner.waypoints.simplify) at each ``--tolerances`` and planned from rest with
+every corner new: p50 of simplify + plan per mode, the corners left and the largest distance
+of an input pose from the simplified polyline (must be at most the tolerance).
 """
 
 from __future__ import annotations
@@ -32,7 +38,7 @@ from twr.planner import Planner, PlanOptions, StartState, load_robot
 from twr.planner.errors import PlannerError
 from twr.planner.optimal import path_chains
 from twr.planner.toppra_adapter import duration, toppra_profile
-from twr.planner.waypoints import polyline_from_turns
+from twr.planner.waypoints import polyline_from_turns, simplify
 
 MODES = ("paper", "optimal")
 
@@ -42,6 +48,57 @@ def chain(n: int) -> np.ndarray:
     rng = np.random.default_rng(1000 + n)
     turns = list(rng.uniform(10.0, 150.0, n) * rng.choice([-1.0, 1.0], n))
     return polyline_from_turns(turns, list(rng.uniform(0.3, 1.5, n + 1)))
+
+
+def dense_route(seed: int, poses: int = 400) -> np.ndarray:
+    """A global planner's path: ``poses`` poses 2.5-5 cm apart along a smooth random route."""
+    from scipy.interpolate import CubicSpline
+
+    rng = np.random.default_rng(seed)
+    spacing = rng.uniform(0.025, 0.05)
+    ctrl = np.cumsum(rng.uniform(-1.0, 1.0, (8, 2)) + [2.0, 0.0], axis=0)
+    spline = CubicSpline(np.linspace(0.0, 1.0, len(ctrl)), ctrl)
+    fine = spline(np.linspace(0.0, 1.0, 20 * poses))
+    arc = np.concatenate(([0.0], np.cumsum(np.hypot(*np.diff(fine, axis=0).T))))
+    at = np.arange(poses) * min(spacing, arc[-1] / (poses - 1))
+    xy = np.column_stack((np.interp(at, arc, fine[:, 0]), np.interp(at, arc, fine[:, 1])))
+    return xy + 0.002 * rng.standard_normal(xy.shape)
+
+
+def measure_dense(planner: Planner, seed: int, tol: float, runs: int) -> dict:
+    from shapely.geometry import LineString, Point
+
+    dense = dense_route(seed)
+    start = StartState(tuple(dense[0]), math.atan2(*(dense[5] - dense[0])[::-1]), 0.0)
+    row = {"seed": seed, "tol": tol, "poses": len(dense)}
+    for mode in MODES:
+        times = []
+        for _ in range(runs):
+            planner.curve_cache.clear()
+            planner.retime_cache.clear_curves()
+            t0 = time.perf_counter()
+            pts = simplify(dense, tol)
+            planner.plan(start, pts[1:], PlanOptions(mode=mode))
+            times.append(time.perf_counter() - t0)
+        row[mode] = p50(times)
+    line = LineString(pts)
+    row["corners"] = len(pts) - 2
+    row["deviation"] = max(line.distance(Point(p)) for p in dense)
+    return row
+
+
+def dense_table(rows: list[dict]) -> str:
+    head = (f"{'seed':>4} {'tol [m]':>7} {'poses':>5} {'corners':>7} {'max dev [m]':>11} | "
+            f"{'paper [ms]':>10} {'optimal [ms]':>12}")
+    out = [head, "-" * len(head)]
+    for r in rows:
+        ok = "" if r["deviation"] <= r["tol"] * (1 + 1e-9) else "  (beyond the tolerance)"
+        out.append(f"{r['seed']:>4} {r['tol']:>7.3f} {r['poses']:>5} {r['corners']:>7} "
+                   f"{r['deviation']:>11.4f} | {r['paper']:>10.2f} {r['optimal']:>12.2f}{ok}")
+    worst = {m: max(r[m] for r in rows) for m in MODES}
+    out.append(f"worst p50: paper {worst['paper']:.2f} ms, optimal {worst['optimal']:.2f} ms "
+               "(simplify + plan, every corner new)")
+    return "\n".join(out)
 
 
 def p50(samples: list[float]) -> float:
@@ -218,6 +275,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--toppra-runs", type=int, default=1)
     parser.add_argument("--grid-per-corner", type=int, default=100)
     parser.add_argument("--png", type=Path, default=Path("out/scaling.png"))
+    parser.add_argument("--dense", type=int, default=5, help="dense routes (0: none)")
+    parser.add_argument("--tolerances", default="0.02,0.05", help="simplify tolerances [m]")
     args = parser.parse_args(argv)
     sizes = [int(s) for s in args.sizes.split(",") if s]
     planner = Planner(load_robot())
@@ -238,6 +297,13 @@ def main(argv: list[str] | None = None) -> int:
     text, fitted = fits(rows)
     print(text)
     plot(rows, fitted, args.png)
+    if args.dense:
+        tols = [float(t) for t in args.tolerances.split(",") if t]
+        dense = [measure_dense(planner, seed, tol, args.runs)
+                 for seed in range(args.dense) for tol in tols]
+        print()
+        print("dense paths (400 poses 2.5-5 cm apart), simplified and planned from rest:")
+        print(dense_table(dense))
     print(f"plot: {args.png}")
     return 0
 

@@ -98,7 +98,8 @@ def test_optimal_bench(tmp_path: Path) -> None:
 def test_scaling(tmp_path: Path) -> None:
     png = tmp_path / "scaling.png"
     out = run_bench(tmp_path, "scaling", "--sizes", "2,5,10,20", "--runs", "1", "--replans", "3",
-                    "--grid-per-corner", "20", "--png", str(png))
+                    "--grid-per-corner", "20", "--dense", "1", "--tolerances", "0.05",
+                    "--png", str(png))
     one(out, r"corners\s+segs \| paper plan\s+replan\s+p90 \| opt\. plan\s+replan\s+p90 \| .*")
     cells = rf"\s+{NUM}\s+{NUM}\s+{NUM} \|"
     for n in (2, 5, 10, 20):
@@ -106,6 +107,9 @@ def test_scaling(tmp_path: Path) -> None:
     for name in ("paper plan", "optimal plan", "optimal replan \\(n >= 10\\)", "toppra"):
         one(out, rf"{name}\s+-?{NUM}\s+-?{NUM}\s+({NUM}|nan)")
     one(out, rf"toppra / optimal plan per path: min {NUM}x, max {NUM}x .*")
+    # The dense route: simplified within its tolerance (a line flagged beyond it fails here).
+    one(out, rf"\s+0\s+0\.050\s+400\s+\d+\s+0\.0[0-4]\d\d \|\s+{NUM}\s+{NUM}")
+    one(out, rf"worst p50: paper {NUM} ms, optimal {NUM} ms .*")
     assert png.stat().st_size > 0
 
 
