@@ -214,9 +214,10 @@ def test_load_bench(tmp_path: Path) -> None:
     out = run_bench(tmp_path, "load_bench", "--robots", "2", "--rates", "5,10", "--seconds",
                     "1.5")
     one(out, r"\s*goals/s\s+sent\s+accepted\s+refused\s+lost\s+accepted/s\s+recv->acc p50\s+"
-             r"p99 \[ms\]\s+moving n\s+recv->1st ref p50\s+p99 \[ms\]")
+             r"p99 \[ms\]\s+moving n\s+recv->1st ref p50\s+p99 \[ms\]\s+answer p99 \[s\]")
     rows = lines(out, rf"\s+(\d+)\s+(\d+)\s+(\d+)\s+0\s+0\s+{NUM}\s+{NUM}\s+{NUM}\s+\d+"
-                      rf"\s+{NUM}\s+{NUM}")
+                      rf"\s+{NUM}\s+{NUM}\s+{NUM}")
     assert [m.group(1) for m in rows] == ["5", "10"], out
     assert all(m.group(2) == m.group(3) for m in rows), out  # every goal accepted
-    one(out, rf"sustained with p99 received -> accepted <= 20 ms: {NUM} goals/s .*")
+    one(out, rf"sustained with p99 received -> accepted <= 20 ms, every goal answered, p99 "
+             rf"within 1 s: {NUM} goals/s .*")
