@@ -78,6 +78,27 @@ def decode(payload: bytes, max_bytes: int = MAX_PAYLOAD_BYTES) -> tuple[Any, str
         ) from exc
 
 
+def decode_message(payload: bytes | bytearray | memoryview, max_bytes: int, what: str = "",
+                   limit_note: str = "") -> tuple[Any, str]:
+    """:func:`decode` of a message of at most ``max_bytes`` bytes: ``(value, encoding)``.  Every
+    failure is a :class:`DecodeError` with its code (``payload_too_large`` before anything is
+    parsed, else ``malformed_payload``) and field; a message's own error type takes them over.
+    ``what`` names the message in the size error ("map payload of ..."), ``limit_note``
+    says what the limit means."""
+    data = bytes(payload)
+    if len(data) > max_bytes:
+        raise DecodeError(
+            f"{what + ' ' if what else ''}payload of {len(data)} bytes exceeds the limit of "
+            f"{max_bytes} bytes{limit_note}", field="payload", code="payload_too_large")
+    try:
+        return decode(data, max_bytes)
+    except DecodeError as exc:
+        exc.field = exc.field or "payload"
+        raise
+    except RecursionError as exc:
+        raise DecodeError("payload is nested too deeply", field="payload") from exc
+
+
 def encode(value: Any, encoding: str = JSON) -> bytes:
     """Encode a message as JSON (compact, NaN refused) or msgpack."""
     if encoding == MSGPACK:

@@ -36,7 +36,7 @@ from twr.planner.goal_fields import GOAL_FIELDS, goal_options, parse_goal_fields
 from twr.planner.options import PlanOptions
 from twr.planner.waypoints import MAX_COORDINATE
 
-from .codec import JSON, MAX_PAYLOAD_BYTES, DecodeError, WireError, decode
+from .codec import JSON, MAX_PAYLOAD_BYTES, DecodeError, WireError, decode_message
 
 MAX_POINTS = 1000
 """Largest number of way-points in one goal."""
@@ -93,19 +93,10 @@ class Goal:
 
 def decode_payload(payload: bytes | bytearray | memoryview) -> tuple[Any, str]:
     """Size check first, then decode JSON or msgpack (sniffed); ``(value, encoding)``."""
-    data = bytes(payload)
-    if len(data) > MAX_PAYLOAD_BYTES:
-        raise GoalError(
-            "payload_too_large",
-            f"payload of {len(data)} bytes exceeds the limit of {MAX_PAYLOAD_BYTES} bytes",
-            "payload",
-        )
     try:
-        return decode(data, MAX_PAYLOAD_BYTES)
+        return decode_message(payload, MAX_PAYLOAD_BYTES)
     except DecodeError as exc:
-        raise GoalError(exc.code, str(exc), exc.field or "payload") from exc
-    except RecursionError as exc:
-        raise GoalError("malformed_payload", "payload is nested too deeply", "payload") from exc
+        raise GoalError(exc.code, exc.message, exc.field) from exc
 
 
 def decode_goal(payload: bytes | bytearray | memoryview) -> tuple[Goal, str]:

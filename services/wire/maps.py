@@ -24,7 +24,7 @@ import numpy as np
 from twr.planner.errors import MapError, describe
 from twr.planner.occupancy import MAX_CELLS, OccupancyGrid
 
-from .codec import DecodeError, WireError, decode
+from .codec import DecodeError, WireError, decode_message
 
 MAX_MAP_PAYLOAD_BYTES = MAX_CELLS + (1 << 16)
 MAP_KEYS = ("resolution", "origin", "width", "height", "data", "frame_id", "id")
@@ -42,18 +42,11 @@ class MapMessageError(WireError):
 
 def decode_map(payload: bytes | bytearray | memoryview) -> tuple[OccupancyGrid, str | None, str]:
     """Size check, decode and validate: ``(grid, id, encoding)``."""
-    data = bytes(payload)
-    if len(data) > MAX_MAP_PAYLOAD_BYTES:
-        raise MapMessageError(
-            f"map payload of {len(data)} bytes exceeds the limit of {MAX_MAP_PAYLOAD_BYTES} "
-            f"bytes ({MAX_CELLS} cells, packed)", field="payload", code="payload_too_large")
     try:
-        value, encoding = decode(data, MAX_MAP_PAYLOAD_BYTES)
+        value, encoding = decode_message(payload, MAX_MAP_PAYLOAD_BYTES, "map",
+                                         f" ({MAX_CELLS} cells, packed)")
     except DecodeError as exc:
-        raise MapMessageError(str(exc), field=exc.field or "payload", code=exc.code) from exc
-    except RecursionError as exc:
-        raise MapMessageError("payload is nested too deeply", field="payload",
-                              code="malformed_payload") from exc
+        raise MapMessageError(exc.message, field=exc.field, code=exc.code) from exc
     try:
         grid, ident = map_from_value(value)
     except MapMessageError as exc:

@@ -29,7 +29,7 @@ import numpy as np
 
 from twr.planner.errors import describe
 
-from .codec import DecodeError, WireError, decode
+from .codec import DecodeError, WireError, decode_message
 
 RANGES_DTYPE = np.dtype("<f4")
 MAX_BEAMS = 65_536  # more than any 2-D scanner gives in one scan
@@ -156,18 +156,11 @@ def scan_message(robot: str, t: float, seq: int, pose: tuple[float, float, float
 
 def decode_scan(payload: bytes | bytearray | memoryview) -> Scan:
     """Size check, decode and validate a scan message."""
-    data = bytes(payload)
-    if len(data) > MAX_SCAN_PAYLOAD_BYTES:
-        raise ScanMessageError(
-            f"scan payload of {len(data)} bytes exceeds the limit of {MAX_SCAN_PAYLOAD_BYTES} "
-            f"bytes ({MAX_BEAMS} beams)", field="payload", code="payload_too_large")
     try:
-        value, _ = decode(data, MAX_SCAN_PAYLOAD_BYTES)
+        value, _ = decode_message(payload, MAX_SCAN_PAYLOAD_BYTES, "scan",
+                                  f" ({MAX_BEAMS} beams)")
     except DecodeError as exc:
-        raise ScanMessageError(str(exc), field=exc.field or "payload", code=exc.code) from exc
-    except RecursionError as exc:
-        raise ScanMessageError("payload is nested too deeply", field="payload",
-                               code="malformed_payload") from exc
+        raise ScanMessageError(exc.message, field=exc.field, code=exc.code) from exc
     return scan_from_value(value)
 
 
