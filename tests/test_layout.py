@@ -15,7 +15,7 @@ from tests.procs import REPO
 
 FOLDERS = {"planner": "twr.planner", "services": "twr.services", "simulator": "twr.simulator"}
 DAEMONS = ("twr.services.planner_service", "twr.services.monitor", "twr.services.router",
-           "twr.services.ros2_bridge", "twr.simulator")
+           "twr.services.ros2_bridge", "twr.services.navigator", "twr.simulator")
 PROTOCOLS = ("twr.services.wire", "twr.services.ros2")
 
 

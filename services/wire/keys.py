@@ -1,6 +1,7 @@
 """Key expressions of the wire (docs/WIRE.md); ``prefix`` defaults to ``twr``::
 
     {prefix}/{robot}/waypoints        put  -> planner      a goal
+    {prefix}/{robot}/goal             put  -> navigator    a destination to navigate to
     {prefix}/{robot}/plan             get  -> planner      plan (dry run with "execute": false)
     {prefix}/{robot}/stop             put  -> planner      stop along the path in minimum time
     {prefix}/{robot}/map              put  -> planner      the occupancy grid plans keep clear of
@@ -8,6 +9,7 @@
     {prefix}/{robot}/state            simulator ->         measured state, 60 Hz
     {prefix}/{robot}/scan             simulator, bridge -> laser scans with the pose at them
     {prefix}/{robot}/trajectory       planner ->           the accepted plan (trajectory schema)
+    {prefix}/{robot}/navigator/map    navigator ->         the navigator's map (optional)
     {prefix}/{robot}/events           all ->               accepted/rejected/reached/watchdog...
     {prefix}/{robot}/metrics          monitor queryable    summary; .../metrics/plans[/<id>]
     {prefix}/{robot}/alive/{service}  liveliness tokens
@@ -36,6 +38,11 @@ class Keys:
         return self._k("waypoints")
 
     @property
+    def goal(self) -> str:
+        """A destination for the navigator (services/navigator), docs/WIRE.md."""
+        return self._k("goal")
+
+    @property
     def plan(self) -> str:
         return self._k("plan")
 
@@ -62,6 +69,11 @@ class Keys:
     @property
     def trajectory(self) -> str:
         return self._k("trajectory")
+
+    @property
+    def navigator_map(self) -> str:
+        """The navigator's map of what it has seen (a map message, docs/WIRE.md)."""
+        return self._k("navigator/map")
 
     @property
     def events(self) -> str:

@@ -1,0 +1,73 @@
+"""The navigator's settings and command line (``twr-navigator``)."""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import dataclass
+
+from twr.planner.robot import load_robot
+from twr.services import wire
+from twr.services.runtime.daemon import add_daemon_args, non_negative, positive
+from twr.services.runtime.flags import add_zenoh_args
+
+from .core import CoreSettings
+
+DEFAULT_MARGIN = 0.08  # [m] beyond the footprint: the planner's corners cut inside the route
+
+
+@dataclass(frozen=True)
+class NavigatorSettings:
+    """One navigator process: its robots, the core's settings and the shell's periods."""
+
+    robots: tuple[str, ...] = ("r1",)
+    prefix: str = wire.DEFAULT_PREFIX
+    core: CoreSettings = CoreSettings()
+    tick_period: float = 0.05  # [s wall] the shell's periodic check
+    plan_timeout: float = 10.0  # [s wall] for the planner's reply to a route
+    publish_map: float = 0.0  # [s wall] between map views on .../navigator/map; 0: none
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="twr-navigator",
+        description="Navigator: a destination on twr/<robot>/goal becomes way-points for the "
+        "planner, routed on a map built from the robot's laser scans (docs/NAVIGATOR.md).")
+    p.add_argument("--robot-id", action="append", default=None, metavar="ID",
+                   help="robot to navigate (repeat for several; default r1)")
+    p.add_argument("--prefix", default=wire.DEFAULT_PREFIX, help="key prefix (default twr)")
+    p.add_argument("--robot-file", default=None, help="robot TOML (its footprint radius)")
+    p.add_argument("--inflation", type=positive, default=None, metavar="M",
+                   help="the route keeps this far from occupied cells (default: the robot's "
+                   f"footprint radius + {DEFAULT_MARGIN} m)")
+    p.add_argument("--resolution", type=positive, default=0.05, metavar="M",
+                   help="cell size of a map without a prior (default 0.05 m)")
+    p.add_argument("--extent", type=positive, default=20.0, metavar="M",
+                   help="side of the square mapped around the start without a prior "
+                   "(default 20 m)")
+    p.add_argument("--tolerance", type=positive, default=0.1, metavar="M",
+                   help="distance to the goal that counts as reached (default 0.1 m)")
+    p.add_argument("--replan-period", type=positive, default=0.5, metavar="S",
+                   help="least sim time between two routes sent (default 0.5 s)")
+    p.add_argument("--improve-period", type=positive, default=2.0, metavar="S",
+                   help="sim time between searches for a shorter route (default 2 s)")
+    p.add_argument("--improve-gain", type=non_negative, default=0.2, metavar="F",
+                   help="a new route replaces the current one when it is this much cheaper "
+                   "(default 0.2)")
+    p.add_argument("--publish-map", type=non_negative, default=0.0, metavar="S",
+                   help="publish the navigator's map on twr/<robot>/navigator/map every S "
+                   "wall seconds (default 0: never)")
+    add_daemon_args(p)
+    add_zenoh_args(p)
+    return p
+
+
+def settings_from_args(args: argparse.Namespace) -> NavigatorSettings:
+    robot = load_robot(args.robot_file)
+    inflation = args.inflation if args.inflation is not None else \
+        robot.footprint + DEFAULT_MARGIN
+    core = CoreSettings(footprint=robot.footprint, inflation=inflation,
+                        resolution=args.resolution, extent=args.extent,
+                        tolerance=args.tolerance, min_period=args.replan_period,
+                        improve_period=args.improve_period, improve_gain=args.improve_gain)
+    return NavigatorSettings(robots=tuple(args.robot_id or ("r1",)), prefix=args.prefix,
+                             core=core, publish_map=args.publish_map)
