@@ -19,7 +19,8 @@ same, but a pixel that is not fully opaque is unknown and one between the thresh
 itself is the cell value when it is at most 100, unknown otherwise.  Row 0 of the image is
 the TOP of the map: it becomes the grid's last row (:mod:`planner.occupancy`).
 
-:func:`load_map` is the one function here that reads files (the YAML and its image, with
+:func:`load_map` is the one function here that reads files (:func:`save_map` the one that
+writes them: a trinary PGM and its YAML, for generated worlds) (the YAML and its image, with
 ruamel.yaml and Pillow, imported when it is called); :func:`parse_map_yaml` and
 :func:`grid_from_pixels` are pure.  Every problem is a :class:`~planner.errors.MapError`
 naming the field (``image``, ``resolution``, ``origin``, ``occupied_thresh``,
@@ -41,7 +42,7 @@ from .occupancy import UNKNOWN_VALUE, OccupancyGrid, check_size
 MODES = ("trinary", "scale", "raw")
 MAX_YAML_BYTES = 1 << 20
 
-__all__ = ["MODES", "MapFile", "grid_from_pixels", "load_map", "parse_map_yaml"]
+__all__ = ["MODES", "MapFile", "grid_from_pixels", "load_map", "parse_map_yaml", "save_map"]
 
 
 @dataclass(frozen=True)
@@ -170,3 +171,22 @@ def load_map(path: str | Path) -> OccupancyGrid:
     except (UnidentifiedImageError, OSError, ValueError, Image.DecompressionBombError) as exc:
         raise MapError(f"image {image} is not a readable image: {exc}", field="image") from exc
     return grid_from_pixels(rgb.mean(axis=2), alpha, spec)
+
+
+def save_map(grid: OccupancyGrid, path: str | Path) -> Path:
+    """Write ``grid`` as a map_server map: ``path`` (YAML) and a PGM beside it (trinary:
+    occupied black, free white, unknown grey 205, as map_saver writes them), so that
+    :func:`load_map` reads the same cells back (occupied and free; unknown stays unknown)."""
+    yaml_path = Path(path)
+    pgm = yaml_path.with_suffix(".pgm")
+    shade = np.full(grid.data.shape, 205, dtype=np.uint8)
+    shade[grid.free] = 254
+    shade[grid.occupied] = 0
+    h, w = shade.shape
+    # Image row 0 is the top of the map: the grid's last row.
+    pgm.write_bytes(f"P5\n{w} {h}\n255\n".encode() + shade[::-1].tobytes())
+    x, y, yaw = grid.origin
+    yaml_path.write_text(f"image: {pgm.name}\nresolution: {grid.resolution!r}\n"
+                         f"origin: [{x!r}, {y!r}, {yaw!r}]\nnegate: 0\n"
+                         "occupied_thresh: 0.65\nfree_thresh: 0.25\n", encoding="utf-8")
+    return yaml_path

@@ -212,8 +212,15 @@ class RobotLink:
                 self.core.bad_input(topic, exc, info.received)
                 goal = None
             self.publish_events()
-        if goal is not None:
-            self.service.goals.submit(self, topic, goal)
+        if goal is None:
+            return
+        if self.service.settings.navigate:
+            (x, y), theta = goal["points"][0], goal["heading"]
+            dest = {"x": x, "y": y, "theta": theta, "id": goal["id"]}
+            self.log.info("%s %s -> %s: (%.3f, %.3f)", self.core.id, topic, self.keys.goal, x, y)
+            self.service.session.put(self.keys.goal, encode(dest, JSON))
+            return
+        self.service.goals.submit(self, topic, goal)
 
     def _on_goal_path(self, msg: Any, info: SampleInfo) -> None:
         topic = self.topics["goal_path"]

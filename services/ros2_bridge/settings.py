@@ -66,6 +66,9 @@ class Settings:
     wheel_joints: tuple[str, str] = ("wheel_right_joint", "wheel_left_joint")
     goal_timeout: float = 10.0  # [s] for the planner's reply to a goal
     error_rate: float = 5.0  # bad-input events per second and topic, the rest counted
+    # goal_pose to the navigator's twr/<robot>/goal (routed on its map) instead of the
+    # planner's way-points (``twr up --ros2 --navigate``)
+    navigate: bool = False
 
     def namespace_of(self, robot: str) -> str:
         return self.namespace.format(robot=robot)
@@ -82,7 +85,7 @@ class Settings:
             odom_timeout=args.odom_timeout, ref_timeout=args.ref_timeout,
             gains=Gains(args.kx, args.ky, args.ktheta), simplify=args.simplify,
             frame=args.frame, robot_file=args.robot_file, prefix=args.prefix,
-            node_name=args.node_name,
+            node_name=args.node_name, navigate=args.navigate,
         )
 
     def check(self) -> None:
@@ -167,6 +170,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--prefix", default=d.prefix, help=f"key prefix (default {d.prefix})")
     parser.add_argument("--node-name", default=d.node_name,
                         help=f"the ROS 2 node's name (default {d.node_name})")
+    parser.add_argument("--navigate", action="store_true",
+                        help="send goal_pose to the navigator (twr/<robot>/goal, routed on "
+                        "its map) instead of straight to the planner")
     add_daemon_args(parser)
     add_zenoh_args(parser)
     return parser

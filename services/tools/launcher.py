@@ -11,7 +11,8 @@ service is up when
 
 * planner:   some token ``{prefix}/*/alive/planner`` exists (``_planner`` or a robot's),
 * monitor:   some token ``{prefix}/*/alive/monitor`` exists (``_monitor`` or a robot's),
-* simulator: ``{prefix}/r<i>/alive/simulator`` exists for every hosted robot r1..rN.
+* simulator: ``{prefix}/r<i>/alive/simulator`` exists for every hosted robot r1..rN,
+* navigator (``--navigate``): ``{prefix}/r<i>/alive/navigator`` for every robot too.
 
 Library use (demo command, end-to-end tests)::
 
@@ -51,13 +52,14 @@ MODULES: dict[str, str] = {
     "simulator": "twr.simulator",
     "monitor": "twr.services.monitor",
     "bridge": "twr.services.ros2_bridge",
+    "navigator": "twr.services.navigator",
 }
 SERVICES: tuple[str, ...] = ("planner", "simulator", "monitor")
 # With --ros2: the robots are ROS 2 robots, reached through the bridge; the simulator (unless
 # --no-sim: a real robot) is the TurtleBot3-like one, which takes only ROS 2 cmd_vel.
 ROS2_SERVICES: tuple[str, ...] = ("planner", "bridge", "simulator", "monitor")
 ROS2_ROBOT = "turtlebot3_burger"  # the robot of --ros2 (the simulator needs its [cmd_vel])
-KNOWN_SERVICES = tuple(dict.fromkeys(SERVICES + ROS2_SERVICES))
+KNOWN_SERVICES = tuple(dict.fromkeys(SERVICES + ROS2_SERVICES + ("navigator",)))
 DEFAULT_DB = "./twr-metrics.db"
 TAIL_LINES = 30
 
@@ -189,10 +191,15 @@ def command_lines(opts: StackOptions) -> dict[str, list[str]]:
             for rid in opts.robot_ids():
                 argv += ["--robot-id", rid]
             argv += _ros_flags(opts)
+            if "navigator" in opts.services:
+                argv.append("--navigate")  # goal_pose to the navigator
         elif name == "monitor":
             argv += ["--db", os.path.abspath(opts.db)]
         elif name == "planner" and opts.planner_robots:
             argv += ["--robots", opts.planner_robots]
+        elif name == "navigator":
+            for rid in opts.robot_ids():
+                argv += ["--robot-id", rid]
         argvs[name] = argv + list(opts.extra_args.get(name, []))
     return argvs
 
@@ -309,7 +316,7 @@ class _Tokens:
 
 def service_ready(name: str, keys: set[str], prefix: str, robots: Sequence[str]) -> bool:
     """Whether the liveliness tokens in ``keys`` show ``name`` as up (see module doc)."""
-    if name in ("simulator", "bridge"):
+    if name in ("simulator", "bridge", "navigator"):
         return all(f"{prefix}/{r}/alive/{name}" in keys for r in robots)
     suffix = f"/alive/{name}"
     return any(k.startswith(f"{prefix}/") and k.endswith(suffix) for k in keys)
@@ -465,8 +472,8 @@ class Stack:
 
     def _expected(self, name: str) -> str:
         p = self.options.prefix
-        if name == "simulator":
-            return " ".join(f"{p}/{r}/alive/simulator" for r in self.options.robot_ids())
+        if name in ("simulator", "bridge", "navigator"):
+            return " ".join(f"{p}/{r}/alive/{name}" for r in self.options.robot_ids())
         return f"{p}/*/alive/{name}"
 
     def failed(self) -> list[str]:
@@ -557,6 +564,10 @@ def add_up_arguments(parser: argparse.ArgumentParser) -> None:
     up.add_argument("--services", default=None, metavar="LIST",
                     help=f"comma-separated services to start (default {','.join(SERVICES)}; "
                     f"with --ros2 {','.join(ROS2_SERVICES)})")
+    up.add_argument("--navigate", action="store_true",
+                    help="also start the navigator (twr-navigator): a destination put on "
+                    "twr/<robot>/goal is routed on a map built from the robot's scans "
+                    "(docs/NAVIGATOR.md); with --ros2 the bridge sends goal_pose there")
     ros = parser.add_argument_group("ROS 2 (docs/ROS2.md)")
     ros.add_argument("--ros2", action="store_true",
                      help="ROS 2 robots over rmw_zenoh: the bridge (twr-ros2-bridge) and the "
@@ -588,6 +599,8 @@ def options_from_args(args: argparse.Namespace) -> StackOptions:
         services = tuple(s for s in ROS2_SERVICES if not (args.no_sim and s == "simulator"))
     else:
         services = SERVICES
+    if getattr(args, "navigate", False) and "navigator" not in services:
+        services = (*services, "navigator")
     return StackOptions(
         listen=list(args.zenoh_listen or [DEFAULT_ROUTER]),
         connect=list(args.zenoh_connect) if args.zenoh_connect else None,
