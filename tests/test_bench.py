@@ -216,3 +216,23 @@ def test_load_bench(tmp_path: Path) -> None:
     assert [m.group(1) for m in rows] == ["5", "10"], out
     assert all(m.group(2) == m.group(3) for m in rows), out  # every goal accepted
     one(out, rf"sustained with p99 received -> accepted <= 20 ms: {NUM} goals/s .*")
+
+
+def test_routing_bench(tmp_path: Path) -> None:
+    out = run_bench(tmp_path, "routing_bench", "--size", "60", "--runs", "2")
+    one(out, r"library \(60 x 60 cells\)\s+p50 \[ms\]\s+max \[ms\]\s+cost p50 \[m\]")
+    one(out, rf"skimage MCP_Geometric\s+{NUM}\s+{NUM}\s+{NUM}")
+    one(out, rf"networkx A\* \(graph \+ search\)\s+{NUM}\s+{NUM}\s+{NUM}")
+    one(out, rf"networkx / skimage: {NUM}x; largest cost difference 0\.00e\+00 m")
+
+
+def test_navigate_bench(tmp_path: Path) -> None:
+    """Two small worlds (a closed door, clutter) through real processes."""
+    out = run_bench(tmp_path, "navigate_bench", "--worlds", "2", "--kinds", "door,clutter",
+                    "--time-scale", "3", "--timeout", "90", timeout=400.0)
+    one(out, r"world\s+reached\s+dist \[m\]\s+coll\s+routes\s+T nav \[s\]\s+T stop-turn \[s\]"
+             r"\s+saved\s+route ms p50\s+route ms max\s+plan ms p50\s+plan ms max")
+    rows = lines(out, rf"(door|clutter)-0\s+yes\s+{NUM}\s+0\s+\d+\s+{NUM}\s+{NUM}\s+-?{NUM}%"
+                      rf"(\s+{NUM}){{4}}")
+    assert len(rows) == 2, out
+    one(out, r"reached 2/2, collisions 0, routes \d+ \(\d+ worlds rerouted\)")

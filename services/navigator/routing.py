@@ -20,10 +20,13 @@ Search: :class:`skimage.graph.MCP_Geometric` (Dijkstra on the cell graph, edge c
 of the two cells' costs times the step length, 1 or sqrt 2 cells).  networkx's A* (an
 explicit ``grid_2d_graph`` with the same weights and the Euclidean lower bound as heuristic)
 finds routes of the same cost but is far slower on these grids: building the graph is a
-Python object per cell and per edge, and A*'s queue is a Python heap.  Measured on a
-200 x 200 grid (bench/routing_bench.py, 2 cores shared with other work): MCP_Geometric
-about 10 ms a route, networkx A* about 1.5 s (graph 1 s, search 0.5 s), same costs within
-1e-9.  Hence MCP_Geometric; networkx stays as the bench's (and the tests') reference.
+Python object per cell and per edge (and the map changes with every scan, so the graph
+would have to be rebuilt or patched each time), and A*'s queue is a Python heap; its
+heuristic does not make up for that.  Measured on a 200 x 200 grid of random boxes, 30 %
+unknown, corner to corner (bench/routing_bench.py, 2 cores shared with other work):
+MCP_Geometric 10 ms a route, networkx A* 390 ms (graph and search), 39 times as long, the
+same costs.  Hence MCP_Geometric; networkx stays as the bench's (and the tests')
+reference.
 
 Way-points.  The cell path (a point per cell) staircases about the straight line it stands
 for: it is first pulled straight (from each point, the farthest one whose line is clear and
