@@ -461,3 +461,24 @@ def test_run_up_exits_1_when_a_child_dies(
     out = capsys.readouterr().out
     assert "planner exited unexpectedly with code 3" in out
     assert "router=0" in out
+
+
+def test_navigate_adds_the_navigator_and_the_bridge_sends_it_goal_pose() -> None:
+    args = launcher.build_parser().parse_args(["--navigate", "--robots", "2",
+                                               "--no-multicast-scouting"])
+    opts = launcher.options_from_args(args)
+    assert opts.services == (*SERVICES, "navigator")
+    argv = launcher.command_lines(opts)["navigator"]
+    assert argv[2] == "twr.services.navigator"
+    parsed = parse_flags(argv[2], argv[3:])
+    assert parsed.robot_id == ["r1", "r2"] and parsed.zenoh_no_multicast
+    assert launcher.service_ready("navigator", {"twr/r1/alive/navigator"}, "twr", ["r1"])
+    assert not launcher.service_ready("navigator", {"twr/r1/alive/navigator"}, "twr",
+                                      ["r1", "r2"])
+    ros = launcher.options_from_args(launcher.build_parser().parse_args(["--ros2",
+                                                                         "--navigate"]))
+    assert ros.services == (*launcher.ROS2_SERVICES, "navigator")
+    bridge = parse_flags("twr.services.ros2_bridge", launcher.command_lines(ros)["bridge"][3:])
+    assert bridge.navigate is True
+    plain = launcher.options_from_args(launcher.build_parser().parse_args(["--ros2"]))
+    assert "--navigate" not in launcher.command_lines(plain)["bridge"]

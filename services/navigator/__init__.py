@@ -6,5 +6,6 @@ docs/NAVIGATOR.md.
 """
 
 from .service import main
+from .settings import build_parser
 
-__all__ = ["main"]
+__all__ = ["build_parser", "main"]

@@ -5,6 +5,11 @@ its arrival time), prints a metrics table and writes plots.
     twr demo [--out out/demo] [--time-scale 1.0] [--listen tcp/127.0.0.1:7447]
              [--mode paper|optimal] [--robot-file FILE|NAME] [--ros2]
 
+With ``--navigate`` it drives one seeded world instead (``--world door|clutter|corridors|
+explore``, ``--seed``): the navigator (``twr up --navigate``) routes to the world's goal on the
+map it builds from the laser, and the plot shows the map, the cells it discovered, its
+routes and the path driven.
+
 With ``--ros2`` the robots are TurtleBot3-like ROS 2 robots (``twr up --ros2``: the bridge and
 the simulator's ROS 2 mode) and the way-points go out as a ROS user sends them: a
 ``nav_msgs/Path`` on ``/<robot>/goal_path`` with the way-points known so far (the bridge drops
@@ -32,6 +37,7 @@ from twr.planner import MODES, load_robot
 from twr.planner.robot import robot_path
 from twr.planner.saturation import time_average, wheel_ratios
 from twr.planner.scenario import CASES, load_case, parse_scenario, run_scenario
+from twr.planner.worlds import KINDS as WORLD_KINDS
 from twr.services.ros2.messages import PATH
 from twr.services.ros2.node import RosNode
 from twr.services.runtime.flags import make_config
@@ -101,7 +107,45 @@ def build_parser() -> argparse.ArgumentParser:
                    help="TurtleBot3-like ROS 2 robots through the bridge; goals as "
                    "nav_msgs/Path on /<robot>/goal_path (real time only)")
     p.add_argument("--no-plots", action="store_true", help="skip the figures")
+    nav = p.add_argument_group("navigation (docs/NAVIGATOR.md)")
+    nav.add_argument("--navigate", action="store_true",
+                     help="instead of the cases: drive one seeded world (planner/worlds.py) "
+                     "with the navigator and write <out>/navigate-<world>.png (the map, the "
+                     "cells discovered, the routes, the path driven)")
+    nav.add_argument("--world", default="door", choices=WORLD_KINDS,
+                     help="the kind of world of --navigate (default door: a closed door)")
+    nav.add_argument("--seed", type=int, default=0, help="the world's seed (default 0)")
     return p
+
+
+def run_navigate(args: argparse.Namespace) -> int:
+    """``twr demo --navigate``: one world through the wire, a line of results and a plot."""
+    from twr.planner.worlds import make_world
+    from twr.services.tools.navigate import drive_world, plot_run
+
+    world = make_world(args.world, args.seed)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    scale = args.time_scale if args.time_scale != DemoOptions.time_scale else 3.0
+    print(f"world {world.name}: start {world.start}, goal ({world.goal[0]:.2f}, "
+          f"{world.goal[1]:.2f}), prior map: {'yes' if world.prior is not None else 'none'}; "
+          f"time scale {scale:g}", flush=True)
+    run = drive_world(world, time_scale=scale, timeout=max(args.timeout, 120.0),
+                      log_dir=out / f"navigate-{world.name}-logs",
+                      robot_file=args.robot_file)
+    for r in run.routes:
+        print(f"  t={r['t']:6.2f} s route {r['route']} ({r['reason']}): {len(r['points'])} "
+              f"way-points, {r['length']:.2f} m, routed in {r['routing_ms']:.1f} ms")
+    end = run.end
+    what = end["type"] if end else "no end (timed out)"
+    if end and end["type"] == "navigation_failed":
+        what += f": {end['error']['code']}: {end['error']['message']}"
+    print(f"{what}; final distance {run.final_distance:.3f} m, collisions {run.collisions}, "
+          f"time to goal {run.duration if run.duration is not None else float('nan'):.1f} s "
+          "(sim)")
+    if not args.no_plots:
+        print(f"plot: {plot_run(run, out / f'navigate-{world.name}.png')}")
+    return 0 if run.reached and run.collisions == 0 else 1
 
 
 def options_from_args(args: argparse.Namespace) -> DemoOptions:
@@ -317,6 +361,8 @@ def _mm(x: Any) -> str:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    if args.navigate:
+        return run_navigate(args)
     try:
         return run_demo(options_from_args(args), plots=not args.no_plots)
     except ValueError as exc:
