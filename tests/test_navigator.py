@@ -204,7 +204,7 @@ def test_a_scan_that_shows_the_door_closed_reroutes_through_the_other() -> None:
     actions = []
     for k in range(4):
         t = 0.6 + 0.2 * k
-        core.on_state(_state(1.2, 2.2, t, v=0.2, status="tracking"))
+        actions += core.on_state(_state(1.2, 2.2, t, v=0.2, status="tracking"))
         actions += core.on_scan(scan_at((1.2, 2.2, 0.0), cast(truth, (1.2, 2.2, 0.0)), t))
     new = [a for a in actions if isinstance(a, SendWaypoints)]
     planned = [a for a in actions if isinstance(a, Event) and a.type == "route_planned"]
@@ -261,3 +261,46 @@ def test_destination_messages_name_the_field() -> None:
     assert decode_destination(b"")[0] is None  # cancel
     d = decode_destination(b'{"x": 1, "y": 2, "theta": 1.5}')[0]
     assert (d.x, d.y, d.theta) == (1.0, 2.0, 1.5)
+
+
+def test_a_door_seen_open_gives_a_shorter_route() -> None:
+    """The prior has the near door closed; the world has it open: once the scans show it,
+    the periodic search finds a cheaper route (here 20 %: a gain of 10 % is asked for) and
+    sends it ("shorter")."""
+    closed, open_ = _two_doors()[1], _two_doors()[0]
+    core = NavigatorCore("r1", CoreSettings(inflation=0.2, improve_gain=0.1))
+    core.on_prior(closed)
+    core.on_state(_state(1.0, 2.2, 0.0))
+    out = core.on_goal(decode_destination(b'{"x": 5.0, "y": 2.2}')[0])
+    first = next(a for a in out if isinstance(a, SendWaypoints))
+    assert min(y for _, y in first.points) < 1.0  # round through the far door
+    actions = []
+    for k in range(30):  # 6 s: the periodic search runs (every 2 s) after the door is seen
+        t = 0.2 * (k + 1)
+        actions += core.on_state(_state(1.0, 2.2 - 0.01 * k, t, v=0.2, status="tracking"))
+        actions += core.on_scan(scan_at((1.0, 2.2 - 0.01 * k, 0.0),
+                                        cast(open_, (1.0, 2.2 - 0.01 * k, 0.0)), t))
+    planned = [a.body for a in actions if isinstance(a, Event) and a.type == "route_planned"]
+    assert [p["reason"] for p in planned] == ["shorter"], planned
+    assert all(abs(y - 2.2) < 0.5 for _, y in planned[0]["points"])
+
+
+def test_refused_routes_are_routed_again_then_the_navigation_fails() -> None:
+    prior, _ = _two_doors()
+    core = NavigatorCore("r1", CoreSettings(inflation=0.2))
+    core.on_prior(prior)
+    core.on_state(_state(1.0, 2.2, 0.0))
+    sent = next(a for a in core.on_goal(decode_destination(b'{"x": 5.0, "y": 2.2}')[0])
+                if isinstance(a, SendWaypoints))
+    refusal = {"error": {"code": "infeasible", "message": "points: no", "field": "points"}}
+    assert core.on_plan_reply("someone-else-1", False, refusal) == []  # not ours
+    for k in range(3):
+        again = core.on_plan_reply(sent.id, False, refusal)
+        sent = next(a for a in again if isinstance(a, SendWaypoints))
+        reasons = [a.body["reason"] for a in again if isinstance(a, Event)]
+        assert reasons == ["rejected"], (k, again)
+    out = core.on_plan_reply(sent.id, False, refusal)
+    assert _kinds(out) == ["navigation_failed", "Stop"]
+    assert out[0].body["error"]["code"] == "plan_rejected" and "infeasible" in \
+        out[0].body["error"]["message"]
+    assert core.on_goal(None)[-1] == Stop("cancelled")
