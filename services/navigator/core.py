@@ -17,7 +17,8 @@ simulation makes the same decisions.  One navigation at a time per robot:
    the route (from the robot on) is checked; one that now crosses an impassable cell is
    routed again.  Every ``improve_period`` the route is searched again anyway and sent when
    it is at least ``improve_gain`` cheaper than the rest of the current one (a door that
-   turned out open).  Two routes are never sent less than ``min_period`` apart.
+   turned out open).  Two routes are never sent less than ``min_period`` apart, nor while
+   the robot turns in place (it waits until it drives).
 4. The robot within ``tolerance`` of the destination and at rest: ``navigation_reached``.
    A planner that refuses the way-points (the shell reports the reply) is given a new route
    at once, up to ``max_rejections`` times in a row; then ``navigation_failed`` and a stop.
@@ -43,6 +44,7 @@ from .routing import CostGrid, RouteCosts, cost_grid, path_cost, route_cells, wa
 __all__ = ["CoreSettings", "Event", "NavigatorCore", "SendWaypoints", "Stop"]
 
 AT_REST = 0.02  # [m/s]
+TURNING = 0.05  # [rad/s] with a speed below AT_REST: the robot turns in place
 
 
 @dataclass(frozen=True)
@@ -110,6 +112,7 @@ class NavigatorCore:
         self.mapping: Mapping | None = None
         self.pose: tuple[float, float, float] | None = None
         self.speed = 0.0
+        self.omega = 0.0
         self.status = "idle"
         self.t = 0.0
         self.nav: _Navigation | None = None
@@ -138,6 +141,7 @@ class NavigatorCore:
             return []
         self.pose = (float(pose[0]), float(pose[1]), float(pose[2]))
         self.speed = abs(float(state.get("v") or 0.0))
+        self.omega = abs(float(state.get("omega") or 0.0))
         self.status = str(state.get("status") or "idle")
         t = state.get("t")
         if isinstance(t, int | float) and math.isfinite(t):
@@ -229,6 +233,13 @@ class NavigatorCore:
             return False
         d = self.nav.dest
         return math.hypot(self.pose[0] - d.x, self.pose[1] - d.y) <= self._tolerance()
+
+    def _turning_in_place(self) -> bool:
+        """A robot that turns in place (a plan's first rotation) is not given a new route
+        until it drives: a rotation sweeps only the footprint's disc, so waiting is safe,
+        and the planner's replans from a rotation in progress can be poor (a crawl along a
+        curve, or a refusal: docs/NAVIGATOR.md)."""
+        return self.status == "tracking" and self.speed < AT_REST and self.omega > TURNING
 
     def _fail(self, code: str, fieldname: str, message: str,
               details: dict[str, Any] | None = None) -> list[Action]:
@@ -339,7 +350,7 @@ class NavigatorCore:
             if rest is not None and not math.isfinite(
                     path_cost(self.costs(), rest, skip=s.inflation)):
                 nav.pending = "blocked"
-        if self.t - nav.sent_t < s.min_period:
+        if self.t - nav.sent_t < s.min_period or self._turning_in_place():
             return []
         if nav.pending is not None:
             found = self._route()

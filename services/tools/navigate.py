@@ -3,7 +3,8 @@
 world's true map (``--map``) and the navigator; the world's prior map put on
 ``twr/<robot>/map`` (the planner and the navigator take it), then the goal on
 ``twr/<robot>/goal``; the states, the events and the navigator's map view recorded until
-the navigation ends.
+the navigation ends (and written to ``events.json`` and ``states.json``, every sixth
+state, in the log folder).
 
 Also here: the baseline of the bench, a robot that stops and turns in place at every
 way-point of the same routes (:func:`stop_and_turn_time`: the planner's own timing of each
@@ -15,6 +16,7 @@ the robot drove).
 from __future__ import annotations
 
 import contextlib
+import json
 import math
 import tempfile
 import threading
@@ -150,6 +152,9 @@ def drive_world(world: World, *, time_scale: float = 3.0, timeout: float = 120.0
         time.sleep(0.6)  # the last map view
         for sub in subs:
             sub.undeclare()
+    with lock:  # the record beside the processes' logs, for a look afterwards
+        (folder / "events.json").write_text(json.dumps(run.events, default=str))
+        (folder / "states.json").write_text(json.dumps(run.states[::6], default=str))
     return run
 
 
