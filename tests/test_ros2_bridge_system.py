@@ -240,3 +240,26 @@ def test_a_bridge_stopped_mid_plan_leaves_the_robot_at_rest(rig: Rig) -> None:
     assert not r1.moving() and (r1.commands[-1].v, r1.commands[-1].omega) == (0.0, 0.0)
     wait_for(lambda: rig.events.since(mark, type="plan_cancelled"), 5, "the plan cancelled")
     assert rig.events.since(mark, type="plan_cancelled")[0]["reason"] == "bridge_gone"
+
+
+def test_with_navigate_goal_pose_goes_to_the_navigator(tmp_path: Path) -> None:
+    """``twr up --ros2 --navigate``: the bridge (``--navigate``) puts RViz's goal_pose on the
+    navigator's ``twr/<robot>/goal`` as a destination, and not to the planner."""
+    from twr.services.wire.destinations import decode_destination
+
+    got: list[Any] = []
+    with bridge_stack(tmp_path, {"bridge-n1": ["--robot-id", "n1", "--navigate"]}) as stack:
+        sub = stack.session.declare_subscriber(
+            "twr/n1/goal", lambda s: got.append(decode_destination(s.payload.to_bytes())[0]))
+        with RosNode(stack.session, "tester", "/") as user:
+            pub = user.publisher("/n1/goal_pose", POSE_STAMPED)
+            time.sleep(0.5)  # the router has learnt the declarations
+            mark = stack.events.mark()
+            pub.publish(user.codec.pose_stamped(2.5, -1.0, 0.75, time.time(), "odom"))
+            wait_for(lambda: got, 10.0, "the destination on twr/n1/goal")
+        sub.undeclare()
+        dest = got[0]
+        assert (dest.x, dest.y) == pytest.approx((2.5, -1.0), abs=1e-9)
+        assert dest.theta == pytest.approx(0.75, abs=1e-9)
+        assert dest.id.startswith("ros2-goal_pose-")
+        assert not stack.events.since(mark, robot="n1", type="goal_forwarded")
