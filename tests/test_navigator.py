@@ -304,3 +304,11 @@ def test_refused_routes_are_routed_again_then_the_navigation_fails() -> None:
     assert out[0].body["error"]["code"] == "plan_rejected" and "infeasible" in \
         out[0].body["error"]["message"]
     assert core.on_goal(None)[-1] == Stop("cancelled")
+
+
+def test_a_rotated_prior_is_refused_naming_the_origin() -> None:
+    core = NavigatorCore("r1")
+    out = core.on_prior(OccupancyGrid(RES, (0.0, 0.0, 0.3), np.zeros((10, 10), np.int8)))
+    assert _kinds(out) == ["error"]
+    assert out[0].body["error"]["code"] == "invalid_map"
+    assert out[0].body["error"]["field"] == "origin" and core.mapping is None

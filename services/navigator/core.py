@@ -127,6 +127,11 @@ class NavigatorCore:
         replaces what was mapped so far; None (a delete) keeps the map as it is."""
         if grid is None:
             return []
+        if abs(grid.origin[2]) > 1e-9:
+            return [Event("error", {**error_body(
+                "invalid_map", f"origin: the navigator takes maps whose origin yaw is 0 (its "
+                f"routes are on axis-aligned cells), got {grid.origin[2]:g} rad", "origin"),
+                "topic": "map"})]
         self.mapping = Mapping.from_prior(grid, self.settings.logodds)
         self._costs = None
         out: list[Action] = [Event("navigator_map", {"map": grid.describe(), "prior": True})]
