@@ -13,11 +13,14 @@ corner at p_n:
      (too close to decelerate), decrease r and go back to 2 (converges as r -> 0).
 A chain of way-points known at once is folded through the same steps, one corner at a time,
 exactly as if each next way-point arrived while the robot was on the line before it.
-Two cases the paper leaves open:
+Cases the paper leaves open:
   - a turn sharper than ``pivot_angle`` (a near-reversal) stops at the way-point and rotates
     in place (eq. 17) instead of a curve whose curvature would be hundreds of 1/m; a turn
     sharper than 90 degrees takes the faster of curve and stop-and-rotate (timed up to the
     next way-point), since the constant pseudovelocity of a tight curve can collapse;
+  - step 9 does not converge above r_min (way-points a hair apart: a curve that small has
+    no speed left): the robot stops at the way-point and rotates in place when it can stop
+    there (the corner's diagnostics say ``reason: no_curve``), else the corner is refused;
   - a rest start whose heading does not face the first way-point rotates in place first.
 Speeds on lines are handled as linear speeds v = |f'| sd (the lines' own s-scaling is
 immaterial); each line segment is parametrised from its start junction to its end junction.
@@ -383,9 +386,20 @@ def _fold_corner(
         segs.extend(_pivot(ctx, corner, state))
         corners.append({"index": k, "type": "pivot", "turn": turn, "reason": "clearance"})
         return
-    except InfeasibleError:
+    except InfeasibleError as exc:
         if abs(turn) <= COMPARE_PIVOT:
-            raise
+            # No r >= r_min gives a curve (a corner a millimetre from a robot at rest, whose
+            # curve would have no speed left): stop at the way-point and turn in place when
+            # that fits, else the curve's own error.
+            pivot_state = FoldState(state.a.copy(), state.v_a)
+            try:
+                pivot = _pivot(ctx, corner, pivot_state)
+            except InfeasibleError:
+                raise exc from None
+            segs.extend(pivot)
+            corners.append({"index": k, "type": "pivot", "turn": turn, "reason": "no_curve"})
+            state.a, state.v_a = pivot_state.a, pivot_state.v_a
+            return
         seg_line = None
     if abs(turn) > COMPARE_PIVOT:
         # A sharp turn: a curve whose constant speed collapses can be slower than

@@ -184,6 +184,10 @@ class Planner:
         """Start + targets: repeats merged, final-heading and moving-start corners inserted,
         collinear pass-through points dropped."""
         route = merge_repeated(np.vstack((p0, pts)))
+        # A leading way-point closer to the start than the smallest corner (a route that
+        # begins where the robot already is) would need a corner no r fits: it is reached.
+        while len(route) > 2 and math.hypot(*(route[1] - route[0])) < options.r_min:
+            route = np.delete(route, 1, axis=0)
         if len(route) < 2:
             raise WaypointError(
                 "fewer than two distinct points: the goal is where the robot already is",

@@ -178,6 +178,9 @@ class RetimeInfeasibleError(Exception):
     """The retiming found no feasible profile (the caller falls back to the paper's)."""
 
 
+_NO_SPEED = CurveSpeed(0.0, 0.0, 0.0, 0.0, 0.0, 1.0, np.zeros(0), ())  # a curve with none
+
+
 # ---------------------------------------------------------------------- constant segments
 @dataclass(frozen=True, eq=False)
 class _Ramp:
@@ -564,9 +567,14 @@ class RetimeCache:
             ) -> CurveSpeed:
         """The constant curve speed for optimal mode's fold (the signature of
         :meth:`planner.curve_speed.CurveSpeedCache.get`; the curve's shape is the key, the
-        knot rule of the paper's splines does not apply)."""
+        knot rule of the paper's splines does not apply).  A curve whose maximum velocity
+        curve is not positive anywhere (a corner micrometres across) has no speed: the fold
+        then backs off r or refuses the corner, with its own error, as in paper mode."""
         tau = self.model.tau_max * (1.0 - DEFAULT_SETTINGS.torque_margin)
-        return self.curve(curve, tau, DEFAULT_SETTINGS)[0].speed
+        try:
+            return self.curve(curve, tau, DEFAULT_SETTINGS)[0].speed
+        except RetimeInfeasibleError:
+            return _NO_SPEED
 
     def curve(self, curve: Bezier5, tau: np.ndarray, st: RetimeSettings
               ) -> tuple[_Curve, _Tables]:

@@ -428,3 +428,52 @@ def test_module_functions_reuse_one_planner_per_robot() -> None:
     halt = core.stop(first, 0.5)
     np.testing.assert_array_equal(halt.sample_uniform(100.0).qd,
                                   PLANNER.stop(mine, 0.5).sample_uniform(100.0).qd)
+
+
+@pytest.mark.parametrize("mode", ["paper", "optimal"])
+def test_waypoints_a_hair_apart_are_planned_within_limits(mode: str) -> None:
+    """Way-points micrometres to a millimetre apart (a route that begins where the robot is,
+    a global planner's near-duplicate poses): no r fits a curve there, so the robot stops at
+    the way-point and turns in place (corner type pivot, reason no_curve), or the way-point
+    is the start itself; every limit holds (finite differences), the goal is reached and
+    every turn in place is at a way-point.  (Optimal mode raised an internal error here,
+    paper mode refused.)"""
+    rng = np.random.default_rng(7)
+    opts = PlanOptions(mode=mode)
+    fallbacks = 0
+    for _ in range(12):
+        base = rng.uniform(-1.5, 1.5, size=(3, 2))
+        k = int(rng.integers(0, 3))
+        gap = float(rng.choice([1e-7, 1e-6, 1e-5, 3e-4, 1e-3]))
+        near = base[k] + gap * np.array([math.cos(a := rng.uniform(0, 6.3)), math.sin(a)])
+        pts = np.insert(base, k + 1, near, axis=0)
+        traj = PLANNER.plan(StartState((0.0, 0.0), float(rng.uniform(-3, 3)), 0.0), pts, opts)
+        check_limits(traj, rate=2000.0)
+        end = traj.sample([traj.duration])
+        assert math.hypot(end.x[0] - pts[-1][0], end.y[0] - pts[-1][1]) < 1e-6
+        # Each turn in place is at the start or at a way-point (a pivot passes it exactly).
+        stops = np.vstack(([[0.0, 0.0]], pts))
+        for seg in traj.segments:
+            if seg.geometry.kind == "rotation":
+                at = np.array(seg.geometry.position_xy)
+                assert np.min(np.hypot(*(stops - at).T)) < 1e-9, (at, gap)
+        fallbacks += sum(c.get("reason") == "no_curve" for c in traj.info["corners"])
+    assert fallbacks > 0  # (the fallback was exercised, not only merged points)
+
+
+@pytest.mark.parametrize("mode", ["paper", "optimal"])
+def test_replan_mid_rotation_to_a_route_from_the_robot(mode: str) -> None:
+    """A navigator's new route while the robot turns in place: its first way-point within a
+    millimetre of the robot.  Planned (not refused), within the limits."""
+    rng = np.random.default_rng(3)
+    opts = PlanOptions(mode=mode)
+    first = PLANNER.plan(StartState((0.0, 0.0), math.pi, 0.0), [[1.0, 0.3], [2.0, 1.0]], opts)
+    assert first.segment_kinds()[0] == "rotation"
+    spin = first.segments[0].duration
+    for frac in (0.2, 0.5, 0.8):
+        near = rng.normal(0.0, 1e-3, 2)
+        traj = PLANNER.replan(first, frac * spin, [near.tolist(), [1.0, -0.5], [2.0, 0.5]],
+                              opts)
+        check_limits(traj, rate=2000.0)
+        end = traj.sample([traj.duration])
+        assert math.hypot(end.x[0] - 2.0, end.y[0] - 0.5) < 1e-6

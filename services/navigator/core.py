@@ -242,8 +242,8 @@ class NavigatorCore:
     def _turning_in_place(self) -> bool:
         """A robot that turns in place (a plan's first rotation) is not given a new route
         until it drives: a rotation sweeps only the footprint's disc, so waiting is safe,
-        and the planner's replans from a rotation in progress can be poor (a crawl along a
-        curve, or a refusal: docs/NAVIGATOR.md)."""
+        and a route sent then starts millimetres from the robot, whose first curve paper
+        mode would run at the speed of that short line from rest (docs/NAVIGATOR.md)."""
         return self.status == "tracking" and self.speed < AT_REST and self.omega > TURNING
 
     def _fail(self, code: str, fieldname: str, message: str,
