@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from twr.planner.robot import load_robot
+from twr.planner.timing_laws import MODES
 from twr.planner.worlds import KINDS, make_world
 from twr.services.tools.navigate import (
     WorldRun,
@@ -42,9 +43,9 @@ def _p(values: list[float], q: float) -> float:
     return float(np.percentile(values, q)) if values else math.nan
 
 
-def row(run: WorldRun, robot) -> dict:
+def row(run: WorldRun, robot, mode: str | None = None) -> dict:
     pts = executed_waypoints(run)
-    base = stop_and_turn_time(pts, robot) if len(pts) >= 2 else math.nan
+    base = stop_and_turn_time(pts, robot, mode=mode) if len(pts) >= 2 else math.nan
     route_ms = [float(r["routing_ms"]) for r in run.routes]
     plan_ms = [float(e["planning_time_ms"]) for e in run.of("plan_accepted", "planner")
                if e.get("planning_time_ms") is not None]
@@ -68,6 +69,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--time-scale", type=float, default=3.0)
     ap.add_argument("--timeout", type=float, default=120.0, help="wall seconds per world")
     ap.add_argument("--plots", default=None, metavar="DIR", help="a PNG per world here")
+    ap.add_argument("--mode", choices=MODES, default=None,
+                    help="timing law of the navigator's routes (default: the planner's, paper)")
     a = ap.parse_args(argv)
     kinds = [k.strip() for k in a.kinds.split(",") if k.strip()]
     robot = load_robot()
@@ -79,8 +82,8 @@ def main(argv: list[str] | None = None) -> int:
     for k in range(a.worlds):
         world = make_world(kinds[k % len(kinds)], a.seed + k // len(kinds))
         run = drive_world(world, time_scale=a.time_scale, timeout=a.timeout,
-                          log_dir=logs / world.name)
-        r = row(run, robot)
+                          log_dir=logs / world.name, mode=a.mode)
+        r = row(run, robot, a.mode)
         rows.append(r)
         if a.plots:
             plot_run(run, Path(a.plots) / f"{world.name}.png")

@@ -77,17 +77,20 @@ def stack_logs(tmp: Path) -> str:
 
 
 def test_demo_navigate_writes_a_plot(tmp_path: Path) -> None:
-    """``twr demo --navigate``: one world (clutter, seed 1) driven through the wire, a line
-    of results and a PNG."""
+    """``twr demo --navigate --mode optimal``: one world (clutter, seed 1) driven through the
+    wire with optimal-mode routes (the flag reaches the planner through the navigator), a
+    line of results and a PNG."""
     import subprocess
     import sys
 
     from tests.procs import REPO
 
     out = subprocess.run([sys.executable, "-m", "twr.services.tools.cli", "demo", "--navigate",
-                          "--world", "clutter", "--seed", "1", "--out", str(tmp_path)],
+                          "--world", "clutter", "--seed", "1", "--mode", "optimal",
+                          "--out", str(tmp_path)],
                          cwd=REPO, capture_output=True, text=True, timeout=240)
     assert out.returncode == 0, (out.stdout[-3000:], out.stderr[-3000:])
     assert "navigation_reached; final distance" in out.stdout and "collisions 0" in out.stdout
+    assert "timing law optimal\n" in out.stdout, out.stdout[-2000:]
     png = tmp_path / "navigate-clutter-1.png"
     assert png.stat().st_size > 10_000 and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -148,6 +148,8 @@ class NavigatorService:
                 payload: dict[str, Any] = {"points": action.points, "id": action.id}
                 if action.heading is not None:
                     payload["heading"] = action.heading
+                if self.settings.mode is not None:
+                    payload["mode"] = self.settings.mode
                 with self._routes_cv:
                     self._routes[robot] = (action.id, payload)  # a newer route replaces it
                     self._routes_cv.notify()

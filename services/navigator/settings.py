@@ -6,6 +6,7 @@ import argparse
 from dataclasses import dataclass
 
 from twr.planner.robot import load_robot
+from twr.planner.timing_laws import MODES
 from twr.services import wire
 from twr.services.runtime.daemon import add_daemon_args, non_negative, positive
 from twr.services.runtime.flags import add_zenoh_args
@@ -25,6 +26,7 @@ class NavigatorSettings:
     tick_period: float = 0.05  # [s wall] the shell's periodic check
     plan_timeout: float = 10.0  # [s wall] for the planner's reply to a route
     publish_map: float = 0.0  # [s wall] between map views on .../navigator/map; 0: none
+    mode: str | None = None  # timing law of the routes' plans (None: the planner's default)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -56,6 +58,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--publish-map", type=non_negative, default=0.0, metavar="S",
                    help="publish the navigator's map on twr/<robot>/navigator/map every S "
                    "wall seconds (default 0: never)")
+    # (--mode is the Zenoh session's, as in every daemon.)
+    p.add_argument("--timing-law", choices=MODES, default=None,
+                   help="timing law (a goal's mode) of the routes the navigator sends "
+                   "(default: the planner's, paper; optimal gives curves a variable speed)")
     add_daemon_args(p)
     add_zenoh_args(p)
     return p
@@ -70,4 +76,4 @@ def settings_from_args(args: argparse.Namespace) -> NavigatorSettings:
                         tolerance=args.tolerance, min_period=args.replan_period,
                         improve_period=args.improve_period, improve_gain=args.improve_gain)
     return NavigatorSettings(robots=tuple(args.robot_id or ("r1",)), prefix=args.prefix,
-                             core=core, publish_map=args.publish_map)
+                             core=core, publish_map=args.publish_map, mode=args.timing_law)

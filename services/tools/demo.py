@@ -132,7 +132,7 @@ def run_navigate(args: argparse.Namespace) -> int:
           f"time scale {scale:g}", flush=True)
     run = drive_world(world, time_scale=scale, timeout=max(args.timeout, 120.0),
                       log_dir=out / f"navigate-{world.name}-logs",
-                      robot_file=args.robot_file)
+                      robot_file=args.robot_file, mode=args.mode)
     for r in run.routes:
         print(f"  t={r['t']:6.2f} s route {r['route']} ({r['reason']}): {len(r['points'])} "
               f"way-points, {r['length']:.2f} m, routed in {r['routing_ms']:.1f} ms")
@@ -140,9 +140,10 @@ def run_navigate(args: argparse.Namespace) -> int:
     what = end["type"] if end else "no end (timed out)"
     if end and end["type"] == "navigation_failed":
         what += f": {end['error']['code']}: {end['error']['message']}"
+    laws = sorted({str(e.get("mode_used")) for e in run.of("plan_accepted", "planner")})
     print(f"{what}; final distance {run.final_distance:.3f} m, collisions {run.collisions}, "
           f"time to goal {run.duration if run.duration is not None else float('nan'):.1f} s "
-          "(sim)")
+          f"(sim); timing law {', '.join(laws) or '-'}")
     if not args.no_plots:
         print(f"plot: {plot_run(run, out / f'navigate-{world.name}.png')}")
     return 0 if run.reached and run.collisions == 0 else 1

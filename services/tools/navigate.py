@@ -31,7 +31,7 @@ import zenoh
 from twr.planner.api import Planner
 from twr.planner.map_file import save_map
 from twr.planner.occupancy import OccupancyGrid
-from twr.planner.options import StartState
+from twr.planner.options import PlanOptions, StartState
 from twr.planner.robot import RobotParams
 from twr.planner.waypoints import merge_repeated
 from twr.planner.worlds import World
@@ -98,7 +98,7 @@ class WorldRun:
 
 def drive_world(world: World, *, time_scale: float = 3.0, timeout: float = 120.0,
                 log_dir: str | Path | None = None, extent: float = 12.0,
-                robot_file: str | None = None) -> WorldRun:
+                robot_file: str | None = None, mode: str | None = None) -> WorldRun:
     """Start the stack on the world, navigate to its goal, return the record (module doc)."""
     folder = Path(log_dir or tempfile.mkdtemp(prefix=f"twr-nav-{world.name}-"))
     folder.mkdir(parents=True, exist_ok=True)
@@ -108,7 +108,8 @@ def drive_world(world: World, *, time_scale: float = 3.0, timeout: float = 120.0
                         map_file=str(save_map(world.truth, folder / f"{world.name}.yaml")),
                         robot_file=robot_file, ready_timeout=90.0,
                         extra_args={"navigator": ["--publish-map", "0.5",
-                                                  "--extent", repr(extent)]})
+                                                  "--extent", repr(extent),
+                                                  *(["--timing-law", mode] if mode else [])]})
     run = WorldRun(world, log_dir=str(folder))
     lock = threading.Lock()
     keys = Keys("r1")
@@ -182,17 +183,20 @@ def _distance_to_segment(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
     return float(np.hypot(*(a + s * ab - p)))
 
 
-def stop_and_turn_time(points: np.ndarray, robot: RobotParams, heading: float = 0.0) -> float:
+def stop_and_turn_time(points: np.ndarray, robot: RobotParams, heading: float = 0.0,
+                       mode: str | None = None) -> float:
     """Seconds to drive ``points`` stopping at every way-point and turning there in place
     (from rest facing ``heading`` at the first point): each leg planned by the planner from
-    rest, facing the leg before's heading (it rotates in place first), to rest."""
+    rest, facing the leg before's heading (it rotates in place first), to rest, with the
+    timing law ``mode`` (None: PlanOptions' default)."""
     planner = Planner(robot)
+    opts = PlanOptions(mode=mode) if mode else PlanOptions()
     total = 0.0
     for a, b in zip(points[:-1], points[1:], strict=True):
         if math.hypot(*(b - a)) < 1e-3:
             continue
         traj = planner.plan(StartState((float(a[0]), float(a[1])), heading, 0.0),
-                            [[float(b[0]), float(b[1])]])
+                            [[float(b[0]), float(b[1])]], opts)
         total += float(traj.duration)
         heading = math.atan2(b[1] - a[1], b[0] - a[0])
     return total
