@@ -59,6 +59,23 @@ def test_core_records_the_timing_law_used(tmp_path: Path) -> None:
     assert {"mode_used", "fallback"} <= set(core.plans("r1")[0])
 
 
+def test_a_record_has_every_column_before_it_is_stored(tmp_path: Path) -> None:
+    """The record of a plan the monitor tracks but has not written yet (the answer to
+    ``metrics/plans/<id>`` right after plan_accepted) has every column, null where unknown,
+    as a stored one has: a plan without fallback says ``fallback: null`` either way."""
+    core = MonitorCore(MetricsStore(tmp_path / "m.db"), Limits((6.67, 6.67), (0.022, 0.022)))
+    # A handler between its tracker's update and its write (another thread asks meanwhile).
+    tracker = core._tracker("r1-1", "r1")
+    assert tracker is not None and core.store.get_plan("r1-1") is None
+    tracker.merge_info({"mode": "optimal", "mode_used": "optimal", "fallback": None, "t0": 0.0})
+    live = core.plan("r1", "r1-1")
+    assert live is not None and set(PLAN_COLUMNS) - {"planner_planning_time_ms"} <= set(live)
+    assert (live["mode_used"], live["fallback"]) == ("optimal", None)
+    core.flush()
+    stored = core.plan("r1", "r1-1")
+    assert core.store.get_plan("r1-1") is not None and set(live) == set(stored)
+
+
 def test_a_database_of_the_first_schema_gets_the_new_columns(tmp_path: Path) -> None:
     db = tmp_path / "v1.db"
     old_columns = [c for c in PLAN_COLUMNS if c not in NEW_COLUMNS]

@@ -556,12 +556,14 @@ class MonitorCore:
         return self._plans(robot)
 
     def plan(self, robot: str, plan_id: str) -> dict[str, Any] | None:
-        rec = self.store.get_plan(plan_id, with_series=True)
-        with self._lock:
+        with self._lock:  # the stored row and the tracker of one moment (handlers hold it)
+            rec = self.store.get_plan(plan_id, with_series=True)
             tr = self._trackers.get(plan_id)
             if tr is not None:
                 live = tr.record()
-                rec = dict(rec or {})
+                # Every column, known or not yet (null), whether the plan is stored already
+                # or only tracked: a record's fields do not depend on when it is asked for.
+                rec = {**dict.fromkeys(PLAN_COLUMNS), **(rec or {})}
                 rec.update({k: v for k, v in live.items() if v is not None})
                 rec["series"] = {
                     "t": [s[0] for s in tr.series],
