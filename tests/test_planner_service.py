@@ -544,6 +544,35 @@ def test_lead_grows_with_reported_late_starts_and_decays() -> None:
     assert LeadEstimator(0.5).lead(0.0) == 0.5  # a --lead above MAX_LEAD is kept
 
 
+@pytest.mark.parametrize("time_scale", [1.0, 3.0])
+def test_a_replan_switches_a_wall_lead_ahead_at_any_time_scale(time_scale: float) -> None:
+    """The lead is wall time: a simulator at time scale k has run k times the lead (in sim
+    seconds) by the time the replan's first references reach it, so the switch is k leads
+    ahead of the sim clock (at time scale 3 a 60 ms lead put the switch 120 ms of sim time
+    too early: the robot had passed it when the references came)."""
+    import logging
+
+    from twr.services.planner_service.clock import MeasuredState
+    from twr.services.planner_service.lead import LeadEstimator
+    from twr.services.planner_service.planning import plan_goal
+    from twr.services.planner_service.streaming import ActivePlan, last_index
+    from twr.services.wire.goals import goal_from_value
+
+    settings = Settings()
+    core = planner.Planner(planner.load_robot())
+    traj = core.plan(planner.StartState(), [[3.0, 0.0], [3.0, 2.0]])
+    current = ActivePlan("p", traj, 10.0, last_index(traj.duration, settings.dt), "goal", {})
+    now = 12.0
+    state = MeasuredState(t=now, wall=time.time(), time_scale=time_scale, pose=(0, 0, 0),
+                          status="tracking")
+    leads = LeadEstimator(0.06)
+    planned = plan_goal(core, goal_from_value({"points": [[3.0, 0.0], [3.0, -2.0]]}), state,
+                        current, now, settings, leads, logging.getLogger("test"))
+    ahead = planned.t0 - now
+    # (a few ms more where the replan took long enough to be planned again, later_switch)
+    assert 0.06 * time_scale <= ahead < 0.06 * time_scale + 0.05, ahead
+
+
 def test_replaced_plan_is_streamed_up_to_the_switch() -> None:
     """A plan replaced from a switch beyond the end of its last streamed window (a lead
     longer than the preview: on a loaded machine the lead grows) is streamed up to that

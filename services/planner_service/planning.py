@@ -57,7 +57,9 @@ def plan_goal(core: planner.Planner, goal: Goal, state: MeasuredState,
     replaces = None
     t_rel = 0.0
     if current is not None:
-        k_sw = math.ceil((now + leads.lead(time.monotonic()) - current.t0) / dt - 1e-9)
+        # The lead is wall time (transit, planning); the sim clock runs time_scale faster.
+        lead = leads.lead(time.monotonic()) * state.time_scale
+        k_sw = math.ceil((now + lead - current.t0) / dt - 1e-9)
         t_rel = max(k_sw, 0) * dt
         if t_rel >= current.traj.duration:
             current = None  # finished: plan from the measured pose
@@ -141,10 +143,11 @@ def later_switch(current: ActivePlan, t_rel: float, took: float, state: Measured
     the lead after planning) by ``took`` again, as the next try may take as long (usually
     less: the planner caches its corners).  None when ``t_rel`` is still ahead of that
     earliest start, or when ``current`` ends before the later switch."""
-    earliest = state.sim_now(time.time()) + leads.lead(time.monotonic(), planning=False)
+    scale = state.time_scale  # wall seconds -> sim seconds
+    earliest = state.sim_now(time.time()) + leads.lead(time.monotonic(), planning=False) * scale
     if current.t0 + t_rel >= earliest:
         return None
-    k_late = math.ceil((earliest + took - current.t0) / dt - 1e-9)
+    k_late = math.ceil((earliest + took * scale - current.t0) / dt - 1e-9)
     if k_late * dt >= current.traj.duration:
         return None
     return k_late * dt

@@ -445,7 +445,7 @@ class PlannerService:
             if goal.execute and entry.plan is not started_from:
                 return None  # the plan ended (or was cancelled) while planning: again
             if math.isnan(t0):
-                t0 = state.sim_now(time.time()) + self._lead(planning=False)
+                t0 = state.sim_now(time.time()) + self._lead(planning=False) * state.time_scale
             plan_id = self._new_plan_id(entry)
             timing: dict[str, float | None] = {
                 "wall_received": wall_received, "wall_accepted": time.time(),
@@ -638,7 +638,9 @@ class PlannerService:
                 before = entry.state.late_refs if entry.state is not None else None
                 entry.state = state
             if before is not None and state.late_refs is not None and state.late_refs > before:
-                self._late_seen(state.late_last)
+                # (sim seconds late; the lead is wall time)
+                self._late_seen(state.late_last / state.time_scale if state.time_scale > 0
+                                else state.late_last)
             return wall_now - state.wall
         except (DecodeError, KeyError, TypeError, ValueError, IndexError, OverflowError):
             self.log.debug("ignored malformed state on %s", key, exc_info=True)
@@ -763,7 +765,7 @@ class PlannerService:
                 body = {"plan_id": None, "reason": "idle"}
                 halt = None
             else:
-                lead = self._lead(planning=False, urgent=True)
+                lead = self._lead(planning=False, urgent=True) * entry.state.time_scale
                 k_sw = max(0, math.ceil((now + lead - current.t0) / s.dt - 1e-9))
                 t_rel = k_sw * s.dt
                 if t_rel >= current.traj.duration:
