@@ -11,6 +11,7 @@ import array
 import json
 import math
 import sys
+from collections.abc import Sequence
 from typing import Any
 
 import msgpack
@@ -97,6 +98,17 @@ def decode_message(payload: bytes | bytearray | memoryview, max_bytes: int, what
         raise
     except RecursionError as exc:
         raise DecodeError("payload is nested too deeply", field="payload") from exc
+
+
+def check_keys(value: dict[Any, Any], allowed: Sequence[str], what: str) -> None:
+    """A :class:`WireError` (code ``unknown_key``) for the first key of the message ``value``
+    that is not in ``allowed``; its field is the key itself (an empty or non-string key is
+    named by its repr)."""
+    for key in value:
+        if not isinstance(key, str) or key not in allowed:
+            name = key if isinstance(key, str) and key else repr(key)
+            raise WireError(f"unknown key {key!r} in {what} (allowed: {', '.join(allowed)})",
+                            field=name, code="unknown_key")
 
 
 def encode(value: Any, encoding: str = JSON) -> bytes:

@@ -22,7 +22,7 @@ from typing import Any
 from twr.planner.errors import describe
 from twr.planner.waypoints import MAX_COORDINATE
 
-from .codec import JSON, WireError
+from .codec import JSON, WireError, check_keys
 from .goals import MAX_ID_LENGTH, GoalError, decode_payload
 
 DESTINATION_KEYS = ("x", "y", "theta", "id", "tolerance")
@@ -73,12 +73,10 @@ def destination_from_value(value: Any) -> Destination | None:
     if not isinstance(value, dict):
         raise DestinationError(f'a goal must be an object {{"x": .., "y": ..}}, got '
                                f"{describe(value)}", field="payload")
-    for key in value:
-        if key not in DESTINATION_KEYS:
-            name = key if isinstance(key, str) and key else repr(key)
-            raise DestinationError(f"unknown key {key!r} in goal (allowed: "
-                                   f"{', '.join(DESTINATION_KEYS)})", field=name,
-                                   code="unknown_key")
+    try:
+        check_keys(value, DESTINATION_KEYS, "goal")
+    except WireError as exc:
+        raise DestinationError(exc.message, field=exc.field, code=exc.code) from None
     for key in ("x", "y"):
         if key not in value:
             raise DestinationError(f"goal has no '{key}'", field=key)

@@ -36,7 +36,7 @@ from twr.planner.goal_fields import GOAL_FIELDS, goal_options, parse_goal_fields
 from twr.planner.options import PlanOptions
 from twr.planner.waypoints import MAX_COORDINATE
 
-from .codec import JSON, MAX_PAYLOAD_BYTES, DecodeError, WireError, decode_message
+from .codec import JSON, MAX_PAYLOAD_BYTES, DecodeError, WireError, check_keys, decode_message
 
 MAX_POINTS = 1000
 """Largest number of way-points in one goal."""
@@ -49,6 +49,7 @@ WIRE_KEYS = frozenset({"points", "append", "id", "execute"})
 FIELD_KEYS = frozenset(f.key for f in GOAL_FIELDS)
 GOAL_KEYS = WIRE_KEYS | FIELD_KEYS
 POINT_KEYS = frozenset({"x", "y"})
+ALLOWED_KEYS = tuple(sorted(GOAL_KEYS | POINT_KEYS))  # (sorted: the error lists them)
 
 
 class GoalError(WireError):
@@ -121,14 +122,10 @@ def goal_from_value(value: Any) -> Goal:
             f"with 'x' and 'y', got {describe(value)}",
             "payload",
         )
-    for key in value:
-        if not isinstance(key, str) or (key not in GOAL_KEYS and key not in POINT_KEYS):
-            allowed = ", ".join(sorted(GOAL_KEYS | POINT_KEYS))
-            # The field is the key itself; an empty or non-string key is named by its repr.
-            name = key if isinstance(key, str) and key else repr(key)
-            raise GoalError(
-                "unknown_key", f"unknown key {key!r} in goal (allowed: {allowed})", name
-            )
+    try:
+        check_keys(value, ALLOWED_KEYS, "goal")
+    except WireError as exc:
+        raise GoalError(exc.code, exc.message, exc.field) from None
     has_xy = any(k in value for k in POINT_KEYS)
     if "points" in value:
         if has_xy:

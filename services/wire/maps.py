@@ -24,7 +24,7 @@ import numpy as np
 from twr.planner.errors import MapError, describe
 from twr.planner.occupancy import MAX_CELLS, OccupancyGrid
 
-from .codec import DecodeError, WireError, decode_message
+from .codec import DecodeError, WireError, check_keys, decode_message
 
 MAX_MAP_PAYLOAD_BYTES = MAX_CELLS + (1 << 16)
 MAP_KEYS = ("resolution", "origin", "width", "height", "data", "frame_id", "id")
@@ -60,11 +60,10 @@ def map_from_value(value: Any) -> tuple[OccupancyGrid, str | None]:
     if not isinstance(value, dict):
         raise MapMessageError(f"a map must be an object with {', '.join(MAP_KEYS[:5])}, got "
                               f"{describe(value)}", field="payload")
-    for key in value:
-        if key not in MAP_KEYS:
-            name = key if isinstance(key, str) and key else repr(key)
-            raise MapMessageError(f"unknown key {key!r} in map (allowed: "
-                                  f"{', '.join(MAP_KEYS)})", field=name, code="unknown_key")
+    try:
+        check_keys(value, MAP_KEYS, "map")
+    except WireError as exc:
+        raise MapMessageError(exc.message, field=exc.field, code=exc.code) from None
     for key in MAP_KEYS[:5]:
         if key not in value:
             raise MapMessageError(f"map has no '{key}'", field=key)

@@ -29,7 +29,7 @@ import numpy as np
 
 from twr.planner.errors import describe
 
-from .codec import DecodeError, WireError, decode_message
+from .codec import DecodeError, WireError, check_keys, decode_message
 
 RANGES_DTYPE = np.dtype("<f4")
 MAX_BEAMS = 65_536  # more than any 2-D scanner gives in one scan
@@ -169,11 +169,10 @@ def scan_from_value(value: Any) -> Scan:
     if not isinstance(value, dict):
         raise ScanMessageError(f"a scan must be an object, got {describe(value)}",
                                field="payload")
-    for key in value:
-        if key not in SCAN_KEYS:
-            name = key if isinstance(key, str) and key else repr(key)
-            raise ScanMessageError(f"unknown key {key!r} in scan (allowed: "
-                                   f"{', '.join(SCAN_KEYS)})", field=name, code="unknown_key")
+    try:
+        check_keys(value, SCAN_KEYS, "scan")
+    except WireError as exc:
+        raise ScanMessageError(exc.message, field=exc.field, code=exc.code) from None
     for key in ("t", "pose", *GEOMETRY_FIELDS, "ranges"):
         if key not in value:
             raise ScanMessageError(f"scan has no '{key}'", field=key)

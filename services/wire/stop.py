@@ -7,10 +7,10 @@ planner stops the robot anyway and reports a bad payload with an ``error`` event
 
 from __future__ import annotations
 
-from .codec import JSON, WireError
+from .codec import JSON, WireError, check_keys
 from .goals import MAX_ID_LENGTH, GoalError, decode_payload
 
-STOP_KEYS = frozenset({"id"})  # the only key a stop payload may carry
+STOP_KEYS = ("id",)  # the only key a stop payload may carry
 
 
 def check_stop_payload(raw: bytes) -> str:
@@ -28,11 +28,12 @@ def check_stop_payload(raw: bytes) -> str:
         raise WireError("stop payload must be empty or an object such as {} or "
                         f'{{"id": "..."}}, got {type(value).__name__}', field="payload",
                         code="invalid_stop", encoding=encoding)
-    for key, item in value.items():
-        if key not in STOP_KEYS:
-            name = key if isinstance(key, str) and key else repr(key)
-            raise WireError(f"unknown key {key!r} in stop (allowed: id)", field=name,
-                            code="unknown_key", encoding=encoding)
+    try:
+        check_keys(value, STOP_KEYS, "stop")
+    except WireError as exc:
+        exc.encoding = encoding
+        raise
+    for item in value.values():
         if not isinstance(item, str) or len(item) > MAX_ID_LENGTH:
             raise WireError(f"id must be a string of at most {MAX_ID_LENGTH} characters",
                             field="id", code="invalid_field", encoding=encoding)
