@@ -122,7 +122,12 @@ def test_scans_see_the_walls_and_a_plan_through_a_wall_is_a_collision(tmp_path: 
         hit = hits[0]
         assert hit["source"] == "simulator" and hit["plan_id"] == plan_id and hit["count"] == 1
         assert hit["point"][0] == pytest.approx(WALL_X, abs=5e-3) and abs(hit["point"][1]) < 0.02
-        assert WALL_X - 0.12 < hit["pose"][0] < WALL_X and hit["v"] > 0.05
+        assert WALL_X - 0.12 < hit["pose"][0] < WALL_X
+        # Driven into it at speed: the states just before the contact (the event's own speed
+        # is measured after the physics step of the impact, anywhere below that).
+        before = [st["v"] for st in rec.states_since("r1", 0.0)
+                  if hit["t"] - 0.2 <= st["t"] < hit["t"]]
+        assert before and max(before) > 0.15, (before, hit["v"])
         assert 4.0 < hit["t"] - reply["t0"] < 7.0  # about 1 m into a 2 m plan
         end = rec.last_state("r1")
         assert end["collisions"] == 1 and end["pose"][0] < WALL_X  # stopped by the wall
