@@ -80,35 +80,37 @@ def decode(payload: bytes, max_bytes: int = MAX_PAYLOAD_BYTES) -> tuple[Any, str
 
 
 def decode_message(payload: bytes | bytearray | memoryview, max_bytes: int, what: str = "",
-                   limit_note: str = "") -> tuple[Any, str]:
+                   limit_note: str = "", error: type[WireError] = DecodeError
+                   ) -> tuple[Any, str]:
     """:func:`decode` of a message of at most ``max_bytes`` bytes: ``(value, encoding)``.  Every
-    failure is a :class:`DecodeError` with its code (``payload_too_large`` before anything is
-    parsed, else ``malformed_payload``) and field; a message's own error type takes them over.
+    failure is an ``error`` (the message's own WireError type) with its code
+    (``payload_too_large`` before anything is parsed, else ``malformed_payload``) and field.
     ``what`` names the message in the size error ("map payload of ..."), ``limit_note``
     says what the limit means."""
     data = bytes(payload)
     if len(data) > max_bytes:
-        raise DecodeError(
+        raise error(
             f"{what + ' ' if what else ''}payload of {len(data)} bytes exceeds the limit of "
             f"{max_bytes} bytes{limit_note}", field="payload", code="payload_too_large")
     try:
         return decode(data, max_bytes)
     except DecodeError as exc:
-        exc.field = exc.field or "payload"
-        raise
+        raise error(exc.message, field=exc.field or "payload", code=exc.code) from exc
     except RecursionError as exc:
-        raise DecodeError("payload is nested too deeply", field="payload") from exc
+        raise error("payload is nested too deeply", field="payload",
+                    code="malformed_payload") from exc
 
 
-def check_keys(value: dict[Any, Any], allowed: Sequence[str], what: str) -> None:
-    """A :class:`WireError` (code ``unknown_key``) for the first key of the message ``value``
-    that is not in ``allowed``; its field is the key itself (an empty or non-string key is
-    named by its repr)."""
+def check_keys(value: dict[Any, Any], allowed: Sequence[str], what: str,
+               error: type[WireError] = WireError) -> None:
+    """An ``error`` (the message's own WireError type; code ``unknown_key``) for the first key
+    of the message ``value`` that is not in ``allowed``; its field is the key itself (an
+    empty or non-string key is named by its repr)."""
     for key in value:
         if not isinstance(key, str) or key not in allowed:
             name = key if isinstance(key, str) and key else repr(key)
-            raise WireError(f"unknown key {key!r} in {what} (allowed: {', '.join(allowed)})",
-                            field=name, code="unknown_key")
+            raise error(f"unknown key {key!r} in {what} (allowed: {', '.join(allowed)})",
+                        field=name, code="unknown_key")
 
 
 def encode(value: Any, encoding: str = JSON) -> bytes:

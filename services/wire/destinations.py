@@ -22,8 +22,8 @@ from typing import Any
 from twr.planner.errors import describe
 from twr.planner.waypoints import MAX_COORDINATE
 
-from .codec import JSON, WireError, check_keys
-from .goals import MAX_ID_LENGTH, GoalError, decode_payload
+from .codec import JSON, MAX_PAYLOAD_BYTES, WireError, check_keys, decode_message
+from .goals import MAX_ID_LENGTH
 
 DESTINATION_KEYS = ("x", "y", "theta", "id", "tolerance")
 MIN_TOLERANCE = 0.01  # [m]
@@ -73,10 +73,7 @@ def destination_from_value(value: Any) -> Destination | None:
     if not isinstance(value, dict):
         raise DestinationError(f'a goal must be an object {{"x": .., "y": ..}}, got '
                                f"{describe(value)}", field="payload")
-    try:
-        check_keys(value, DESTINATION_KEYS, "goal")
-    except WireError as exc:
-        raise DestinationError(exc.message, field=exc.field, code=exc.code) from None
+    check_keys(value, DESTINATION_KEYS, "goal", DestinationError)
     for key in ("x", "y"):
         if key not in value:
             raise DestinationError(f"goal has no '{key}'", field=key)
@@ -103,10 +100,7 @@ def decode_destination(payload: bytes | bytearray | memoryview
     """Size check, decode and validate: ``(destination or None to cancel, encoding)``."""
     if not bytes(payload).strip():
         return None, JSON
-    try:
-        value, encoding = decode_payload(payload)
-    except GoalError as exc:
-        raise DestinationError(exc.message, field=exc.field, code=exc.code) from exc
+    value, encoding = decode_message(payload, MAX_PAYLOAD_BYTES, error=DestinationError)
     try:
         return destination_from_value(value), encoding
     except DestinationError as exc:

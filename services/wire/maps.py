@@ -24,7 +24,7 @@ import numpy as np
 from twr.planner.errors import MapError, describe
 from twr.planner.occupancy import MAX_CELLS, OccupancyGrid
 
-from .codec import DecodeError, WireError, check_keys, decode_message
+from .codec import WireError, check_keys, decode_message
 
 MAX_MAP_PAYLOAD_BYTES = MAX_CELLS + (1 << 16)
 MAP_KEYS = ("resolution", "origin", "width", "height", "data", "frame_id", "id")
@@ -42,11 +42,8 @@ class MapMessageError(WireError):
 
 def decode_map(payload: bytes | bytearray | memoryview) -> tuple[OccupancyGrid, str | None, str]:
     """Size check, decode and validate: ``(grid, id, encoding)``."""
-    try:
-        value, encoding = decode_message(payload, MAX_MAP_PAYLOAD_BYTES, "map",
-                                         f" ({MAX_CELLS} cells, packed)")
-    except DecodeError as exc:
-        raise MapMessageError(exc.message, field=exc.field, code=exc.code) from exc
+    value, encoding = decode_message(payload, MAX_MAP_PAYLOAD_BYTES, "map",
+                                     f" ({MAX_CELLS} cells, packed)", MapMessageError)
     try:
         grid, ident = map_from_value(value)
     except MapMessageError as exc:
@@ -60,10 +57,7 @@ def map_from_value(value: Any) -> tuple[OccupancyGrid, str | None]:
     if not isinstance(value, dict):
         raise MapMessageError(f"a map must be an object with {', '.join(MAP_KEYS[:5])}, got "
                               f"{describe(value)}", field="payload")
-    try:
-        check_keys(value, MAP_KEYS, "map")
-    except WireError as exc:
-        raise MapMessageError(exc.message, field=exc.field, code=exc.code) from None
+    check_keys(value, MAP_KEYS, "map", MapMessageError)
     for key in MAP_KEYS[:5]:
         if key not in value:
             raise MapMessageError(f"map has no '{key}'", field=key)

@@ -29,7 +29,7 @@ import numpy as np
 
 from twr.planner.errors import describe
 
-from .codec import DecodeError, WireError, check_keys, decode_message
+from .codec import WireError, check_keys, decode_message
 
 RANGES_DTYPE = np.dtype("<f4")
 MAX_BEAMS = 65_536  # more than any 2-D scanner gives in one scan
@@ -156,11 +156,8 @@ def scan_message(robot: str, t: float, seq: int, pose: tuple[float, float, float
 
 def decode_scan(payload: bytes | bytearray | memoryview) -> Scan:
     """Size check, decode and validate a scan message."""
-    try:
-        value, _ = decode_message(payload, MAX_SCAN_PAYLOAD_BYTES, "scan",
-                                  f" ({MAX_BEAMS} beams)")
-    except DecodeError as exc:
-        raise ScanMessageError(exc.message, field=exc.field, code=exc.code) from exc
+    value, _ = decode_message(payload, MAX_SCAN_PAYLOAD_BYTES, "scan", f" ({MAX_BEAMS} beams)",
+                              ScanMessageError)
     return scan_from_value(value)
 
 
@@ -169,10 +166,7 @@ def scan_from_value(value: Any) -> Scan:
     if not isinstance(value, dict):
         raise ScanMessageError(f"a scan must be an object, got {describe(value)}",
                                field="payload")
-    try:
-        check_keys(value, SCAN_KEYS, "scan")
-    except WireError as exc:
-        raise ScanMessageError(exc.message, field=exc.field, code=exc.code) from None
+    check_keys(value, SCAN_KEYS, "scan", ScanMessageError)
     for key in ("t", "pose", *GEOMETRY_FIELDS, "ranges"):
         if key not in value:
             raise ScanMessageError(f"scan has no '{key}'", field=key)

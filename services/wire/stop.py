@@ -7,8 +7,8 @@ planner stops the robot anyway and reports a bad payload with an ``error`` event
 
 from __future__ import annotations
 
-from .codec import JSON, WireError, check_keys
-from .goals import MAX_ID_LENGTH, GoalError, decode_payload
+from .codec import JSON, MAX_PAYLOAD_BYTES, WireError, check_keys, decode_message
+from .goals import MAX_ID_LENGTH
 
 STOP_KEYS = ("id",)  # the only key a stop payload may carry
 
@@ -18,10 +18,7 @@ def check_stop_payload(raw: bytes) -> str:
     payload's encoding) for a bad one."""
     if not raw.strip():
         return JSON
-    try:
-        value, encoding = decode_payload(raw)
-    except GoalError as exc:
-        raise WireError(exc.message, field=exc.field, code=exc.code) from exc
+    value, encoding = decode_message(raw, MAX_PAYLOAD_BYTES, error=WireError)
     if value is None:
         return encoding
     if not isinstance(value, dict):
