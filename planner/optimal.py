@@ -91,12 +91,12 @@ in :mod:`planner.optimal_kernels`, compiled by numba; this module keeps the algo
 
 from __future__ import annotations
 
-import bisect
 import math
 import threading
 from collections import OrderedDict
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -183,14 +183,6 @@ _NO_SPEED = CurveSpeed(0.0, 0.0, 0.0, 0.0, 0.0, 1.0, np.zeros(0), ())  # a curve
 
 # ---------------------------------------------------------------------- constant segments
 @dataclass(frozen=True, eq=False)
-class _Ramp:
-    """A staircase ramp: node distances from its low-speed end and q = sd^2 there."""
-
-    dist: np.ndarray  # (J,) increasing
-    q: np.ndarray  # (J,) increasing
-
-
-@dataclass(frozen=True, eq=False)
 class _Stairs:
     """Staircase from rest to the top speed: nodes v, rates g(v) at the nodes, per phase
     the least rate over it (the constant pseudo-acceleration of that phase), and the
@@ -201,7 +193,6 @@ class _Stairs:
     rate: np.ndarray
     q: np.ndarray
     dist: np.ndarray
-    v_list: list[float]  # v as floats (bisect: np.searchsorted's wrapper costs more)
 
 
 @dataclass(frozen=True, eq=False)
@@ -219,6 +210,14 @@ class _ConstSeg:
     rotation: bool
     up: _Stairs
     down: _Stairs
+    # (m0, m1, b0, b1, c0, c1, tau0, tau1) for the compiled passes (kernels.const_profile)
+    k: np.ndarray = field(default=None, repr=False)  # type: ignore[assignment]
+
+    def __post_init__(self) -> None:
+        if self.k is None:
+            k = np.array((*self.m, *self.b, *self.c, *self.tau), dtype=float)
+            k.setflags(write=False)
+            object.__setattr__(self, "k", k)
 
     def rate(self, v: float, accel: bool) -> float:
         """U(v) (accel) or D(v) (braking magnitude) at one speed."""
@@ -252,7 +251,7 @@ def _stairs(m: np.ndarray, b: np.ndarray, c: np.ndarray, tau: np.ndarray, top: f
     rate = np.minimum.reduceat(np.minimum(g[:-1], g[1:]), idx[:-1])
     q = v[idx] ** 2
     dist = np.concatenate(([0.0], np.cumsum((q[1:] - q[:-1]) / (2.0 * rate))))
-    return _Stairs(v[idx], g[idx], rate, q, dist, v[idx].tolist())
+    return _Stairs(v[idx], g[idx], rate, q, dist)
 
 
 def _const_segment(
@@ -304,7 +303,7 @@ def _cut_stairs(stairs: _Stairs, top: float) -> _Stairs:
     rate = stairs.rate[: keep]
     q = v * v
     dist = np.concatenate(([0.0], np.cumsum((q[1:] - q[:-1]) / (2.0 * rate))))
-    return _Stairs(v, g, rate, q, dist, v.tolist())
+    return _Stairs(v, g, rate, q, dist)
 
 
 def _limited(seg: _ConstSeg, limit: SpeedLimit) -> _ConstSeg:
@@ -317,39 +316,47 @@ def _limited(seg: _ConstSeg, limit: SpeedLimit) -> _ConstSeg:
         rate = min(limit.brake, seg.rate(0.0, False))
         v = np.array([0.0, top])
         down = _Stairs(v, np.array([rate, rate]), np.array([rate]), v * v,
-                       np.array([0.0, top * top / (2.0 * rate)]), v.tolist())
-    return _ConstSeg(seg.m, seg.b, seg.c, seg.tau, top, seg.length, seg.rotation, up, down)
+                       np.array([0.0, top * top / (2.0 * rate)]))
+    return _ConstSeg(seg.m, seg.b, seg.c, seg.tau, top, seg.length, seg.rotation, up, down,
+                     seg.k)
 
 
-def _ramp(seg: _ConstSeg, v_lo: float, accel: bool) -> _Ramp:
-    """The staircase from v_lo up to the top speed (accelerating from v_lo, or braking down
-    to v_lo read backwards), cut from the one from rest; the cut phase gets the least rate
-    over [v_lo, v_j] (the rates are monotone in v on lines)."""
-    stairs = seg.up if accel else seg.down
-    j = bisect.bisect_right(stairs.v_list, v_lo)
-    if j >= len(stairs.v_list) or v_lo >= seg.top * (1.0 - 1e-12):
-        return _Ramp(np.zeros(1), np.array([seg.top * seg.top]))
-    if v_lo <= 0.0:
-        return _Ramp(stairs.dist, stairs.q)
-    # The first phase [v_lo, v_j] at its own least rate, then the staircase from rest
-    # shifted to start at v_j.
-    q_lo = v_lo * v_lo
-    first = min(seg.rate(v_lo, accel), float(stairs.g[j]))
-    d_j = (float(stairs.q[j]) - q_lo) / (2.0 * first)
-    dist = np.concatenate(([0.0], stairs.dist[j:] + (d_j - float(stairs.dist[j]))))
-    return _Ramp(dist, np.concatenate(([q_lo], stairs.q[j:])))
+def _const_brake(seg: _ConstSeg, v_b: float) -> float:
+    """The braking limit at the start of a line whose end is limited to v_b: the braking
+    staircase from min(v_b, top) (cut from the one from rest; the cut phase at the least
+    rate over [v_b, v_j], the rates being monotone in v on lines), read at its length."""
+    d = seg.down
+    return kernels.line_brake(d.v, d.g, d.q, d.dist, seg.k, seg.top, seg.length, v_b)
 
 
-def _const_profile(seg: _ConstSeg, q0: float, brake: _Ramp) -> PhaseProfile:
-    """min(acceleration ramp from q0, top speed, braking ramp) over [0, length], returned in
-    the segment's own s in [0, 1] (s = x / length, sd^2 = q / length^2).  Both ramps are
+def _const_profile(seg: _ConstSeg, v0: float, v_b: float) -> tuple[PhaseProfile, float]:
+    """min(acceleration ramp from v0, top speed, braking ramp to v_b) over [0, length]
+    (both cut from the staircases from rest as in :func:`_const_brake`), in the segment's
+    own s in [0, 1] (s = x / length, sd^2 = q / length^2), and sd at its end.  Both ramps are
     monotone and piecewise linear in q(s): their one crossing is found by binary search and
     inserted exactly (:func:`planner.optimal_kernels.line_profile`)."""
-    qtop = seg.top * seg.top
-    q0 = min(q0, qtop)
-    acc = _ramp(seg, math.sqrt(q0), True)
-    return _phases(*kernels.line_profile(acc.dist, acc.q, brake.dist, brake.q, seg.length,
-                                         qtop, q0, _TOL))
+    u, d = seg.up, seg.down
+    *out, sd_end = kernels.const_profile(u.v, u.g, u.q, u.dist, d.v, d.g, d.q, d.dist, seg.k,
+                                         seg.top, seg.length, v0, v_b, _TOL)
+    return _phases(*out), sd_end
+
+
+class _Grid(NamedTuple):
+    """A curve's node values from a forward pass and their torque check."""
+
+    q: np.ndarray  # (N,) q = sd^2 at the nodes
+    ratio: np.ndarray  # (N-1, 2) max |tau_i| / tau_i over each interval's sub-samples
+    worst: float  # its largest value (NaN if any is)
+
+
+def _curve_forward(cs: _CurveState, q0: float, qb: np.ndarray, tau: np.ndarray
+                   ) -> tuple[_Grid, PhaseProfile]:
+    """:func:`_forward` from q0 under the braking limit qb, its profile and its check
+    (:func:`_violation`), in one compiled call."""
+    cv, tb = cs.cv, cs.tables
+    q, *out, ratio, worst = kernels.curve_forward(tb.fwd, cs.h, q0, qb, cs.cap, tb.fcap, cv.s,
+                                                  cv.fine_m, cv.fine_b, cv.fine_c, tau)
+    return _Grid(q, ratio, worst), _phases(*out)
 
 
 def _profile_from_grid(s: np.ndarray, q: np.ndarray) -> PhaseProfile:
@@ -371,7 +378,7 @@ def _phases(status: int, t: np.ndarray, s: np.ndarray, sd: np.ndarray, sdd: np.n
 
 
 # ---------------------------------------------------------------------- curves
-@dataclass(frozen=True, eq=False)
+@dataclass(eq=False, slots=True)  # (not frozen: one per new corner, made fast; never changed)
 class _Curve:
     """A Bezier curve on its grid: node coefficients, sub-sample coefficients (for the
     interior check) and the speed/torque caps."""
@@ -393,7 +400,7 @@ class _Curve:
     speed: CurveSpeed  # the largest constant sd on the sub-samples (the fold's step 5-7)
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(eq=False, slots=True)
 class _Tables:
     """Per interval k, one row of 14 floats for the sequential passes
     (:mod:`planner.optimal_kernels`), with the interval's own torque limits (t0, t1)
@@ -505,6 +512,7 @@ class RetimeCache:
         self.model = model
         self.max_curves = max_curves
         self._consts = _model_constants(model)
+        self._tau = model.tau_max * (1.0 - DEFAULT_SETTINGS.torque_margin)  # (get's limits)
         self._lines: dict[tuple, _ConstSeg] = {}
         self._curves: OrderedDict[tuple, tuple[_Curve, _Tables]] = OrderedDict()
         self._lock = threading.Lock()
@@ -538,7 +546,9 @@ class RetimeCache:
         _patched(tb, cv, tau_int, np.array([0]))
         _profile_from_grid(cv.s, q)
         line = self.line(Line((0.0, 0.0), (1.0, 0.0)), tau, st)
-        _const_profile(line, 0.0, _ramp(line, 0.0, False))
+        _const_profile(line, 0.5, _const_brake(line, 0.3))
+        cs = _CurveState(cv, None, cv.cap, cv.h, tb)
+        _curve_forward(cs, 0.0, _backward(tb, cv.h, 0.0, cv.cap), tau)
 
     def line(self, geo: Line, tau: np.ndarray, st: RetimeSettings) -> _ConstSeg:
         key = (tuple(tau), st.ramp_step, st.max_phases)
@@ -547,7 +557,7 @@ class RetimeCache:
             u = _const_segment(self.model, Line((0.0, 0.0), (1.0, 0.0)), tau, st)
             with self._lock:
                 self._lines[key] = u
-        return _ConstSeg(u.m, u.b, u.c, u.tau, u.top, geo.length, False, u.up, u.down)
+        return _ConstSeg(u.m, u.b, u.c, u.tau, u.top, geo.length, False, u.up, u.down, u.k)
 
     def rotation(self, geo: Rotation, tau: np.ndarray, st: RetimeSettings) -> _ConstSeg:
         """A rotation by ``angle`` in angular units: zeta' = [0, angle] makes w, m, c
@@ -561,7 +571,7 @@ class RetimeCache:
             u = _const_segment(self.model, Rotation((0.0, 0.0), 0.0, sign), tau, st)
             with self._lock:
                 self._lines[key] = u
-        return _ConstSeg(u.m, u.b, u.c, u.tau, u.top, abs(geo.angle), True, u.up, u.down)
+        return _ConstSeg(u.m, u.b, u.c, u.tau, u.top, abs(geo.angle), True, u.up, u.down, u.k)
 
     def get(self, curve: Bezier5, turn: float, r: float, m: int, rule: object = None
             ) -> CurveSpeed:
@@ -570,9 +580,8 @@ class RetimeCache:
         knot rule of the paper's splines does not apply).  A curve whose maximum velocity
         curve is not positive anywhere (a corner micrometres across) has no speed: the fold
         then backs off r or refuses the corner, with its own error, as in paper mode."""
-        tau = self.model.tau_max * (1.0 - DEFAULT_SETTINGS.torque_margin)
         try:
-            return self.curve(curve, tau, DEFAULT_SETTINGS)[0].speed
+            return self.curve(curve, self._tau, DEFAULT_SETTINGS)[0].speed
         except RetimeInfeasibleError:
             return _NO_SPEED
 
@@ -717,14 +726,14 @@ def _interval_limits(tau: np.ndarray, n: int) -> np.ndarray:
     return out
 
 
-@dataclass
+@dataclass(slots=True)
 class _CurveState:
     """Per-curve pass data: caps and per-interval torque limits (a repair makes a new state
     with them lowered: a round's states stay as they were, for :class:`RoundTrace`)."""
 
     cv: _Curve
-    tau: np.ndarray  # (N-1, 2)
-    cap: np.ndarray  # (N,)
+    tau: np.ndarray | None  # (N-1, 2); None: every interval at the robot's limits
+    cap: np.ndarray  # (N,) (not written to: the curve's own caps where nothing lowers them)
     h: np.ndarray  # (N-1,)
     tables: _Tables
     version: int = 0
@@ -736,14 +745,13 @@ def _item(cache: RetimeCache, seg: TimedSegment, tau: np.ndarray, st: RetimeSett
     g = seg.geometry
     if isinstance(g, Bezier5):
         cv, tables = cache.curve(g, tau, st)
-        tau_int = _interval_limits(tau, cv.h.size)
-        cap = cv.cap.copy()
+        cap = cv.cap
         if seg.limit is not None:
-            np.minimum(cap, (seg.limit.top / speed_bound(g)) ** 2, out=cap)
+            cap = np.minimum(cap, (seg.limit.top / speed_bound(g)) ** 2)
             # The tables' kept steps start from the curve's own caps: none apply now.
             n = cv.h.size
             tables = _Tables(tables.fwd, tables.bwd, _nans(n), _nans(n))
-        return _CurveState(cv, tau_int, cap, cv.h, tables)
+        return _CurveState(cv, None, cap, cv.h, tables)
     if isinstance(g, Line) and g.length <= 1e-12:
         return None
     if isinstance(g, Line):
@@ -775,6 +783,8 @@ def _retime(
     previous plan's (a repair on one side only) leaves ``same`` for the later rounds."""
     model = cache.model
     tau = model.tau_max * (1.0 - st.torque_margin)
+    if hasattr(segments, "tolist"):  # (a Spliced: read once, not item by item)
+        segments = segments.tolist()
     n = len(segments)
     if previous is not None and aligned is not None:
         delta = aligned.delta
@@ -801,16 +811,17 @@ def _retime(
             old_final = r >= len(previous.rounds) - 1
         brakes, vb, spliced_b = _backward_chain(items, v_end, memo, old, same, delta)
         outs, vf, grids, spliced_f = _forward_chain(
-            items, segments, brakes, vb, v_start, v_end, memo, old, spliced_b, delta,
+            items, segments, brakes, vb, v_start, v_end, memo, tau, old, spliced_b, delta,
             aligned.d if aligned is not None else 0)
         new_items: dict[int, _CurveState] = {}
-        for k, q in grids.items():
+        for k, grid in grids.items():
+            q = grid.q
             if passed.get(k) is q:
                 continue
             cs = items[k]
             assert isinstance(cs, _CurveState)
-            ratio = _violation(cs.cv, q, tau)  # (N-1, 2), against tau (1 - margin)
-            if float(_amax(ratio, axis=None)) <= 1.0 + tol:  # (the usual case: one reduction)
+            ratio = grid.ratio  # (N-1, 2), against tau (1 - margin)
+            if grid.worst <= 1.0 + tol:  # (the usual case)
                 passed[k] = q
                 continue
             worst = np.maximum(ratio[:, 0], ratio[:, 1])
@@ -822,8 +833,8 @@ def _retime(
             # torque limit by the excess; a conflict at the nodes themselves (where m_i(s)
             # changes fast, near zero effective inertia): lower the caps of both nodes.
             excess = np.maximum(ratio[bad] - 1.0, 0.0)
-            tau_k = cs.tau.copy()
-            tau_k[bad] = cs.tau[bad] * (1.0 - 3.0 * excess - 0.5 * tol)
+            tau_k = (_interval_limits(tau, cs.h.size) if cs.tau is None else cs.tau.copy())
+            tau_k[bad] = tau_k[bad] * (1.0 - 3.0 * excess - 0.5 * tol)
             cap_k = cs.cap.copy()
             for j in bad.tolist():
                 if _node_excess(cs.cv, q, j, tau) > tol:
@@ -928,13 +939,11 @@ def _backward_chain(
                     brakes[k] = qb
                     v_b = math.sqrt(qb[0]) * it.cv.scale0
                 elif it.rotation:  # rest to rest
-                    brakes[k] = _ramp(it, 0.0, False)
+                    brakes[k] = 0.0
                     v_b = 0.0
                 else:
-                    ramp = _ramp(it, min(v_b, it.top), False)
-                    brakes[k] = ramp
-                    v_b = math.sqrt(float(np.interp(it.length, ramp.dist, ramp.q,
-                                                    right=it.top**2)))
+                    brakes[k] = v_b  # (its braking ramp: from min(v_b, top), _const_brake)
+                    v_b = _const_brake(it, v_b)
                 memo[key] = (brakes[k], v_b)
         vb[k] = v_b
         k -= 1
@@ -949,11 +958,12 @@ def _forward_chain(
     v_start: float,
     v_end: float,
     memo: dict,
+    tau: np.ndarray,
     old: RoundTrace | None = None,
     spliced_b: tuple[int, int] = (0, 0),
     delta: int = 0,
     d: int = 0,
-) -> tuple[Spliced, list[float], dict[int, np.ndarray], list[tuple[int, int]]]:
+) -> tuple[Spliced, list[float], dict[int, _Grid], list[tuple[int, int]]]:
     """Profiles of every segment from v_start, capped by the braking limits (``memo`` as in
     :func:`_backward_chain`); also the speed at every segment's start (``vf[n]``: the end),
     the curves' node values computed here and the ranges taken over from ``old``: inside the
@@ -966,7 +976,7 @@ def _forward_chain(
     n = len(segments)
     out: Runs[TimedSegment] = Runs(shift_segment)
     vf = [0.0] * (n + 1)
-    grids: dict[int, np.ndarray] = {}
+    grids: dict[int, _Grid] = {}
     spliced: list[tuple[int, int]] = []
     v = vf[0] = min(v_start, v_b)
     k = 0
@@ -987,7 +997,8 @@ def _forward_chain(
             vf[k + 1] = v
             k += 1
             continue
-        key = ("f", k, v, id(brakes[k]))
+        brake = brakes[k]
+        key = ("f", k, v, id(brake) if isinstance(brake, np.ndarray) else brake)
         hit = memo.get(key)
         if hit is not None:
             new, v, q = hit
@@ -1004,21 +1015,19 @@ def _forward_chain(
             q0 = (v / it.cv.scale0) ** 2
             if q0 > qb[0] * (1.0 + 2.0 * _TOL) + 1e-300:
                 raise RetimeInfeasibleError("junction speed above a curve's braking limit")
-            q = _forward(it.tables, it.h, min(q0, float(qb[0])), qb, it.cap)
+            q, prof = _curve_forward(it, min(q0, float(qb[0])), qb, tau)
             grids[k] = q
-            prof = _profile_from_grid(it.cv.s, q)
-            v = math.sqrt(q[-1]) * it.cv.scale1
+            v = math.sqrt(q.q[-1]) * it.cv.scale1
         else:
-            ramp = brakes[k]
-            assert isinstance(ramp, _Ramp)
+            v_b = brake
             if it.rotation:
                 if v > 1e-9:
                     raise RetimeInfeasibleError("a rotation must start at rest")
-                prof = _const_profile(it, 0.0, ramp)
+                prof, _ = _const_profile(it, 0.0, v_b)
                 v = 0.0
             else:
-                prof = _const_profile(it, v * v, ramp)
-                v = prof.sd_end * it.length
+                prof, sd_end = _const_profile(it, v, v_b)
+                v = sd_end * it.length
         new = TimedSegment(seg.geometry, prof, 0.0, seg.target, seg.corner_r)
         memo[key] = (new, v, q)
         out.append(new)

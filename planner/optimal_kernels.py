@@ -562,6 +562,97 @@ def line_profile(sa: np.ndarray, qa: np.ndarray, brake_dist: np.ndarray, brake_q
     return grid_profile(s, q)
 
 
+# ---------------------------------------------------------------------- lines in one call
+# A line or rotation (planner.optimal._ConstSeg) reaches these as its staircases from rest
+# (v, g, q, dist of planner.optimal._Stairs) and ``k`` = (m0, m1, b0, b1, c0, c1, tau0,
+# tau1), its unit coefficients and torque limits.
+@njit(**_JIT)
+def _rate(k: np.ndarray, v: float, accel: bool) -> float:
+    """U(v) (accel) or D(v) (braking magnitude) at one speed (_ConstSeg.rate)."""
+    out = math.inf
+    for w in range(2):
+        m, b, c, tau = k[w], k[2 + w], k[4 + w], k[6 + w]
+        p = math.copysign(b * v * v + c * v, m)
+        r = ((tau - p) if accel else (tau + p)) / abs(m)
+        if r < out:
+            out = r
+    return out
+
+
+@njit(**_JIT)
+def _ramp(v: np.ndarray, g: np.ndarray, q: np.ndarray, dist: np.ndarray, k: np.ndarray,
+          top: float, v_lo: float, accel: bool) -> tuple[np.ndarray, np.ndarray]:
+    """(dist, q) of the staircase from v_lo up to the top speed, cut from the one from rest
+    (planner.optimal._ramp: the cut phase at the least rate over [v_lo, v_j])."""
+    j = _search(v, v_lo, True)
+    if j >= v.shape[0] or v_lo >= top * (1.0 - 1e-12):
+        return np.zeros(1), np.full(1, top * top)
+    if v_lo <= 0.0:
+        return dist, q
+    q_lo = v_lo * v_lo
+    first = min(_rate(k, v_lo, accel), g[j])
+    d_j = (q[j] - q_lo) / (2.0 * first)
+    n = v.shape[0] - j + 1
+    out_d = np.empty(n)
+    out_q = np.empty(n)
+    out_d[0] = 0.0
+    out_q[0] = q_lo
+    shift = d_j - dist[j]
+    for i in range(1, n):
+        out_d[i] = dist[j + i - 1] + shift
+        out_q[i] = q[j + i - 1]
+    return out_d, out_q
+
+
+@njit(**_JIT)
+def line_brake(v: np.ndarray, g: np.ndarray, q: np.ndarray, dist: np.ndarray, k: np.ndarray,
+               top: float, length: float, v_b: float) -> float:
+    """The braking limit at a line's start when its end is limited to v_b: the braking
+    staircase from min(v_b, top) read at the line's length (the top speed beyond it)."""
+    bd, bq = _ramp(v, g, q, dist, k, top, min(v_b, top), False)
+    return math.sqrt(_interp(length, bd, bq, bq[0], top * top))
+
+
+@njit(**_JIT)
+def const_profile(uv: np.ndarray, ug: np.ndarray, uq: np.ndarray, udist: np.ndarray,
+                  dv: np.ndarray, dg: np.ndarray, dq: np.ndarray, ddist: np.ndarray,
+                  k: np.ndarray, top: float, length: float, v0: float, v_b: float, tol: float):
+    """A line's or rotation's profile from v0 with its end limited to v_b
+    (planner.optimal._const_profile with the braking ramp from min(v_b, top)): line_profile's
+    result and sd at its end (the profile's last phase run to its end)."""
+    qtop = top * top
+    bd, bq = _ramp(dv, dg, dq, ddist, k, top, min(v_b, top), False)
+    q0 = min(v0 * v0, qtop)
+    ad, aq = _ramp(uv, ug, uq, udist, k, top, math.sqrt(q0), True)
+    status, t, s, sd, sdd = line_profile(ad, aq, bd, bq, length, qtop, q0, tol)
+    if status == 0:
+        tau = t[t.shape[0] - 1] - t[t.shape[0] - 2]
+        last = sd.shape[0] - 1
+        sd_end = sd[last] + sdd[last] * tau + 0.5 * 0.0 * tau * tau
+    else:
+        sd_end = sd[0]
+    return status, t, s, sd, sdd, sd_end
+
+
+# ---------------------------------------------------------------------- curves in one call
+@njit(**_JIT)
+def curve_forward(rows: np.ndarray, h: np.ndarray, q0: float, qb: np.ndarray, cap: np.ndarray,
+                  fcap: np.ndarray, s: np.ndarray, fine_m: np.ndarray, fine_b: np.ndarray,
+                  fine_c: np.ndarray, tau: np.ndarray):
+    """:func:`forward_pass`, :func:`grid_profile` of its node values and
+    :func:`torque_ratio` of them, in one call: (q, status, t, s, sd, sdd, ratio, the
+    largest ratio)."""
+    q = forward_pass(rows, h, q0, qb, cap, fcap)
+    status, t, ss, sd, sdd = grid_profile(s, q)
+    ratio = torque_ratio(q, h, fine_m, fine_b, fine_c, tau)
+    worst = -math.inf
+    for i in range(ratio.shape[0]):
+        for w in range(2):
+            if ratio[i, w] > worst or math.isnan(ratio[i, w]):
+                worst = ratio[i, w]
+    return q, status, t, ss, sd, sdd, ratio, worst
+
+
 # ---------------------------------------------------------------------- curve grid
 @njit(**_JIT)
 def curve_grid(power: np.ndarray, u: np.ndarray, n: int, weight: float,

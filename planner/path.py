@@ -66,8 +66,8 @@ class Line:
     def __post_init__(self) -> None:
         # Plain floats: lines are built on the planning hot path, where numpy's per-call
         # overhead on 2-vectors costs more than the arithmetic.
-        x0, y0 = (float(v) for v in self.p0)
-        x1, y1 = (float(v) for v in self.p1)
+        p0, p1 = self.p0, self.p1
+        x0, y0, x1, y1 = float(p0[0]), float(p0[1]), float(p1[0]), float(p1[1])
         object.__setattr__(self, "p0", (x0, y0))
         object.__setattr__(self, "p1", (x1, y1))
         object.__setattr__(self, "_dx", x1 - x0)
@@ -181,11 +181,16 @@ class Bezier5:
     def corner(cls, start: np.ndarray, corner: np.ndarray, end: np.ndarray, m: int = 3) -> Bezier5:
         """Control points of eq. 8: b_k = (k/m)(p_n - f_n(s_i)) + f_n(s_i), k = 0, 1, 2 and
         b_k = ((5-k)/m)(p_n - f_{n+1}(s_j)) + f_{n+1}(s_j), k = 3, 4, 5."""
-        (sx, sy), (cx, cy), (ex, ey) = ((float(p[0]), float(p[1])) for p in (start, corner, end))
-        pts = [(sx + k / m * (cx - sx), sy + k / m * (cy - sy)) for k in range(3)]
-        pts += [(ex + (5 - k) / m * (cx - ex), ey + (5 - k) / m * (cy - ey)) for k in range(3, 6)]
-        cp = np.array(pts)  # (a new (6, 2) float array: adopted, not copied again)
-        cp.setflags(write=False)
+        sx, sy, cx, cy = float(start[0]), float(start[1]), float(corner[0]), float(corner[1])
+        ex, ey = float(end[0]), float(end[1])
+        # (k / m for k = 0, 1, 2 and (5 - k) / m for k = 3, 4, 5, written out: the fold makes
+        # one curve per corner)
+        w0, w1, w2 = 0 / m, 1 / m, 2 / m
+        dsx, dsy, dex, dey = cx - sx, cy - sy, cx - ex, cy - ey
+        cp = np.array((sx + w0 * dsx, sy + w0 * dsy, sx + w1 * dsx, sy + w1 * dsy,
+                       sx + w2 * dsx, sy + w2 * dsy, ex + w2 * dex, ey + w2 * dey,
+                       ex + w1 * dex, ey + w1 * dey, ex + w0 * dex, ey + w0 * dey)).reshape(6, 2)
+        cp.setflags(write=False)  # (a new float array: adopted, not copied again)
         out = object.__new__(cls)
         object.__setattr__(out, "control_points", cp)
         object.__setattr__(out, "kind", "bezier5")

@@ -47,15 +47,19 @@ class PhaseProfile:
         """A profile that takes ownership of the given float arrays (made read-only, not
         copied): for callers that have just built them.  ``sddd`` None: all zero."""
         out = object.__new__(cls)
-        setattr_ = object.__setattr__
         if sddd is None:
             # A view of one read-only zero array (most profiles have a few hundred phases
             # at most): no allocation per profile.
             n = s.shape[0]
             sddd = _ZEROS[:n] if n <= _ZEROS.size else np.zeros(n)
-        for name, arr in (("t", t), ("s", s), ("sd", sd), ("sdd", sdd), ("sddd", sddd)):
-            arr.setflags(write=False)
-            setattr_(out, name, arr)
+        else:
+            sddd.setflags(write=False)
+        t.setflags(write=False)
+        s.setflags(write=False)
+        sd.setflags(write=False)
+        sdd.setflags(write=False)
+        # (the fields at once, as the frozen dataclass's own __init__ would set them)
+        out.__dict__.update(t=t, s=s, sd=sd, sdd=sdd, sddd=sddd)
         return out
 
     @classmethod

@@ -133,6 +133,19 @@ class Spliced(Sequence[T], Generic[T]):
         for i in range(len(self)):
             yield self[i]
 
+    def tolist(self) -> list[T]:
+        """The items as a list (runs without a shift copied whole: a pass over every
+        segment of a plan reads them from it, not one ``self[i]`` at a time)."""
+        out: list[T] = []
+        start = 0
+        for run, end in zip(self.runs, self._ends, strict=True):
+            if run.d == 0:  # (shift(item, 0) is the item itself)
+                out.extend(run.block.items[run.lo:run.hi])
+            else:
+                out.extend(self[i] for i in range(start, end))
+            start = end
+        return out
+
     def part(self, lo: int, hi: int, d: int = 0) -> list[Run]:
         """The runs of items ``lo:hi``, their shifts increased by ``d``."""
         out = []

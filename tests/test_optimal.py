@@ -372,8 +372,8 @@ def test_rotation_in_angular_units_matches_its_own_parametrisation(angle: float)
     rot = Rotation((0.3, -0.2), 0.5, angle)
     own = po._const_segment(MODEL, rot, tau, st)
     unit = RetimeCache(MODEL).rotation(rot, tau, st)
-    a = po._const_profile(own, 0.0, po._ramp(own, 0.0, False))
-    b = po._const_profile(unit, 0.0, po._ramp(unit, 0.0, False))
+    a, _ = po._const_profile(own, 0.0, 0.0)  # (rest to rest)
+    b, _ = po._const_profile(unit, 0.0, 0.0)
     assert b.duration == pytest.approx(a.duration, rel=1e-12)
     ts = np.linspace(0.0, a.duration, 50)
     for got, want in zip(b.evaluate(ts), a.evaluate(ts), strict=True):  # s, sd, sdd
@@ -483,9 +483,10 @@ def test_kernels_are_compiled_once() -> None:
         traj = planner.plan(StartState(), pts, OPT)
         planner.replan(traj, 0.4 * traj.duration, [[1.0, 1.0]], OPT, append=True)
     # (curve_terms, curve_grid and power_basis are compiled inside curve_entry, a new curve's
-    # one call.)
-    names = ("backward_pass", "forward_pass", "table_rows", "curve_entry", "torque_ratio",
-             "grid_profile", "line_profile")
+    # one call; forward_pass, grid_profile and torque_ratio inside curve_forward; the line
+    # staircases and line_profile inside line_brake and const_profile.)
+    names = ("backward_pass", "table_rows", "curve_entry", "curve_forward", "line_brake",
+             "const_profile")
     kernel = [getattr(kernels, name) for name in names]
     if not hasattr(kernel[0], "signatures"):
         pytest.skip("numba is not installed: the kernels run as plain Python")
