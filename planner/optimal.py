@@ -427,6 +427,9 @@ class _Tables:
 
 
 _GRID_U = np.linspace(0.0, 1.0, 49)  # samples of the curvature for the node density
+# [m] a curve's cache key is its shape on this grid: the same corner met again by a replan
+# (from a start a little further along the same line) has the same key despite rounding
+_SHAPE_QUANTUM = 1e-12
 _EMPTY = np.zeros(0)
 _EMPTY.setflags(write=False)
 _NANS = np.full(1024, np.nan)
@@ -498,7 +501,7 @@ class RetimeCache:
       same for rotations in angular units (one staircase per direction of rotation);
     * each curve's grid and pass tables, keyed by the curve's shape: zeta'(s) and zeta''(s)
       (|f'|, kappa, kappa') do not change under a rigid motion, so the key is the control
-      polygon moved to start at the origin along +x (rounded to 1e-12 m; the entry is
+      polygon moved to start at the origin along +x (on a 1e-12 m grid; the entry is
       computed from that polygon, so it depends on the key only).  A replan that meets
       the same corner again skips that work.  At most ``max_curves`` entries (the oldest go;
       an entry is about 33 kB: 1024 of them, 34 MB, hold the corners of a 500-corner plan
@@ -587,27 +590,18 @@ class RetimeCache:
 
     def curve(self, curve: Bezier5, tau: np.ndarray, st: RetimeSettings
               ) -> tuple[_Curve, _Tables]:
-        canon = curve.__dict__.get("_shape")  # (the fold's lookup of the same curve left it)
-        if canon is None:
-            pts = curve.control_points.tolist()  # (plain floats: six points, no numpy calls)
-            x0, y0 = pts[0]
-            ang = math.atan2(pts[1][1] - y0, pts[1][0] - x0)
-            ca, sa = math.cos(ang), math.sin(ang)
-            shape = []
-            for x, y in pts:
-                dx, dy = x - x0, y - y0
-                shape.append(round(ca * dx + sa * dy, 12) + 0.0)  # + 0.0: no -0.0 in the key
-                shape.append(round(ca * dy - sa * dx, 12) + 0.0)
-            canon = tuple(shape)
-            object.__setattr__(curve, "_shape", canon)  # a rigid-motion invariant of it
-        key = (tau.tobytes(), st, canon)
+        shape = curve.__dict__.get("_shape")  # (the fold's lookup of the same curve left it)
+        if shape is None:
+            shape = kernels.curve_shape(curve.control_points, _SHAPE_QUANTUM)
+            object.__setattr__(curve, "_shape", shape)  # a rigid-motion invariant of it
+        key = (tau.tobytes(), st, shape.tobytes())
         hit = self._curves.get(key)
         if hit is not None:
             return hit
         # From the key's own polygon, not from this curve: an entry is then a function of
         # its key alone, whichever curve of that shape came first or after an eviction
         # (a replan's reuse, planner.reuse, needs the same values where the shape repeats).
-        out = _new_curve(np.array(canon).reshape(6, 2), tau, st, self._consts)
+        out = _new_curve(shape.reshape(6, 2), tau, st, self._consts)
         with self._lock:
             while len(self._curves) >= self.max_curves:
                 self._curves.popitem(last=False)  # (O(1): a dict's first key is not)

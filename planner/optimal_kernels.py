@@ -697,6 +697,23 @@ def curve_grid(power: np.ndarray, u: np.ndarray, n: int, weight: float,
     return out
 
 
+# ---------------------------------------------------------------------- a curve's shape
+@njit(**_JIT)
+def curve_shape(cp: np.ndarray, quantum: float) -> np.ndarray:
+    """The control polygon ``cp`` (6, 2) moved to start at the origin along +x (x, y per
+    point, (12,)), on a grid of ``quantum`` (1e-12 m): a rigid-motion invariant of the curve
+    whose bytes are its cache key (planner.optimal.RetimeCache.curve; no -0.0)."""
+    x0, y0 = cp[0, 0], cp[0, 1]
+    ang = math.atan2(cp[1, 1] - y0, cp[1, 0] - x0)
+    ca, sa = math.cos(ang), math.sin(ang)
+    out = np.empty(12)
+    for i in range(6):
+        dx, dy = cp[i, 0] - x0, cp[i, 1] - y0
+        out[2 * i] = (np.rint((ca * dx + sa * dy) / quantum) + 0.0) * quantum
+        out[2 * i + 1] = (np.rint((ca * dy - sa * dx) / quantum) + 0.0) * quantum
+    return out
+
+
 # ---------------------------------------------------------------------- a new curve at once
 @njit(**_JIT)
 def power_basis(cp: np.ndarray, d5: np.ndarray) -> np.ndarray:
