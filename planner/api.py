@@ -32,7 +32,7 @@ from .speed_cap import FreeSpace
 from .timed_segment import SegmentChain, TimedSegment
 from .timing_laws import TIMING_LAWS
 from .trajectory import Trajectory
-from .waypoints import merge_repeated, turn_angle, validate_points
+from .waypoints import MERGE_DISTANCE, merge_repeated, turn_angle, validate_points
 
 COLLINEAR_EPS = 1e-9  # [rad] turns smaller than this need no curve
 AHEAD_EPS = 1e-6  # [rad] a moving robot "faces" a point within this angle
@@ -165,7 +165,8 @@ class Planner:
         )
         timed = law.retime(self, segs, start.speed, options,
                            previous.retime if previous is not None else None, trace.taken)
-        info["route"] = route.tolist()
+        route.setflags(write=False)  # (a new array: kept as it is, not as a list)
+        info["route"] = route
         info["mode_used"] = timed.mode_used
         info["fallback"] = timed.fallback
         if space is not None:
@@ -183,7 +184,10 @@ class Planner:
     ) -> np.ndarray:
         """Start + targets: repeats merged, final-heading and moving-start corners inserted,
         collinear pass-through points dropped."""
-        route = merge_repeated(np.vstack((p0, pts)))
+        # (pts are validated, repeats merged: only the first may repeat the start)
+        first = pts[0]
+        same = math.hypot(float(first[0] - p0[0]), float(first[1] - p0[1])) <= MERGE_DISTANCE
+        route = np.vstack((p0, pts[1:] if same else pts))
         # A leading way-point closer to the start than the smallest corner (a route that
         # begins where the robot already is) would need a corner no r fits: it is reached.
         while len(route) > 2 and math.hypot(*(route[1] - route[0])) < options.r_min:

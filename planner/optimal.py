@@ -777,7 +777,9 @@ def _retime(
     previous plan's (a repair on one side only) leaves ``same`` for the later rounds."""
     model = cache.model
     tau = model.tau_max * (1.0 - st.torque_margin)
-    if hasattr(segments, "tolist"):  # (a Spliced: read once, not item by item)
+    if previous is None and hasattr(segments, "tolist"):
+        # A Spliced read at once, not item by item; a replan reads only the segments it
+        # computes (the shifted ones it takes over are not made).
         segments = segments.tolist()
     n = len(segments)
     if previous is not None and aligned is not None:

@@ -89,8 +89,11 @@ def merge_repeated(arr: np.ndarray) -> np.ndarray:
             if math.hypot(p[0] - keep[-1][0], p[1] - keep[-1][1]) > MERGE_DISTANCE:
                 keep.append(p)
         return np.array(keep)
-    step = np.hypot(*np.diff(arr, axis=0).T)
-    keep_mask = np.concatenate(([True], step > MERGE_DISTANCE))
+    # (squared steps: np.hypot and np.diff cost several times more on long routes)
+    d = arr[1:] - arr[:-1]
+    keep_mask = np.empty(len(arr), dtype=bool)
+    keep_mask[0] = True
+    np.greater(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1], MERGE_DISTANCE**2, out=keep_mask[1:])
     return arr[keep_mask]
 
 
