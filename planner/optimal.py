@@ -354,15 +354,10 @@ def _curve_forward(cs: _CurveState, q0: float, qb: np.ndarray, tau: np.ndarray
     """:func:`_forward` from q0 under the braking limit qb, its profile and its check
     (:func:`_violation`), in one compiled call."""
     cv, tb = cs.cv, cs.tables
-    q, *out, ratio, worst = kernels.curve_forward(tb.fwd, cs.h, q0, qb, cs.cap, tb.fcap, cv.s,
-                                                  cv.fine_m, cv.fine_b, cv.fine_c, tau)
+    q, *out, ratio, worst = kernels.curve_forward(cv.m, cv.b, cv.c, cv.sing, cv.h, tb.tau, q0,
+                                                  qb, cs.cap, tb.fcap, cv.s, cv.sub_m,
+                                                  cv.sub_b, cv.sub_c, tau)
     return _Grid(q, ratio, worst), _phases(*out)
-
-
-def _profile_from_grid(s: np.ndarray, q: np.ndarray) -> PhaseProfile:
-    """PhaseProfile with q = sd^2 linear in s between the nodes (one phase per interval):
-    sdd_k = (q_{k+1} - q_k) / (2 h_k), dt_k = 2 h_k / (sd_k + sd_{k+1})."""
-    return _phases(*kernels.grid_profile(s, q))
 
 
 def _phases(status: int, t: np.ndarray, s: np.ndarray, sd: np.ndarray, sdd: np.ndarray
@@ -392,19 +387,32 @@ class _Curve:
     cap: np.ndarray  # (N,) q caps at the nodes (speed and torque MVC)
     scale0: float  # |f'(0)|
     scale1: float  # |f'(1)|
-    # (f+1, N-1, 2) coefficients at the sub-samples of every interval, sub-sample first (the
-    # check's maximum over the sub-samples is then a reduction over contiguous rows)
-    fine_m: np.ndarray
-    fine_b: np.ndarray
-    fine_c: np.ndarray
+    # ((N-1) f + 1, 2) coefficients at the sub-samples, in s order: sub-sample j of interval
+    # k is row k f + j (node k is row k f)
+    sub_m: np.ndarray
+    sub_b: np.ndarray
+    sub_c: np.ndarray
     speed: CurveSpeed  # the largest constant sd on the sub-samples (the fold's step 5-7)
+
+    def _fine(self, sub: np.ndarray) -> np.ndarray:
+        n1 = self.h.size
+        f = (sub.shape[0] - 1) // n1
+        step, wheel = sub.strides
+        return np.lib.stride_tricks.as_strided(sub, (f + 1, n1, 2), (step, f * step, wheel),
+                                               writeable=False)
+
+    # The same as (f + 1, N-1, 2) views, sub-sample first: fine_m[j, k] = sub_m[k f + j].
+    fine_m = property(lambda self: self._fine(self.sub_m))
+    fine_b = property(lambda self: self._fine(self.sub_b))
+    fine_c = property(lambda self: self._fine(self.sub_c))
 
 
 @dataclass(eq=False, slots=True)
 class _Tables:
-    """Per interval k, one row of 14 floats for the sequential passes
-    (:mod:`planner.optimal_kernels`), with the interval's own torque limits (t0, t1)
-    (lowered where a repair found an interior excess):
+    """What the sequential passes (:mod:`planner.optimal_kernels`) keep of a curve besides
+    its coefficients: per interval k its own torque limits ``tau[k]`` = (t0, t1) (lowered
+    where a repair found an interior excess), from which a step over interval k makes its
+    row of 14 floats (``kernels.table_rows`` gives them as tables):
 
     fwd[k] = (T0, B0, C0, T1, B1, C1,  A0, A1, Bq0, Bq1, K0, K1,  t0, t1):
              explicit bounds at node k (sgn(m) sdd <= T - B q - C sd) and the forward
@@ -420,8 +428,7 @@ class _Tables:
     the same value.
     """
 
-    fwd: np.ndarray  # (N-1, 14)
-    bwd: np.ndarray  # (N-1, 14)
+    tau: np.ndarray  # (N-1, 2)
     fcap: np.ndarray  # (N-1,)
     bcap: np.ndarray  # (N-1,)
 
@@ -434,7 +441,6 @@ _EMPTY = np.zeros(0)
 _EMPTY.setflags(write=False)
 _NANS = np.full(1024, np.nan)
 _NANS.setflags(write=False)
-_ROWS = np.arange(1024)  # (writable, as the kernels' own: one compiled signature)
 _amin, _amax = np.minimum.reduce, np.maximum.reduce  # (the array methods cost more)
 
 
@@ -466,7 +472,7 @@ def _new_curve(cp: np.ndarray, tau: np.ndarray, st: RetimeSettings, consts: np.n
                ) -> tuple[_Curve, _Tables]:
     """:func:`_curve` of the control points ``cp`` (6, 2) and its pass tables with every
     interval at ``tau``, in one compiled call (:func:`planner.optimal_kernels.curve_entry`)."""
-    (s, h, m, b, c, sing, cap, fine_m, fine_b, fine_c, F, B, lo_cap, hi_cap, scale0, scale1,
+    (s, h, m, b, c, sing, cap, sub_m, sub_b, sub_c, tau_int, lo_cap, hi_cap, scale0, scale1,
      sd_kin, sd_boundary, sd_dyn, any_singular) = kernels.curve_entry(
         cp, _D5, _GRID_U, st.curve_nodes, st.curvature_weight, st.end_splits, st.fine, consts,
         tau, st.mvc_margin, SINGULAR_RTOL)
@@ -482,9 +488,9 @@ def _new_curve(cp: np.ndarray, tau: np.ndarray, st: RetimeSettings, consts: np.n
     # speed; the retiming then replaces it by a variable one.
     speed = CurveSpeed(sd, sd_kin, sd_boundary, sd_dyn, sd_table, sd / sd_table, _EMPTY, ())
     cv = _Curve(s=s, h=h, m=m, b=b, c=c, sing=sing, cap=cap, scale0=scale0, scale1=scale1,
-                fine_m=fine_m, fine_b=fine_b, fine_c=fine_c, speed=speed)
+                sub_m=sub_m, sub_b=sub_b, sub_c=sub_c, speed=speed)
     n = h.size
-    return cv, _Tables(F, B, _nans(n), _nans(n))
+    return cv, _Tables(tau_int, _nans(n), _nans(n))
 
 
 def _model_constants(model: DiffDriveModel) -> np.ndarray:
@@ -542,16 +548,11 @@ class RetimeCache:
         # curve through every step of a retiming, not kept.
         curve = Bezier5.corner((-0.1, 0.0), (0.0, 0.0), (0.0, 0.1), 3)
         cv = _curve(self.model, curve, tau, st)
-        tau_int = _interval_limits(tau, cv.h.size)
-        tb = _tables(cv, tau_int)
-        q = _forward(tb, cv.h, 0.0, _backward(tb, cv.h, 0.0, cv.cap.copy()), cv.cap.copy())
-        _violation(cv, q, tau)
-        _patched(tb, cv, tau_int, np.array([0]))
-        _profile_from_grid(cv.s, q)
+        tb = _tables(cv, _interval_limits(tau, cv.h.size))
+        qb = _backward(cv, tb, 0.0, cv.cap)
+        _curve_forward(_CurveState(cv, cv.cap, cv.h, tb), 0.0, qb, tau)
         line = self.line(Line((0.0, 0.0), (1.0, 0.0)), tau, st)
         _const_profile(line, 0.5, _const_brake(line, 0.3))
-        cs = _CurveState(cv, None, cv.cap, cv.h, tb)
-        _curve_forward(cs, 0.0, _backward(tb, cv.h, 0.0, cv.cap), tau)
 
     def line(self, geo: Line, tau: np.ndarray, st: RetimeSettings) -> _ConstSeg:
         key = (tuple(tau), st.ramp_step, st.max_phases)
@@ -610,49 +611,45 @@ class RetimeCache:
 
 
 def _tables(cv: _Curve, tau_int: np.ndarray) -> _Tables:
-    """Pass tables of a curve for per-interval torque limits ``tau_int`` (N-1, 2)."""
+    """Pass data of a curve for per-interval torque limits ``tau_int`` (N-1, 2), no steps
+    kept yet."""
     n = cv.h.size
-    rows = _ROWS[:n] if n <= _ROWS.size else np.arange(n)
-    F, B = kernels.table_rows(cv.m, cv.b, cv.c, cv.sing, cv.h, tau_int, rows)
-    return _Tables(F, B, _nans(n), _nans(n))
+    return _Tables(tau_int, _nans(n), _nans(n))
 
 
 def _patched(tb: _Tables, cv: _Curve, tau_int: np.ndarray, rows: np.ndarray) -> _Tables:
-    """``tb`` with the rows of the intervals ``rows`` recomputed for their new torque limits,
-    and no cap steps kept next to them (a repair lowers those intervals' limits and maybe
-    the caps of their nodes; ``tb`` itself may be a cached table: not modified)."""
-    F, B = kernels.table_rows(cv.m, cv.b, cv.c, cv.sing, cv.h, tau_int[rows], rows)
-    fwd, bwd = tb.fwd.copy(), tb.bwd.copy()
-    fwd[rows] = F
-    bwd[rows] = B
+    """``tb`` with the new torque limits ``tau_int`` (lowered on the intervals ``rows``) and
+    no cap steps kept next to those intervals (a repair lowers their limits and maybe the
+    caps of their nodes; ``tb`` itself may be a cached entry's: not modified)."""
     fcap, bcap = tb.fcap.copy(), tb.bcap.copy()
-    n = fwd.shape[0]
+    n = fcap.shape[0]
     for j in rows.tolist():
         lo, hi = max(j - 1, 0), min(j + 2, n)  # the steps from the caps of nodes j and j + 1
         fcap[lo:hi] = np.nan
         bcap[lo:hi] = np.nan
-    return _Tables(fwd, bwd, fcap, bcap)
+    return _Tables(tau_int, fcap, bcap)
 
 
 def _violation(cv: _Curve, q: np.ndarray, tau: np.ndarray) -> np.ndarray:
     """Per interval and wheel, max |tau_i| / tau_i over its sub-samples (both ends included;
     q linear in s, sdd constant), shape (N-1, 2)."""
-    return kernels.torque_ratio(q, cv.h, cv.fine_m, cv.fine_b, cv.fine_c, tau)
+    return kernels.torque_ratio(q, cv.h, cv.sub_m, cv.sub_b, cv.sub_c, tau)
 
 
-def _backward(tb: _Tables, h: np.ndarray, q_end: float, cap: np.ndarray) -> np.ndarray:
+def _backward(cv: _Curve, tb: _Tables, q_end: float, cap: np.ndarray) -> np.ndarray:
     """Largest q at every node (at most ``cap``) from which q_end at the end is reachable:
     per interval, q_k <= q_{k+1} + 2h D_{k+1}(sd_{k+1}) and the quadratic bound at node k.
-    A step from the cap is kept in ``tb.bcap`` for the next pass over the same tables."""
-    return kernels.backward_pass(tb.bwd, h, q_end, cap, tb.bcap)
+    A step from the cap is kept in ``tb.bcap`` for the next pass with the same limits."""
+    return kernels.backward_pass(cv.m, cv.b, cv.c, cv.sing, cv.h, tb.tau, q_end, cap, tb.bcap)
 
 
-def _forward(tb: _Tables, h: np.ndarray, q0: float, qb: np.ndarray, cap: np.ndarray
+def _forward(cv: _Curve, tb: _Tables, q0: float, qb: np.ndarray, cap: np.ndarray
              ) -> np.ndarray:
     """Largest acceleration from q0, capped by the backward limit qb (itself below the
     caps ``cap``): q_{k+1} <= q_k + 2h U_k(sd_k) and the quadratic bound at node k+1.
-    A step from the cap is kept in ``tb.fcap`` for the next pass over the same tables."""
-    return kernels.forward_pass(tb.fwd, h, q0, qb, cap, tb.fcap)
+    A step from the cap is kept in ``tb.fcap`` for the next pass with the same limits."""
+    return kernels.forward_pass(cv.m, cv.b, cv.c, cv.sing, cv.h, tb.tau, q0, qb, cap,
+                                tb.fcap)
 
 
 # ---------------------------------------------------------------------- the chain
@@ -722,11 +719,11 @@ def _interval_limits(tau: np.ndarray, n: int) -> np.ndarray:
 
 @dataclass(slots=True)
 class _CurveState:
-    """Per-curve pass data: caps and per-interval torque limits (a repair makes a new state
-    with them lowered: a round's states stay as they were, for :class:`RoundTrace`)."""
+    """Per-curve pass data: caps and per-interval torque limits (in ``tables``; a repair
+    makes a new state with them lowered: a round's states stay as they were, for
+    :class:`RoundTrace`)."""
 
     cv: _Curve
-    tau: np.ndarray | None  # (N-1, 2); None: every interval at the robot's limits
     cap: np.ndarray  # (N,) (not written to: the curve's own caps where nothing lowers them)
     h: np.ndarray  # (N-1,)
     tables: _Tables
@@ -744,8 +741,8 @@ def _item(cache: RetimeCache, seg: TimedSegment, tau: np.ndarray, st: RetimeSett
             cap = np.minimum(cap, (seg.limit.top / speed_bound(g)) ** 2)
             # The tables' kept steps start from the curve's own caps: none apply now.
             n = cv.h.size
-            tables = _Tables(tables.fwd, tables.bwd, _nans(n), _nans(n))
-        return _CurveState(cv, None, cap, cv.h, tables)
+            tables = _Tables(tables.tau, _nans(n), _nans(n))
+        return _CurveState(cv, cap, cv.h, tables)
     if isinstance(g, Line) and g.length <= 1e-12:
         return None
     if isinstance(g, Line):
@@ -829,7 +826,7 @@ def _retime(
             # torque limit by the excess; a conflict at the nodes themselves (where m_i(s)
             # changes fast, near zero effective inertia): lower the caps of both nodes.
             excess = np.maximum(ratio[bad] - 1.0, 0.0)
-            tau_k = (_interval_limits(tau, cs.h.size) if cs.tau is None else cs.tau.copy())
+            tau_k = cs.tables.tau.copy()
             tau_k[bad] = tau_k[bad] * (1.0 - 3.0 * excess - 0.5 * tol)
             cap_k = cs.cap.copy()
             for j in bad.tolist():
@@ -837,7 +834,7 @@ def _retime(
                     shrink = 1.0 - max(0.02, 2.0 * (float(worst[j]) - 1.0))
                     for node in (j, j + 1):
                         cap_k[node] = min(cap_k[node], float(q[node]) * shrink)
-            new_items[k] = _CurveState(cs.cv, tau_k, cap_k, cs.h,
+            new_items[k] = _CurveState(cs.cv, cap_k, cs.h,
                                        _patched(cs.tables, cs.cv, tau_k, bad), cs.version + 1)
         repairs = set(new_items)
         if old is not None and not old_final:
@@ -931,7 +928,7 @@ def _backward_chain(
                 brakes[k], v_b = hit
             else:
                 if isinstance(it, _CurveState):
-                    qb = _backward(it.tables, it.h, (v_b / it.cv.scale1) ** 2, it.cap)
+                    qb = _backward(it.cv, it.tables, (v_b / it.cv.scale1) ** 2, it.cap)
                     brakes[k] = qb
                     v_b = math.sqrt(qb[0]) * it.cv.scale0
                 elif it.rotation:  # rest to rest

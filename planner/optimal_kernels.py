@@ -33,14 +33,73 @@ _JIT = {"cache": True, "error_model": "numpy", "nogil": True}
 
 
 # ---------------------------------------------------------------------- passes
+# A pass step over interval k reads one row of 14 floats (planner.optimal._Tables' layout),
+# made from the node coefficients when the step is taken (not stored: a new curve's passes
+# take each step once, and most later steps start on the cap, whose result is kept).
 @njit(**_JIT)
-def _quadratic_bounds(rows: np.ndarray, k: int, q_known: float, bound: float) -> float:
-    """``bound`` lowered by both wheels' quadratics of row k (A z^2 + Bq z - (t + K q) <= 0
+def _row(m: np.ndarray, b: np.ndarray, c: np.ndarray, sing: np.ndarray, h: np.ndarray,
+         t0: float, t1: float, k: int, side: int, out: np.ndarray) -> None:
+    """Row of interval k with torque limits (t0, t1) into ``out`` (14,): side 0 forward
+    (explicit bounds at node k, quadratics at k + 1), side 1 backward (explicit at k + 1,
+    quadratics at k).  A wheel with m_i ~ 0 (``sing``) has no sdd bound (T = inf,
+    B = C = 0) and no quadratic (A = B = K = 0)."""
+    h2 = 2.0 * h[k]
+    known = k if side == 0 else k + 1
+    other = k + 1 if side == 0 else k
+    for w in range(2):
+        t = t0 if w == 0 else t1
+        mk = m[known, w]
+        if sing[known, w]:
+            out[3 * w] = math.inf
+            out[3 * w + 1] = 0.0
+            out[3 * w + 2] = 0.0
+        else:
+            am = abs(mk)
+            inv = 1.0 / am
+            sg = 1.0 if mk > 0.0 else (-1.0 if mk < 0.0 else 0.0)
+            out[3 * w] = inv * t
+            out[3 * w + 1] = sg * b[known, w] * inv
+            out[3 * w + 2] = sg * c[known, w] * inv
+        mo = m[other, w]
+        if sing[other, w]:
+            kq, sgb, sgc = 0.0, 0.0, 0.0
+        else:
+            sg = 1.0 if mo > 0.0 else (-1.0 if mo < 0.0 else 0.0)
+            kq, sgb, sgc = abs(mo), sg * b[other, w], sg * c[other, w]
+        kh = kq / h2
+        if side == 0:
+            out[6 + w] = kh + sgb
+            out[8 + w] = sgc
+        else:
+            out[6 + w] = kh - sgb
+            out[8 + w] = -sgc
+        out[10 + w] = kh
+        out[12 + w] = t
+
+
+@njit(**_JIT)
+def table_rows(m: np.ndarray, b: np.ndarray, c: np.ndarray, sing: np.ndarray, h: np.ndarray,
+               tau_int: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Forward and backward rows (the ``_Tables`` layout) of the intervals ``rows``, with
+    ``tau_int[i]`` the two torque limits of interval ``rows[i]``: the rows the passes make
+    step by step (:func:`_row`), as tables (for inspection and tests)."""
+    nr = rows.shape[0]
+    F = np.empty((nr, 14))
+    B = np.empty((nr, 14))
+    for i in range(nr):
+        _row(m, b, c, sing, h, tau_int[i, 0], tau_int[i, 1], rows[i], 0, F[i])
+        _row(m, b, c, sing, h, tau_int[i, 0], tau_int[i, 1], rows[i], 1, B[i])
+    return F, B
+
+
+@njit(**_JIT)
+def _quadratic_bounds(row: np.ndarray, q_known: float, bound: float) -> float:
+    """``bound`` lowered by both wheels' quadratics of a row (A z^2 + Bq z - (t + K q) <= 0
     gives z <= 2C / (Bq + sqrt(Bq^2 + 4 A C)) where that root is positive) at the known
     node's q (the same step in both passes)."""
     for w in range(2):
-        a, b = rows[k, 6 + w], rows[k, 8 + w]
-        cc = rows[k, 12 + w] + rows[k, 10 + w] * q_known
+        a, b = row[6 + w], row[8 + w]
+        cc = row[12 + w] + row[10 + w] * q_known
         d = b * b + 4.0 * a * cc
         if d >= 0.0:
             r = b + math.sqrt(d)
@@ -52,12 +111,16 @@ def _quadratic_bounds(rows: np.ndarray, k: int, q_known: float, bound: float) ->
 
 
 @njit(**_JIT)
-def backward_pass(rows: np.ndarray, h: np.ndarray, q_end: float, cap: np.ndarray,
+def backward_pass(m: np.ndarray, b: np.ndarray, c: np.ndarray, sing: np.ndarray,
+                  h: np.ndarray, tau_int: np.ndarray, q_end: float, cap: np.ndarray,
                   bcap: np.ndarray) -> np.ndarray:
     """Largest q at every node (at most ``cap``) from which q_end at the end is reachable:
-    per interval, q_k <= q_{k+1} + 2h D_{k+1}(sd_{k+1}) and the quadratic bound at node k.
-    A step from the cap is kept in ``bcap`` (NaN: not yet)."""
+    per interval, q_k <= q_{k+1} + 2h D_{k+1}(sd_{k+1}) and the quadratic bound at node k
+    (the curve's node coefficients m, b, c (N, 2), its singular mask, h (N-1,) and the
+    intervals' torque limits tau_int (N-1, 2)).  A step from the cap is kept in ``bcap``
+    (NaN: not yet)."""
     n = cap.shape[0]
+    row = np.empty(14)
     qb = np.empty(n)
     qb[n - 1] = min(q_end, cap[n - 1])
     for k in range(n - 2, -1, -1):
@@ -65,13 +128,14 @@ def backward_pass(rows: np.ndarray, h: np.ndarray, q_end: float, cap: np.ndarray
         on_cap = y2 == cap[k + 1]
         u2 = bcap[k] if on_cap else math.nan
         if math.isnan(u2):
+            _row(m, b, c, sing, h, tau_int[k, 0], tau_int[k, 1], k, 1, row)
             y = math.sqrt(y2)
-            lo = -rows[k, 0] - rows[k, 1] * y2 - rows[k, 2] * y
-            lo1 = -rows[k, 3] - rows[k, 4] * y2 - rows[k, 5] * y
+            lo = -row[0] - row[1] * y2 - row[2] * y
+            lo1 = -row[3] - row[4] * y2 - row[5] * y
             if lo1 > lo:
                 lo = lo1
             u2 = y2 - 2.0 * h[k] * lo
-            u2 = _quadratic_bounds(rows, k, y2, u2)
+            u2 = _quadratic_bounds(row, y2, u2)
             if on_cap:
                 bcap[k] = u2
         if u2 > cap[k]:
@@ -81,12 +145,14 @@ def backward_pass(rows: np.ndarray, h: np.ndarray, q_end: float, cap: np.ndarray
 
 
 @njit(**_JIT)
-def forward_pass(rows: np.ndarray, h: np.ndarray, q0: float, qb: np.ndarray, cap: np.ndarray,
-                 fcap: np.ndarray) -> np.ndarray:
+def forward_pass(m: np.ndarray, b: np.ndarray, c: np.ndarray, sing: np.ndarray,
+                 h: np.ndarray, tau_int: np.ndarray, q0: float, qb: np.ndarray,
+                 cap: np.ndarray, fcap: np.ndarray) -> np.ndarray:
     """Largest acceleration from q0, capped by the backward limit qb (itself below the caps):
-    q_{k+1} <= q_k + 2h U_k(sd_k) and the quadratic bound at node k+1.  A step from the cap
-    is kept in ``fcap`` (NaN: not yet)."""
+    q_{k+1} <= q_k + 2h U_k(sd_k) and the quadratic bound at node k+1 (the curve as in
+    :func:`backward_pass`).  A step from the cap is kept in ``fcap`` (NaN: not yet)."""
     n = qb.shape[0]
+    row = np.empty(14)
     q = np.empty(n)
     q[0] = q0
     for k in range(n - 1):
@@ -94,68 +160,20 @@ def forward_pass(rows: np.ndarray, h: np.ndarray, q0: float, qb: np.ndarray, cap
         on_cap = x2 == cap[k]
         y2 = fcap[k] if on_cap else math.nan
         if math.isnan(y2):
+            _row(m, b, c, sing, h, tau_int[k, 0], tau_int[k, 1], k, 0, row)
             u = math.sqrt(x2)
-            hi = rows[k, 0] - rows[k, 1] * x2 - rows[k, 2] * u
-            hi1 = rows[k, 3] - rows[k, 4] * x2 - rows[k, 5] * u
+            hi = row[0] - row[1] * x2 - row[2] * u
+            hi1 = row[3] - row[4] * x2 - row[5] * u
             if hi1 < hi:
                 hi = hi1
             y2 = x2 + 2.0 * h[k] * hi
-            y2 = _quadratic_bounds(rows, k, x2, y2)
+            y2 = _quadratic_bounds(row, x2, y2)
             if on_cap:
                 fcap[k] = y2
         if y2 > qb[k + 1]:
             y2 = qb[k + 1]
         q[k + 1] = y2 if y2 > 0.0 else 0.0
     return q
-
-
-# ---------------------------------------------------------------------- curve tables
-@njit(**_JIT)
-def table_rows(m: np.ndarray, b: np.ndarray, c: np.ndarray, sing: np.ndarray, h: np.ndarray,
-               tau_int: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Forward and backward rows (the ``_Tables`` layout) of the intervals ``rows``, with
-    ``tau_int[i]`` the two torque limits of interval ``rows[i]``.  A wheel with m_i ~ 0
-    (``sing``) has no sdd bound (T = inf, B = C = 0) and no quadratic (A = B = K = 0)."""
-    nr = rows.shape[0]
-    F = np.empty((nr, 14))
-    B = np.empty((nr, 14))
-    for i in range(nr):
-        k = rows[i]
-        h2 = 2.0 * h[k]
-        for side in range(2):  # 0: forward (explicit at node k), 1: backward (at k + 1)
-            out = F if side == 0 else B
-            known = k if side == 0 else k + 1
-            other = k + 1 if side == 0 else k
-            for w in range(2):
-                t = tau_int[i, w]
-                mk = m[known, w]
-                if sing[known, w]:
-                    out[i, 3 * w] = math.inf
-                    out[i, 3 * w + 1] = 0.0
-                    out[i, 3 * w + 2] = 0.0
-                else:
-                    am = abs(mk)
-                    inv = 1.0 / am
-                    sg = 1.0 if mk > 0.0 else (-1.0 if mk < 0.0 else 0.0)
-                    out[i, 3 * w] = inv * t
-                    out[i, 3 * w + 1] = sg * b[known, w] * inv
-                    out[i, 3 * w + 2] = sg * c[known, w] * inv
-                mo = m[other, w]
-                if sing[other, w]:
-                    kq, sgb, sgc = 0.0, 0.0, 0.0
-                else:
-                    sg = 1.0 if mo > 0.0 else (-1.0 if mo < 0.0 else 0.0)
-                    kq, sgb, sgc = abs(mo), sg * b[other, w], sg * c[other, w]
-                kh = kq / h2
-                if side == 0:
-                    out[i, 6 + w] = kh + sgb
-                    out[i, 8 + w] = sgc
-                else:
-                    out[i, 6 + w] = kh - sgb
-                    out[i, 8 + w] = -sgc
-                out[i, 10 + w] = kh
-                out[i, 12 + w] = t
-    return F, B
 
 
 @njit(**_JIT)
@@ -207,11 +225,12 @@ def curve_terms(power: np.ndarray, s: np.ndarray, f: int, consts: np.ndarray,
     sub-samples per interval; ``consts`` = J^-1 (4, row-major), M (4), k, fv (2),
     qd_max^2 (2).
 
-    Returns (h, m, b, c, sing, cap, fine_m, fine_b, fine_c, scale0, scale1, sd_kin,
+    Returns (h, m, b, c, sing, cap, sub_m, sub_b, sub_c, scale0, scale1, sd_kin,
     sd_boundary, sd_dyn, any_singular): node coefficients (N, 2), caps (N,) (speed chords,
     the non-singular torque MVC, the sdd = 0 limit where m_i changes sign; the caller adds
-    the singular MVC when ``any_singular``), sub-sample coefficients (f+1, N-1, 2), and the
-    pieces of the constant curve speed.
+    the singular MVC when ``any_singular``), the coefficients at the (N-1) f + 1
+    sub-samples ((N-1) f + 1, 2: sub-sample j of interval k is row k f + j, node k row
+    k f), and the pieces of the constant curve speed.
     """
     n = s.shape[0]
     n1 = n - 1
@@ -328,18 +347,8 @@ def curve_terms(power: np.ndarray, s: np.ndarray, f: int, consts: np.ndarray,
         r = min(_first_root(A, Bq, K), _first_root(-A, -Bq, K))
         cap_tq = ((1.0 - mvc_margin) * r) ** 2
         cap[k] = min(cap_speed[k], cap_tq)
-    # Sub-samples (sub-sample major) and the sdd = 0 limit there.
-    fine_m = np.empty((f + 1, n1, 2))
-    fine_b = np.empty((f + 1, n1, 2))
-    fine_c = np.empty((f + 1, n1, 2))
+    # The sdd = 0 limit at the sub-samples.
     sd_dyn = math.inf
-    for k in range(n1):
-        for j in range(f + 1):
-            p = k * f + j
-            for w in range(2):
-                fine_m[j, k, w] = mf[p, w]
-                fine_b[j, k, w] = bf[p, w]
-                fine_c[j, k, w] = cf[p, w]
     fv_first = math.inf
     fv_last = math.inf
     for p in range(P):
@@ -368,18 +377,20 @@ def curve_terms(power: np.ndarray, s: np.ndarray, f: int, consts: np.ndarray,
         sd_kin = min(sd_kin, cap_speed[k])
     sd_kin = math.sqrt(sd_kin)
     sd_boundary = min(fv_first, fv_last)
-    return (h, m, b, c, sing, cap, fine_m, fine_b, fine_c, scale0, scale1, sd_kin,
+    return (h, m, b, c, sing, cap, mf, bf, cf, scale0, scale1, sd_kin,
             sd_boundary, sd_dyn, any_singular)
 
 
 # ---------------------------------------------------------------------- the check
 @njit(**_JIT)
-def torque_ratio(q: np.ndarray, h: np.ndarray, fine_m: np.ndarray, fine_b: np.ndarray,
-                 fine_c: np.ndarray, tau: np.ndarray) -> np.ndarray:
+def torque_ratio(q: np.ndarray, h: np.ndarray, sub_m: np.ndarray, sub_b: np.ndarray,
+                 sub_c: np.ndarray, tau: np.ndarray) -> np.ndarray:
     """Per interval and wheel, max |tau_i| / tau_i over its sub-samples (both ends included;
-    q linear in s, sdd constant), shape (N-1, 2)."""
-    f1, n1 = fine_m.shape[0], fine_m.shape[1]
-    f = f1 - 1
+    q linear in s, sdd constant; the coefficients as curve_terms gives them), shape
+    (N-1, 2)."""
+    n1 = h.shape[0]
+    f = (sub_m.shape[0] - 1) // n1
+    f1 = f + 1
     out = np.zeros((n1, 2))
     for k in range(n1):
         dq = q[k + 1] - q[k]
@@ -390,7 +401,8 @@ def torque_ratio(q: np.ndarray, h: np.ndarray, fine_m: np.ndarray, fine_b: np.nd
                 qq = 0.0
             sq = math.sqrt(qq)
             for w in range(2):
-                t = abs(fine_m[j, k, w] * a + fine_b[j, k, w] * qq + fine_c[j, k, w] * sq)
+                p = k * f + j
+                t = abs(sub_m[p, w] * a + sub_b[p, w] * qq + sub_c[p, w] * sq)
                 if t > out[k, w]:
                     out[k, w] = t
     for k in range(n1):
@@ -636,15 +648,16 @@ def const_profile(uv: np.ndarray, ug: np.ndarray, uq: np.ndarray, udist: np.ndar
 
 # ---------------------------------------------------------------------- curves in one call
 @njit(**_JIT)
-def curve_forward(rows: np.ndarray, h: np.ndarray, q0: float, qb: np.ndarray, cap: np.ndarray,
-                  fcap: np.ndarray, s: np.ndarray, fine_m: np.ndarray, fine_b: np.ndarray,
-                  fine_c: np.ndarray, tau: np.ndarray):
+def curve_forward(m: np.ndarray, b: np.ndarray, c: np.ndarray, sing: np.ndarray,
+                  h: np.ndarray, tau_int: np.ndarray, q0: float, qb: np.ndarray,
+                  cap: np.ndarray, fcap: np.ndarray, s: np.ndarray, sub_m: np.ndarray,
+                  sub_b: np.ndarray, sub_c: np.ndarray, tau: np.ndarray):
     """:func:`forward_pass`, :func:`grid_profile` of its node values and
-    :func:`torque_ratio` of them, in one call: (q, status, t, s, sd, sdd, ratio, the
-    largest ratio)."""
-    q = forward_pass(rows, h, q0, qb, cap, fcap)
+    :func:`torque_ratio` of them (against ``tau``), in one call: (q, status, t, s, sd, sdd,
+    ratio, the largest ratio)."""
+    q = forward_pass(m, b, c, sing, h, tau_int, q0, qb, cap, fcap)
     status, t, ss, sd, sdd = grid_profile(s, q)
-    ratio = torque_ratio(q, h, fine_m, fine_b, fine_c, tau)
+    ratio = torque_ratio(q, h, sub_m, sub_b, sub_c, tau)
     worst = -math.inf
     for i in range(ratio.shape[0]):
         for w in range(2):
@@ -735,24 +748,23 @@ def power_basis(cp: np.ndarray, d5: np.ndarray) -> np.ndarray:
 def curve_entry(cp: np.ndarray, d5: np.ndarray, u: np.ndarray, nodes: int, weight: float,
                 end_splits: int, f: int, consts: np.ndarray, tau: np.ndarray,
                 mvc_margin: float, singular_rtol: float):
-    """A new curve in one call (its power basis, :func:`curve_grid`, :func:`curve_terms`,
-    :func:`table_rows` with every interval at ``tau``): a new corner of optimal mode pays
-    one call and one set of returned arrays.  Returns curve_terms' values with the tables
-    (F, B) and the least and largest cap inserted after fine_c."""
+    """A new curve in one call (its power basis, :func:`curve_grid`, :func:`curve_terms`):
+    a new corner of optimal mode pays one call and one set of returned arrays.  Returns
+    curve_terms' values with the intervals' torque limits (every one at ``tau``; the passes'
+    tau_int) and the least and largest cap inserted after sub_c."""
     power = power_basis(cp, d5)
     s = curve_grid(power, u, nodes, weight, end_splits)
-    (h, m, b, c, sing, cap, fine_m, fine_b, fine_c, scale0, scale1, sd_kin, sd_boundary,
+    (h, m, b, c, sing, cap, sub_m, sub_b, sub_c, scale0, scale1, sd_kin, sd_boundary,
      sd_dyn, any_singular) = curve_terms(power, s, f, consts, tau, mvc_margin, singular_rtol)
     n1 = h.shape[0]
     tau_int = np.empty((n1, 2))
     for k in range(n1):
         tau_int[k, 0] = tau[0]
         tau_int[k, 1] = tau[1]
-    F, B = table_rows(m, b, c, sing, h, tau_int, np.arange(n1))
     lo = math.inf
     hi = -math.inf
     for k in range(cap.shape[0]):
         lo = min(lo, cap[k])
         hi = max(hi, cap[k])
-    return (s, h, m, b, c, sing, cap, fine_m, fine_b, fine_c, F, B, lo, hi, scale0, scale1,
+    return (s, h, m, b, c, sing, cap, sub_m, sub_b, sub_c, tau_int, lo, hi, scale0, scale1,
             sd_kin, sd_boundary, sd_dyn, any_singular)

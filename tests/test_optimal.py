@@ -308,30 +308,33 @@ def test_passes_agree_with_plain_steps(turn_deg: float, r: float) -> None:
 
     st = po.DEFAULT_SETTINGS
     tau = MODEL.tau_max * (1.0 - st.torque_margin)
+    from twr.planner import optimal_kernels as kernels
+
     cv, tb = RetimeCache(MODEL).curve(_corner(turn_deg, r), tau, st)
     cap, h = cv.cap.tolist(), cv.h.tolist()
     n = len(cap)
+    fwd, bwd = kernels.table_rows(cv.m, cv.b, cv.c, cv.sing, cv.h, tb.tau, np.arange(n - 1))
     for q_end, q0 in ((0.0, 0.0), (0.3 * cap[-1], 0.5 * cap[0]), (cap[-1], cap[0])):
         plain_b = [0.0] * n
         plain_b[-1] = min(q_end, cap[-1])
         for k in range(n - 2, -1, -1):
-            plain_b[k] = max(0.0, min(cap[k], _step(tb.bwd[k], plain_b[k + 1], h[k], False)))
+            plain_b[k] = max(0.0, min(cap[k], _step(bwd[k], plain_b[k + 1], h[k], False)))
         plain_f = [min(q0, plain_b[0])] + [0.0] * (n - 1)
         for k in range(n - 1):
             plain_f[k + 1] = max(0.0, min(plain_b[k + 1],
-                                          _step(tb.fwd[k], plain_f[k], h[k], True)))
+                                          _step(fwd[k], plain_f[k], h[k], True)))
         for _ in range(2):  # the second time from the kept steps
-            qb = po._backward(tb, cv.h, q_end, cv.cap.copy())
+            qb = po._backward(cv, tb, q_end, cv.cap.copy())
             np.testing.assert_allclose(qb, plain_b, rtol=1e-13, atol=0.0)
-            np.testing.assert_allclose(po._forward(tb, cv.h, plain_f[0], qb, cv.cap.copy()),
+            np.testing.assert_allclose(po._forward(cv, tb, plain_f[0], qb, cv.cap.copy()),
                                        plain_f, rtol=1e-13, atol=0.0)
     kept = [k for k in range(n - 1) if not math.isnan(tb.bcap[k])]
     assert len(kept) > n // 2  # most backward steps start on the cap
     for k in kept:
-        assert tb.bcap[k] == pytest.approx(_step(tb.bwd[k], cap[k + 1], h[k], False), rel=1e-14)
+        assert tb.bcap[k] == pytest.approx(_step(bwd[k], cap[k + 1], h[k], False), rel=1e-14)
     for k in range(n - 1):
         if not math.isnan(tb.fcap[k]):
-            assert tb.fcap[k] == pytest.approx(_step(tb.fwd[k], cap[k], h[k], True), rel=1e-14)
+            assert tb.fcap[k] == pytest.approx(_step(fwd[k], cap[k], h[k], True), rel=1e-14)
 
 
 def test_curve_grid_halves_the_end_intervals() -> None:
@@ -485,7 +488,7 @@ def test_kernels_are_compiled_once() -> None:
     # (curve_terms, curve_grid and power_basis are compiled inside curve_entry, a new curve's
     # one call; forward_pass, grid_profile and torque_ratio inside curve_forward; the line
     # staircases and line_profile inside line_brake and const_profile.)
-    names = ("backward_pass", "table_rows", "curve_entry", "curve_forward", "line_brake",
+    names = ("backward_pass", "curve_entry", "curve_forward", "curve_shape", "line_brake",
              "const_profile")
     kernel = [getattr(kernels, name) for name in names]
     if not hasattr(kernel[0], "signatures"):
