@@ -94,7 +94,8 @@ def merge_repeated(arr: np.ndarray) -> np.ndarray:
     keep_mask = np.empty(len(arr), dtype=bool)
     keep_mask[0] = True
     np.greater(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1], MERGE_DISTANCE**2, out=keep_mask[1:])
-    return arr[keep_mask]
+    # (nothing to merge, the usual case: a copy costs less than the boolean index)
+    return arr.copy() if keep_mask.all() else arr[keep_mask]
 
 
 def simplify(points: np.ndarray, tolerance: float) -> np.ndarray:
