@@ -110,3 +110,25 @@ def test_the_core_and_the_wire_load_no_daemon_and_no_zenoh(tmp_path: Path) -> No
               " 'twr.services.monitor', 'twr.simulator'))))", tmp_path)
     assert res.returncode == 0, res.stderr
     assert res.stdout.strip() == "[]"
+
+
+def test_no_merge_conflict_markers() -> None:
+    """No tracked text file holds a merge's conflict markers (two once landed in README.md
+    and docs/BENCHMARKS.md, each side's lines kept between them)."""
+    files = subprocess.run(["git", "ls-files"], cwd=REPO, capture_output=True, text=True,
+                           check=True).stdout.split()
+    if not files:
+        pytest.skip("not a git checkout")
+    bad = []
+    for name in files:
+        path = REPO / name
+        if path.suffix not in {".py", ".md", ".toml", ".yaml", ".yml", ".json", ".txt", ""}:
+            continue
+        try:
+            text = path.read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError):
+            continue
+        for n, line in enumerate(text.splitlines(), 1):
+            if line.startswith(("<<<<<<< ", ">>>>>>> ")):
+                bad.append(f"{name}:{n}")
+    assert not bad, f"conflict markers at {bad}"
