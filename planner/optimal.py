@@ -67,9 +67,9 @@ typically 0 or 1; segments whose inputs did not change are reused).
 
 Caches (:class:`RetimeCache`, one per :class:`~planner.api.Planner`, bounded): the line
 staircases from rest (all lines share them, in linear units; computed when the Planner is
-made) and each curve's grid and tables keyed by its shape (control polygon in a canonical
-pose; the coefficients do not change under a rigid motion), so a replan that meets the same
-corner again skips that work.
+made) and each curve's grid and coefficients keyed by its shape (control polygon in a
+canonical pose; the coefficients do not change under a rigid motion), so a replan that meets
+the same corner again skips that work.
 
 Corner decisions.  Optimal mode's fold (Algorithm 1's step 9 back-off of r, and curve or
 stop at sharp turns) needs a constant curve speed, as paper mode's does; it takes eq. 24 on
@@ -85,7 +85,7 @@ staircase by one phase at that rate (at most the torque bound D(0), with the mar
 If the retiming finds the plan infeasible (which the paper's plan, being feasible, should
 exclude), :func:`retime` returns the paper's segments unchanged.
 
-The inner loops (passes, curve terms and tables, torque check, line profiles, curve grid) are
+The inner loops (passes, curve terms, cache key, torque check, line profiles, curve grid) are
 in :mod:`planner.optimal_kernels`, compiled by numba; this module keeps the algorithm.
 """
 
@@ -424,7 +424,7 @@ class _Tables:
     each one it computes, ``fcap[k]`` the largest q_{k+1} reachable from q_k = cap[k],
     ``bcap[k]`` the largest q_k from which q_{k+1} = cap[k+1] is reachable (before the caps
     and the clipping at 0, which the passes apply; NaN until computed), so that the next
-    pass over the same (cached) tables skips it.  Two threads may fill the same entry with
+    pass over the same (cached) curve skips it.  Two threads may fill the same entry with
     the same value.
     """
 
@@ -470,7 +470,7 @@ def _curve(model: DiffDriveModel, curve: Bezier5, tau: np.ndarray, st: RetimeSet
 
 def _new_curve(cp: np.ndarray, tau: np.ndarray, st: RetimeSettings, consts: np.ndarray
                ) -> tuple[_Curve, _Tables]:
-    """:func:`_curve` of the control points ``cp`` (6, 2) and its pass tables with every
+    """:func:`_curve` of the control points ``cp`` (6, 2) and its pass data with every
     interval at ``tau``, in one compiled call (:func:`planner.optimal_kernels.curve_entry`)."""
     (s, h, m, b, c, sing, cap, sub_m, sub_b, sub_c, tau_int, lo_cap, hi_cap, scale0, scale1,
      sd_kin, sd_boundary, sd_dyn, any_singular) = kernels.curve_entry(
@@ -505,12 +505,12 @@ class RetimeCache:
     * the line staircases from rest: every line of the robot shares them (in linear units:
       lines differ by their length only), computed once per torque limit and settings; the
       same for rotations in angular units (one staircase per direction of rotation);
-    * each curve's grid and pass tables, keyed by the curve's shape: zeta'(s) and zeta''(s)
+    * each curve's grid and pass data, keyed by the curve's shape: zeta'(s) and zeta''(s)
       (|f'|, kappa, kappa') do not change under a rigid motion, so the key is the control
       polygon moved to start at the origin along +x (on a 1e-12 m grid; the entry is
       computed from that polygon, so it depends on the key only).  A replan that meets
       the same corner again skips that work.  At most ``max_curves`` entries (the oldest go;
-      an entry is about 33 kB: 1024 of them, 34 MB, hold the corners of a 500-corner plan
+      an entry is about 18 kB: 1024 of them, 18 MB, hold the corners of a 500-corner plan
       from its fold to its retiming, and those a replan of it meets first).
 
     Thread-safe: two threads may compute the same entry at once (the same value); the
@@ -739,7 +739,7 @@ def _item(cache: RetimeCache, seg: TimedSegment, tau: np.ndarray, st: RetimeSett
         cap = cv.cap
         if seg.limit is not None:
             cap = np.minimum(cap, (seg.limit.top / speed_bound(g)) ** 2)
-            # The tables' kept steps start from the curve's own caps: none apply now.
+            # The entry's kept steps start from the curve's own caps: none apply now.
             n = cv.h.size
             tables = _Tables(tables.tau, _nans(n), _nans(n))
         return _CurveState(cv, cap, cv.h, tables)
