@@ -5,17 +5,20 @@ on the same seeded random chains (2 to 500 corners).
         [--toppra-runs 1] [--grid-per-corner 100] [--png out/scaling.png]
 
 Per size: one chain (turns of 10-150 degrees of random sign, lines of 0.3-1.5 m, seeded by its
-size).  ``plan``: p50 over ``--runs`` plans from rest with the Planner's curve caches cleared
-before each (every corner new to the planner, as to toppra).  ``replan``: p50 (and p90) of
-``--replans`` replans of that plan at random times (5-95 % of its duration, mid-line or
-mid-curve), re-sending the remaining way-points (a goal update), each on the plan's own
+size).  ``plan``: p50 over ``--runs`` plans from rest (at least 100 / n: a short chain's
+sub-millisecond plans need more samples for a stable median) with the Planner's curve caches
+cleared before each (every corner new to the planner, as to toppra).  ``replan``: p50 (and
+p90) of ``--replans`` replans of that plan at random times (5-95 % of its duration, mid-line
+or mid-curve), re-sending the remaining way-points (a goal update), each on the plan's own
 record (planner/reuse.py); a replan the planner refuses (at speed too close to a sharp
 corner) is counted, not timed.  toppra: TOPP-RA on the optimal plan's path (wheel space, as
 bench/optimal_bench.py), ``--grid-per-corner`` grid points per corner of each piece between
-rest points (at least that many per piece), p50 of ``--toppra-runs``.  The modes and toppra
-are timed in turns, size by size.  Then per series the least-squares line
-T = a + b n over the sizes (b: ms per corner, with its standard error; the replan fit uses the
-sizes from 10 on) and the ratios, as a table, and a plot (``--png``).
+rest points (at least that many per piece), p50 of ``--toppra-runs`` (at least 20 / n).
+The modes and toppra are timed in turns, size by size, after a few untimed plans and
+replans of a small chain per mode (the first plans of a process run slower).  Then per
+series the least-squares line T = a + b n over the sizes (b: ms per corner, with its
+standard error; the replan fit uses the sizes from 10 on) and the ratios, as a table, and a
+plot (``--png``).
 
 Then dense paths, as Nav2's planners give them: ``--dense`` seeded routes of 400 poses (a
 smooth random route through 8 control points, a pose every 2.5-5 cm, 2 mm of noise),
@@ -150,7 +153,7 @@ def measure(planner: Planner, n: int, args) -> dict:
     start = StartState((0.0, 0.0), 0.0, 0.0)
     plans: dict[str, list[float]] = {m: [] for m in MODES}
     trajs = {}
-    for _ in range(args.runs):
+    for _ in range(max(args.runs, 100 // n)):
         for mode in MODES:
             planner.curve_cache.clear()
             planner.retime_cache.clear_curves()
@@ -177,7 +180,7 @@ def measure(planner: Planner, n: int, args) -> dict:
             replans[mode].append(time.perf_counter() - t0)
     solve = toppra_solver(planner, trajs["optimal"], args.grid_per_corner)
     tops = []
-    for _ in range(args.toppra_runs):
+    for _ in range(max(args.toppra_runs, 20 // n)):
         t0 = time.perf_counter()
         T_top, points = solve()
         tops.append(time.perf_counter() - t0)
@@ -280,8 +283,17 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     sizes = [int(s) for s in args.sizes.split(",") if s]
     planner = Planner(load_robot())
-    # toppra's first call imports and sets it up (about 0.5 s): not part of a plan.
-    warm = planner.plan(StartState(), chain(2)[1:], PlanOptions(mode="optimal"))
+    # The first plans of a process run slower (the interpreter specialises the code it runs
+    # often, the allocator grows): each mode plans and replans a small chain a few times,
+    # untimed, as a running planner has; toppra's first call imports and sets it up (about
+    # 0.5 s).  Every timed plan still meets its corners for the first time (caches cleared).
+    pts = chain(5)
+    for mode in MODES:
+        for _ in range(3):
+            planner.curve_cache.clear()
+            planner.retime_cache.clear_curves()
+            warm = planner.plan(StartState(), pts[1:], PlanOptions(mode=mode))
+            planner.replan(warm, 0.5 * warm.duration, pts[3:], PlanOptions(mode=mode))
     toppra_solver(planner, warm, 20)()
     rows = []
     for n in sizes:

@@ -313,6 +313,8 @@ def _chained(prefix: list[TimedSegment], segs: Sequence[TimedSegment]) -> Segmen
     """``prefix`` then ``segs``, each starting where the previous one ends (as
     :func:`planner.timed_segment.chain_segments`; shared, not copied, when ``segs`` is a
     :class:`planner.reuse.Spliced`)."""
+    if not prefix and hasattr(segs, "durations"):  # (a Spliced already: as it is)
+        return SegmentChain(segs, segs.durations())  # type: ignore[arg-type]
     runs: Runs[TimedSegment] = Runs(shift_segment)
     runs.extend(prefix)
     if hasattr(segs, "part"):
@@ -325,7 +327,7 @@ def _chained(prefix: list[TimedSegment], segs: Sequence[TimedSegment]) -> Segmen
 
 def _drop_collinear(route: np.ndarray) -> np.ndarray:
     """Remove interior points where the path goes straight on."""
-    if len(route) > 3:
+    if len(route) > 8:
         # All turns at once (the same products as turn_angle's); where none is near the
         # threshold and none is dropped, the loop below would keep every point.
         u = route[1:-1] - route[:-2]
@@ -334,11 +336,12 @@ def _drop_collinear(route: np.ndarray) -> np.ndarray:
                                 u[:, 0] * w[:, 0] + u[:, 1] * w[:, 1]))
         if np.all(ang > COLLINEAR_EPS + 1e-15):  # (a margin for atan2's last bits)
             return route.copy()
-    keep = [route[0]]
-    for i in range(1, len(route) - 1):
-        if abs(turn_angle(keep[-1], route[i], route[i + 1])) > COLLINEAR_EPS:
-            keep.append(route[i])
-    keep.append(route[-1])
+    pts = route.tolist()  # (plain floats: the same doubles, no numpy call per point)
+    keep = [pts[0]]
+    for i in range(1, len(pts) - 1):
+        if abs(turn_angle(keep[-1], pts[i], pts[i + 1])) > COLLINEAR_EPS:
+            keep.append(pts[i])
+    keep.append(pts[-1])
     return np.array(keep)
 
 

@@ -547,6 +547,7 @@ class RetimeCache:
         # Load the compiled kernels now (compile them, the first time on a machine): one
         # curve through every step of a retiming, not kept.
         curve = Bezier5.corner((-0.1, 0.0), (0.0, 0.0), (0.0, 0.1), 3)
+        kernels.curve_shape(curve.control_points, _SHAPE_QUANTUM)
         cv = _curve(self.model, curve, tau, st)
         tb = _tables(cv, _interval_limits(tau, cv.h.size))
         qb = _backward(cv, tb, 0.0, cv.cap)

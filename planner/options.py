@@ -97,6 +97,8 @@ class PlanOptions:
     creep_speed: float = 0.05  # [m/s] speed in space that is not known free, on a map
 
     def validate(self) -> None:
+        if self.__dict__.get("_valid"):  # (frozen: once valid, always; a plan validates)
+            return
         # The goal fields' checks (planner/goal_fields.py), named as the fields here.
         for f in GOAL_FIELDS:
             value = getattr(self, f.option)
@@ -112,6 +114,7 @@ class PlanOptions:
                                      f"{self.creep_speed!r}", field="creep_speed")
         if self.approach_distance is not None and not self.approach_distance > 0.0:
             raise PathParameterError("approach_distance must be > 0", field="approach_distance")
+        object.__setattr__(self, "_valid", True)
 
 
 # Options whose default None means "not set" (r, final_heading, wheel_jerk_max).

@@ -24,6 +24,9 @@ MAX_COORDINATE = 1e6  # [m] beyond this a way-point is treated as garbage
 def validate_points(points: object, *, name: str = "points") -> np.ndarray:
     """An (N, 2) array of finite coordinates with consecutive repeats merged (N >= 1)."""
     fast = _plain_points(points)
+    if fast is None and type(points) is np.ndarray and points.shape[-1:] == (2,) \
+            and 0 < len(points) <= 32:
+        fast = _plain_points(points.tolist())  # (a few points: their floats checked as lists)
     if fast is not None:
         return merge_repeated(fast)
     if isinstance(points, np.ndarray):
