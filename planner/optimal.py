@@ -219,6 +219,14 @@ class _ConstSeg:
             k.setflags(write=False)
             object.__setattr__(self, "k", k)
 
+    def of_length(self, length: float) -> _ConstSeg:
+        """The same unit segment over ``length`` (a cached unit line's or rotation's copy per
+        segment of a plan: its fields as they are, without the dataclass's checks)."""
+        out = object.__new__(_ConstSeg)
+        out.__dict__.update(self.__dict__)
+        out.__dict__["length"] = float(length)
+        return out
+
     def rate(self, v: float, accel: bool) -> float:
         """U(v) (accel) or D(v) (braking magnitude) at one speed."""
         out = math.inf
@@ -556,13 +564,13 @@ class RetimeCache:
         _const_profile(line, 0.5, _const_brake(line, 0.3))
 
     def line(self, geo: Line, tau: np.ndarray, st: RetimeSettings) -> _ConstSeg:
-        key = (tuple(tau), st.ramp_step, st.max_phases)
+        key = (tau.tobytes(), st.ramp_step, st.max_phases)
         u = self._lines.get(key)
         if u is None:
             u = _const_segment(self.model, Line((0.0, 0.0), (1.0, 0.0)), tau, st)
             with self._lock:
                 self._lines[key] = u
-        return _ConstSeg(u.m, u.b, u.c, u.tau, u.top, geo.length, False, u.up, u.down, u.k)
+        return u.of_length(geo.length)
 
     def rotation(self, geo: Rotation, tau: np.ndarray, st: RetimeSettings) -> _ConstSeg:
         """A rotation by ``angle`` in angular units: zeta' = [0, angle] makes w, m, c
@@ -570,13 +578,13 @@ class RetimeCache:
         the unit rotation of its sign (+-1 rad) over a "length" of |angle| rad; the two unit
         rotations' staircases are computed once."""
         sign = 1.0 if geo.angle >= 0.0 else -1.0
-        key = ("rotation", sign, tuple(tau), st.ramp_step, st.max_phases)
+        key = ("rotation", sign, tau.tobytes(), st.ramp_step, st.max_phases)
         u = self._lines.get(key)
         if u is None:
             u = _const_segment(self.model, Rotation((0.0, 0.0), 0.0, sign), tau, st)
             with self._lock:
                 self._lines[key] = u
-        return _ConstSeg(u.m, u.b, u.c, u.tau, u.top, abs(geo.angle), True, u.up, u.down, u.k)
+        return u.of_length(abs(geo.angle))
 
     def get(self, curve: Bezier5, turn: float, r: float, m: int, rule: object = None
             ) -> CurveSpeed:
