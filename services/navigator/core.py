@@ -26,6 +26,7 @@ simulation makes the same decisions.  One navigation at a time per robot:
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from dataclasses import dataclass, field
@@ -34,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from twr.planner.occupancy import OccupancyGrid
+from twr.planner.robot import load_robot
 from twr.services.wire.codec import error_body
 from twr.services.wire.destinations import Destination
 from twr.services.wire.scans import Scan
@@ -47,11 +49,18 @@ AT_REST = 0.02  # [m/s]
 TURNING = 0.05  # [rad/s] with a speed below AT_REST: the robot turns in place
 
 
+@functools.cache
+def _default_footprint() -> float:
+    """The default robot's footprint radius (its robot file is the one home of it)."""
+    return load_robot().footprint
+
+
 @dataclass(frozen=True)
 class CoreSettings:
-    """What the core decides with (lengths in metres, times in sim seconds)."""
+    """What the core decides with (lengths in metres, times in sim seconds; the footprint
+    radius by default the default robot's)."""
 
-    footprint: float = 0.113
+    footprint: float = field(default_factory=_default_footprint)
     inflation: float = 0.2  # the route keeps this far from occupied cells
     resolution: float = 0.05  # of a grid without a prior
     extent: float = 20.0  # side of the square grid about the start without a prior
