@@ -167,7 +167,12 @@ def load_map(path: str | Path) -> OccupancyGrid:
     except MapError:
         raise
     except FileNotFoundError as exc:
-        raise MapError(f"image {image} not found", field="image") from exc
+        hint = ""
+        if spec.image.startswith("~"):  # (map_saver writes the path it was given: ~/map)
+            hint = (" (a relative image is read from the YAML file's folder, as map_server "
+                    "reads it: '~' is not expanded)")
+        raise MapError(f"image {spec.image!r} not found: no file {image.absolute()}{hint}",
+                       field="image") from exc
     except (UnidentifiedImageError, OSError, ValueError, Image.DecompressionBombError) as exc:
         raise MapError(f"image {image} is not a readable image: {exc}", field="image") from exc
     return grid_from_pixels(rgb.mean(axis=2), alpha, spec)

@@ -110,6 +110,38 @@ def test_map_server_files_pgm_and_png(tmp_path: Path) -> None:
     assert load_map(write_yaml(tmp_path / "r.yaml", "s.png")).data[0, 2] == -1  # trinary
 
 
+# map_saver's output as ROBOTIS ships it (turtlebot3_navigation2/map/turtlebot3_world.yaml
+# and map.yaml): six-digit numbers, negate 0, thresholds 0.65 / 0.196, and in map.yaml the
+# image path map_saver was given, ~/map.pgm.
+ROBOTIS_YAML = """image: {image}
+resolution: 0.050000
+origin: [-10.000000, -10.000000, 0.000000]
+negate: 0
+occupied_thresh: 0.65
+free_thresh: 0.196
+
+"""
+
+
+def test_map_saver_files_as_robotis_ships_them(tmp_path: Path) -> None:
+    px = np.full((8, 8), 254, dtype=np.uint8)
+    px[0, 7] = 0  # occupied, top-right
+    px[7, 0] = 205  # map_saver's unknown grey (p = 0.196: neither free nor occupied)
+    write_pgm(tmp_path / "turtlebot3_world.pgm", px)
+    (tmp_path / "turtlebot3_world.yaml").write_text(ROBOTIS_YAML.format(
+        image="turtlebot3_world.pgm"))
+    grid = load_map(tmp_path / "turtlebot3_world.yaml")
+    assert grid.resolution == 0.05 and grid.origin == (-10.0, -10.0, 0.0)
+    assert grid.data[7, 7] == 100 and grid.data[0, 0] == -1
+    assert grid.counts() == {"free": 62, "occupied": 1, "unknown": 1}
+    # map.yaml's image is read from the YAML file's folder, as map_server reads it
+    (tmp_path / "map.yaml").write_text(ROBOTIS_YAML.format(image="~/map.pgm"))
+    with pytest.raises(MapError) as err:
+        load_map(tmp_path / "map.yaml")
+    assert err.value.field == "image"
+    assert "'~' is not expanded" in str(err.value) and str(tmp_path) in str(err.value)
+
+
 @pytest.mark.parametrize(("keys", "field"), [
     ({"occupied_thresh": 1.5}, "occupied_thresh"),
     ({"free_thresh": -0.1}, "free_thresh"),
