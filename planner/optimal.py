@@ -905,7 +905,8 @@ def _backward_chain(
     same: tuple[int, int] = (0, 0),
     delta: int = 0,
 ) -> tuple[list, list[float], tuple[int, int]]:
-    """Braking limits of every segment, from the end: a ramp (line, rotation) or the
+    """Braking limits of every segment, from the end: the limit speed at its end (line,
+    rotation: its braking ramp is the staircase cut there, :func:`_const_brake`) or the
     node values q_back (curve), and ``vb``, the limit speed at each segment's start
     (``vb[n]`` = v_end).  Linear speeds carry the limit across the junctions.  ``memo``
     keeps the results of segments whose inputs did not change (repair rounds).
