@@ -124,7 +124,7 @@ def rotation_units(model: DiffDriveModel) -> tuple[AccelLimits, AccelLimits]:
                  for sign in (1.0, -1.0))  # type: ignore[return-value]
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, init=False)
 class Corner:
     """The corner at way-point ``p`` (index ``k`` of the targets) on the way to ``q``."""
 
@@ -135,6 +135,12 @@ class Corner:
     v_end: float  # [m/s] speed at the end of the outgoing line (v_final on the last one)
     moving_first: bool  # the first corner of a moving start (its r is clipped, not refused)
     r: float | None = None  # this corner's r instead of the options' one (clipped to fit)
+
+    def __init__(self, k: int, p: np.ndarray, q: np.ndarray, turn: float, v_end: float,
+                 moving_first: bool, r: float | None = None) -> None:
+        # (the fields at once: one per corner of every fold)
+        self.__dict__.update(k=k, p=p, q=q, turn=turn, v_end=v_end, moving_first=moving_first,
+                             r=r)
 
 
 def _line_profile(

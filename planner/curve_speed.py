@@ -55,7 +55,7 @@ def first_violation_speed(b: np.ndarray, c: np.ndarray, tau: np.ndarray) -> np.n
     return np.where(up, x_up, x_down)
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(frozen=True, eq=False, init=False)
 class CurveSpeed:
     """Result of eq. 24 on one curve."""
 
@@ -67,6 +67,14 @@ class CurveSpeed:
     spline_correction: float  # sd / sd_paper <= 1 (1.0: the splines were exact enough)
     knots: np.ndarray
     adlc_peaks: tuple[tuple[float, int, float], ...]  # (s, wheel, torque at sd_dyn_0)
+
+    def __init__(self, sd: float, sd_kin: float, sd_boundary: float, sd_dyn: float,
+                 sd_paper: float, spline_correction: float, knots: np.ndarray,
+                 adlc_peaks: tuple[tuple[float, int, float], ...]) -> None:
+        # (the fields at once: optimal mode makes one per new corner)
+        self.__dict__.update(sd=sd, sd_kin=sd_kin, sd_boundary=sd_boundary, sd_dyn=sd_dyn,
+                             sd_paper=sd_paper, spline_correction=spline_correction,
+                             knots=knots, adlc_peaks=adlc_peaks)
 
 
 def curve_speed(model: DiffDriveModel, curve: Bezier5, rule: KnotRule | None = None) -> CurveSpeed:

@@ -55,7 +55,7 @@ def wrap_angle(angle: float | np.ndarray) -> Any:
     return np.pi - np.mod(np.pi - np.asarray(angle, dtype=float), 2.0 * np.pi)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, init=False)
 class Line:
     """Straight line f(s) = p0 + s (p1 - p0), s in [0, 1] (a first-order Bezier)."""
 
@@ -63,15 +63,12 @@ class Line:
     p1: tuple[float, float]
     kind: str = field(default="line", init=False)
 
-    def __post_init__(self) -> None:
-        # Plain floats: lines are built on the planning hot path, where numpy's per-call
-        # overhead on 2-vectors costs more than the arithmetic.
-        p0, p1 = self.p0, self.p1
+    def __init__(self, p0: tuple[float, float], p1: tuple[float, float]) -> None:
+        # Plain floats, the fields at once: lines are built on the planning hot path, where
+        # numpy's per-call overhead on 2-vectors costs more than the arithmetic.
         x0, y0, x1, y1 = float(p0[0]), float(p0[1]), float(p1[0]), float(p1[1])
-        object.__setattr__(self, "p0", (x0, y0))
-        object.__setattr__(self, "p1", (x1, y1))
-        object.__setattr__(self, "_dx", x1 - x0)
-        object.__setattr__(self, "_dy", y1 - y0)
+        self.__dict__.update(p0=(x0, y0), p1=(x1, y1), kind="line", _dx=x1 - x0,
+                             _dy=y1 - y0)
 
     @property
     def delta(self) -> np.ndarray:

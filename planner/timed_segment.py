@@ -23,7 +23,7 @@ class SpeedLimit:
     brake: float | None = None
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(frozen=True, eq=False, init=False)
 class TimedSegment:
     """One path segment and its timing law; ``t_start`` is relative to the trajectory."""
 
@@ -33,6 +33,14 @@ class TimedSegment:
     target: int = -1  # index of the way-point this segment heads to (-1: unknown)
     corner_r: float | None = None  # the corner distance r used for a curve
     limit: SpeedLimit | None = None  # a speed limit of its own (None: the robot's)
+
+    def __init__(self, geometry: Segment, profile: PhaseProfile, t_start: float,
+                 target: int = -1, corner_r: float | None = None,
+                 limit: SpeedLimit | None = None) -> None:
+        # (the fields at once: a plan makes several per corner, and a frozen dataclass's own
+        # __init__ sets each through object.__setattr__)
+        self.__dict__.update(geometry=geometry, profile=profile, t_start=t_start,
+                             target=target, corner_r=corner_r, limit=limit)
 
     @property
     def duration(self) -> float:

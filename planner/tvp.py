@@ -19,13 +19,17 @@ import numpy as np
 from .profile import PhaseProfile
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, init=False)
 class AccelLimits:
     """Constant pseudo-acceleration bounds of a TVP: accel > 0, decel > 0 (magnitude)."""
 
     accel: float
     decel: float
     sd_max: float
+
+    def __init__(self, accel: float, decel: float, sd_max: float) -> None:
+        # (the fields at once: the fold makes one or two per line it times)
+        self.__dict__.update(accel=accel, decel=decel, sd_max=sd_max)
 
 
 def _extreme_speeds(b: float, c: float, lo: float, hi: float) -> tuple[float, float, float]:
