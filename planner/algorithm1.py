@@ -46,7 +46,7 @@ from .curve_speed import CurveSpeed, curve_speed
 from .errors import InfeasibleError, PathParameterError
 from .model import DiffDriveModel
 from .options import DEFAULT_R, PlanOptions
-from .path import Bezier5, Line, Rotation, wrap_angle
+from .path import Bezier5, Line, Rotation, wrap_scalar
 from .profile import LazyProfile, PhaseProfile
 from .reuse import Aligned, FoldTrace, Runs, Spliced, shift_corner, shift_segment
 from .segment_limits import LineLimits, segment_limits
@@ -258,12 +258,12 @@ def fold(
     trace = _TraceBuilder()
     state = FoldState(np.asarray(start, dtype=float), float(speed))
     moving = speed > V_EPS
-    first_dir = targets[0] - state.a
-    first_yaw = math.atan2(first_dir[1], first_dir[0])
+    first_yaw = math.atan2(float(targets[0][1]) - float(state.a[1]),
+                           float(targets[0][0]) - float(state.a[0]))
     if state.v_a <= V_EPS:
         state.v_a = 0.0
         if heading is not None:
-            turn = float(wrap_angle(first_yaw - heading))
+            turn = wrap_scalar(first_yaw - heading)
             if abs(turn) > ANGLE_EPS:
                 segs.append(
                     rotation_segment(model, state.a, heading, turn, 0, options.wheel_jerk_max)
@@ -352,7 +352,10 @@ class _TraceBuilder:
     def build(self, targets: np.ndarray, segs: Spliced, corners: Spliced, moving: bool,
               radii: tuple | None, v_final: float) -> FoldTrace:
         self._flush()
-        x, y, v, at = (np.concatenate([p[i] for p in self.parts]) for i in range(4))
+        if len(self.parts) == 1:  # (a fold from scratch: its own arrays as they are)
+            x, y, v, at = self.parts[0]
+        else:
+            x, y, v, at = (np.concatenate([p[i] for p in self.parts]) for i in range(4))
         return FoldTrace(targets, x, y, v, at, segs, corners, moving, radii, v_final,
                          self.taken)
 

@@ -55,6 +55,12 @@ def wrap_angle(angle: float | np.ndarray) -> Any:
     return np.pi - np.mod(np.pi - np.asarray(angle, dtype=float), 2.0 * np.pi)
 
 
+def wrap_scalar(angle: float) -> float:
+    """:func:`wrap_angle` of one float, with Python's float modulo (the sign of the divisor,
+    as np.mod: the same double), without numpy's per-call cost."""
+    return math.pi - (math.pi - angle) % (2.0 * math.pi)
+
+
 @dataclass(frozen=True, init=False)
 class Line:
     """Straight line f(s) = p0 + s (p1 - p0), s in [0, 1] (a first-order Bezier)."""
@@ -136,8 +142,7 @@ class Rotation:
 
     def pose(self, s: float) -> tuple[float, float, float, float]:
         """(x, y, heading, |f'(s)| = 0) at one s."""
-        # wrap_angle with Python's float modulo (the sign of the divisor, as np.mod)
-        yaw = math.pi - (math.pi - (self.yaw0 + self.angle * s)) % (2.0 * math.pi)
+        yaw = wrap_scalar(self.yaw0 + self.angle * s)
         return self.position_xy[0], self.position_xy[1], yaw, 0.0
 
     def to_dict(self) -> dict[str, Any]:
