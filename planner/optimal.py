@@ -227,18 +227,12 @@ class _ConstSeg:
         out.__dict__["length"] = float(length)
         return out
 
-    def rate(self, v: float, accel: bool) -> float:
-        """U(v) (accel) or D(v) (braking magnitude) at one speed."""
-        out = math.inf
-        for m, b, c, tau in zip(self.m, self.b, self.c, self.tau, strict=True):
-            p = math.copysign(b * v * v + c * v, m)
-            r = (tau - p if accel else tau + p) / abs(m)
-            out = min(out, r)
-        return out
 
 
 def _rates(m: np.ndarray, b: np.ndarray, c: np.ndarray, tau: np.ndarray, v: np.ndarray,
            accel: bool) -> np.ndarray:
+    """U(v) (accel) or D(v) (braking magnitude) of a constant segment at the speeds v (the
+    compiled passes: kernels._rate, the same formula at one speed)."""
     sg = np.sign(m)
     p = (b * (v * v)[:, None] + c * v[:, None]) * sg
     return np.min(((tau - p) if accel else (tau + p)) / np.abs(m), axis=1)
@@ -321,7 +315,9 @@ def _limited(seg: _ConstSeg, limit: SpeedLimit) -> _ConstSeg:
     up = _cut_stairs(seg.up, top) if top < seg.top else seg.up
     down = _cut_stairs(seg.down, top) if top < seg.top else seg.down
     if limit.brake is not None:
-        rate = min(limit.brake, seg.rate(0.0, False))
+        d0 = float(_rates(np.array(seg.m), np.array(seg.b), np.array(seg.c), np.array(seg.tau),
+                          np.zeros(1), False)[0])  # D(0)
+        rate = min(limit.brake, d0)
         v = np.array([0.0, top])
         down = _Stairs(v, np.array([rate, rate]), np.array([rate]), v * v,
                        np.array([0.0, top * top / (2.0 * rate)]))

@@ -580,7 +580,7 @@ def line_profile(sa: np.ndarray, qa: np.ndarray, brake_dist: np.ndarray, brake_q
 # tau1), its unit coefficients and torque limits.
 @njit(**_JIT)
 def _rate(k: np.ndarray, v: float, accel: bool) -> float:
-    """U(v) (accel) or D(v) (braking magnitude) at one speed (_ConstSeg.rate)."""
+    """U(v) (accel) or D(v) (braking magnitude) at one speed (planner.optimal._rates)."""
     out = math.inf
     for w in range(2):
         m, b, c, tau = k[w], k[2 + w], k[4 + w], k[6 + w]
