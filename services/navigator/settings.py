@@ -30,34 +30,37 @@ class NavigatorSettings:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    d = NavigatorSettings()  # (the defaults' one home: the settings' own)
+    c = d.core
     p = argparse.ArgumentParser(
         prog="twr-navigator",
         description="Navigator: a destination on twr/<robot>/goal becomes way-points for the "
         "planner, routed on a map built from the robot's laser scans (docs/NAVIGATOR.md).")
     p.add_argument("--robot-id", action="append", default=None, metavar="ID",
-                   help="robot to navigate (repeat for several; default r1)")
-    p.add_argument("--prefix", default=wire.DEFAULT_PREFIX, help="key prefix (default twr)")
+                   help=f"robot to navigate (repeat for several; default {', '.join(d.robots)})")
+    p.add_argument("--prefix", default=d.prefix, help=f"key prefix (default {d.prefix})")
     p.add_argument("--robot-file", default=None, help="robot TOML (its footprint radius)")
     p.add_argument("--inflation", type=positive, default=None, metavar="M",
                    help="the route keeps this far from occupied cells (default: the robot's "
                    f"footprint radius + {DEFAULT_MARGIN} m)")
-    p.add_argument("--resolution", type=positive, default=0.05, metavar="M",
-                   help="cell size of a map without a prior (default 0.05 m)")
-    p.add_argument("--extent", type=positive, default=20.0, metavar="M",
+    p.add_argument("--resolution", type=positive, default=c.resolution, metavar="M",
+                   help=f"cell size of a map without a prior (default {c.resolution:g} m)")
+    p.add_argument("--extent", type=positive, default=c.extent, metavar="M",
                    help="side of the square mapped around the start without a prior "
-                   "(default 20 m)")
-    p.add_argument("--tolerance", type=positive, default=0.1, metavar="M",
-                   help="distance to the goal that counts as reached (default 0.1 m)")
-    p.add_argument("--replan-period", type=positive, default=0.5, metavar="S",
-                   help="least sim time between two routes sent (default 0.5 s)")
-    p.add_argument("--improve-period", type=positive, default=2.0, metavar="S",
-                   help="sim time between searches for a shorter route (default 2 s)")
-    p.add_argument("--improve-gain", type=non_negative, default=0.2, metavar="F",
+                   f"(default {c.extent:g} m)")
+    p.add_argument("--tolerance", type=positive, default=c.tolerance, metavar="M",
+                   help=f"distance to the goal that counts as reached (default {c.tolerance:g} m)")
+    p.add_argument("--replan-period", type=positive, default=c.min_period, metavar="S",
+                   help=f"least sim time between two routes sent (default {c.min_period:g} s)")
+    p.add_argument("--improve-period", type=positive, default=c.improve_period, metavar="S",
+                   help="sim time between searches for a shorter route "
+                   f"(default {c.improve_period:g} s)")
+    p.add_argument("--improve-gain", type=non_negative, default=c.improve_gain, metavar="F",
                    help="a new route replaces the current one when it is this much cheaper "
-                   "(default 0.2)")
-    p.add_argument("--publish-map", type=non_negative, default=0.0, metavar="S",
+                   f"(default {c.improve_gain:g})")
+    p.add_argument("--publish-map", type=non_negative, default=d.publish_map, metavar="S",
                    help="publish the navigator's map on twr/<robot>/navigator/map every S "
-                   "wall seconds (default 0: never)")
+                   f"wall seconds (default {d.publish_map:g}: never)")
     # (--mode is the Zenoh session's, as in every daemon.)
     p.add_argument("--timing-law", choices=MODES, default=None,
                    help="timing law (a goal's mode) of the routes the navigator sends "
@@ -75,5 +78,6 @@ def settings_from_args(args: argparse.Namespace) -> NavigatorSettings:
                         resolution=args.resolution, extent=args.extent,
                         tolerance=args.tolerance, min_period=args.replan_period,
                         improve_period=args.improve_period, improve_gain=args.improve_gain)
-    return NavigatorSettings(robots=tuple(args.robot_id or ("r1",)), prefix=args.prefix,
+    return NavigatorSettings(robots=tuple(args.robot_id or NavigatorSettings().robots),
+                             prefix=args.prefix,
                              core=core, publish_map=args.publish_map, mode=args.timing_law)
