@@ -58,7 +58,7 @@ from .tvp import (
     constant_speed,
     plan_scurve,
     plan_tvp,
-    tvp_duration,
+    tvp_time,
 )
 from .waypoints import turn_angle
 
@@ -167,9 +167,15 @@ def _lazy_line_profile(lim: LineLimits, line: Line, v0: float, v1: float) -> Pha
     length = line.length
     if length <= MIN_LINE:
         return _line_profile(lim, line, v0, v1)
-    acc = AccelLimits(lim.accel / length, lim.decel(v1) / length, lim.v_max / length)
+    a, d, top = lim.accel / length, lim.decel(v1) / length, lim.v_max / length
     sd0, sd1 = v0 / length, v1 / length
-    return LazyProfile(lambda: plan_tvp(1.0, sd0, sd1, acc), tvp_duration(1.0, sd0, sd1, acc))
+    return LazyProfile(_tvp_of, (sd0, sd1, a, d, top), tvp_time(1.0, sd0, sd1, a, d, top))
+
+
+def _tvp_of(sd0: float, sd1: float, accel: float, decel: float, sd_max: float
+            ) -> PhaseProfile:
+    """:func:`plan_tvp` over s in [0, 1] (a lazy line profile's phases)."""
+    return plan_tvp(1.0, sd0, sd1, AccelLimits(accel, decel, sd_max))
 
 
 def _line_segments(ctx: FoldContext, line: Line, v0: float, v1: float, target: int,
@@ -465,8 +471,8 @@ def _time_to(ctx: FoldContext, state: FoldState, q: np.ndarray, v_end: float) ->
         if jerk is not None or length <= MIN_LINE:
             line = Line((ax, ay), (qx, qy))
             return _line_profile(lim, line, state.v_a, v_end, jerk).duration
-        acc = AccelLimits(lim.accel / length, lim.decel(v_end) / length, lim.v_max / length)
-        return tvp_duration(1.0, state.v_a / length, v_end / length, acc)  # = _line_profile's
+        return tvp_time(1.0, state.v_a / length, v_end / length, lim.accel / length,
+                        lim.decel(v_end) / length, lim.v_max / length)  # = _line_profile's
     except TVPInfeasibleError:
         return math.inf
 
@@ -479,7 +485,7 @@ def _pivot_time(ctx: FoldContext, corner: Corner, state: FoldState) -> float | N
         return None
     assert ctx.rotations is not None
     unit = ctx.rotations[0 if corner.turn >= 0.0 else 1]
-    return stop + tvp_duration(abs(corner.turn), 0.0, 0.0, unit)
+    return stop + tvp_time(abs(corner.turn), 0.0, 0.0, unit.accel, unit.decel, unit.sd_max)
 
 
 def _pivot(ctx: FoldContext, corner: Corner, state: FoldState) -> list[TimedSegment]:
@@ -606,7 +612,7 @@ def _corner(
                 ) from exc
             continue
         break
-    speed = (LazyProfile(lambda: constant_speed(1.0, sd_c), 1.0 / sd_c) if ctx.lazy
+    speed = (LazyProfile(constant_speed, (1.0, sd_c), 1.0 / sd_c) if ctx.lazy
              else constant_speed(1.0, sd_c))
     curve_seg = TimedSegment(curve, speed, 0.0, k + 1, corner_r=r,
                              limit=cap.limit if cap is not None else None)

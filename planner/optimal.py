@@ -340,9 +340,9 @@ def _const_profile(seg: _ConstSeg, v0: float, v_b: float) -> tuple[PhaseProfile,
     monotone and piecewise linear in q(s): their one crossing is found by binary search and
     inserted exactly (:func:`planner.optimal_kernels.line_profile`)."""
     u, d = seg.up, seg.down
-    *out, sd_end = kernels.const_profile(u.v, u.g, u.q, u.dist, d.v, d.g, d.q, d.dist, seg.k,
-                                         seg.top, seg.length, v0, v_b, _TOL)
-    return _phases(*out), sd_end
+    status, buf, sd_end = kernels.const_profile(u.v, u.g, u.q, u.dist, d.v, d.g, d.q, d.dist,
+                                                seg.k, seg.top, seg.length, v0, v_b, _TOL)
+    return _phases(status, buf), sd_end
 
 
 class _Grid(NamedTuple):
@@ -358,19 +358,23 @@ def _curve_forward(cs: _CurveState, q0: float, qb: np.ndarray, tau: np.ndarray
     """:func:`_forward` from q0 under the braking limit qb, its profile and its check
     (:func:`_violation`), in one compiled call."""
     cv, tb = cs.cv, cs.tables
-    q, *out, ratio, worst = kernels.curve_forward(cv.m, cv.b, cv.c, cv.sing, cv.h, tb.tau, q0,
-                                                  qb, cs.cap, tb.fcap, cv.s, cv.sub_m,
-                                                  cv.sub_b, cv.sub_c, tau)
-    return _Grid(q, ratio, worst), _phases(*out)
+    status, worst, buf = kernels.curve_forward(cv.m, cv.b, cv.c, cv.sing, cv.h, tb.tau, q0,
+                                               qb, cs.cap, tb.fcap, cv.s, cv.sub_m, cv.sub_b,
+                                               cv.sub_c, tau)
+    n = cv.s.size  # (the kernel's layout: q, the ratios, the profile)
+    grid = _Grid(buf[:n], buf[n:3 * n - 2].reshape(n - 1, 2), worst)
+    return grid, _phases(status, buf[3 * n - 2:])
 
 
-def _phases(status: int, t: np.ndarray, s: np.ndarray, sd: np.ndarray, sdd: np.ndarray
-            ) -> PhaseProfile:
-    """The profile of a kernels.grid_profile result (its arrays are new: adopted)."""
+def _phases(status: int, buf: np.ndarray) -> PhaseProfile:
+    """The profile of a kernels.grid_profile result (its array is new: the profile adopts
+    views of it)."""
     if status == 0:
-        return PhaseProfile.adopt(t, s, sd, sdd)
+        p = (buf.shape[0] - 1) // 4  # [t (P+1) | s | sd | sdd]
+        return PhaseProfile.adopt(buf[:p + 1], buf[p + 1:2 * p + 1], buf[2 * p + 1:3 * p + 1],
+                                  buf[3 * p + 1:])
     if status == 1:  # a single node
-        return PhaseProfile.from_phases(float(s[0]), float(sd[0]), [])
+        return PhaseProfile.from_phases(float(buf[1]), float(buf[2]), [])
     if status == 2:
         raise RetimeInfeasibleError("the profile stalls")
     raise RetimeInfeasibleError("start speed above the braking limit")
@@ -884,12 +888,14 @@ def _widest_gap(same: tuple[int, int], cut: list[int]) -> tuple[int, int]:
 
 def _node_excess(cv: _Curve, q: np.ndarray, j: int, tau: np.ndarray) -> float:
     """Torque excess (relative) at the two nodes of interval j with its constant sdd."""
-    a = (q[j + 1] - q[j]) / (2.0 * cv.h[j])
+    a = float((q[j + 1] - q[j]) / (2.0 * cv.h[j]))
+    m, b, c = cv.m, cv.b, cv.c
     out = 0.0
-    for node in (j, j + 1):
+    for node in (j, j + 1):  # (plain floats: two wheels, where numpy's per-call cost rules)
         sd = math.sqrt(max(float(q[node]), 0.0))
-        torque = cv.m[node] * a + cv.b[node] * sd * sd + cv.c[node] * sd
-        out = max(out, float(np.max(np.abs(torque) / tau)) - 1.0)
+        for w in (0, 1):
+            torque = float(m[node, w]) * a + float(b[node, w]) * sd * sd + float(c[node, w]) * sd
+            out = max(out, abs(torque) / float(tau[w]) - 1.0)
     return out
 
 

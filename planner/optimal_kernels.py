@@ -440,10 +440,12 @@ def _interp(x: float, xp: np.ndarray, fp: np.ndarray, left: float, right: float)
 
 @njit(**_JIT)
 def grid_profile(s: np.ndarray, q: np.ndarray):
-    """Phases of a profile with q = sd^2 linear in s between the nodes: (status, t, s, sd,
-    sdd) with t (P+1,) and the phase starts s, sd, sdd (P,).  Nodes closer than 1e-14 to
-    the next are dropped; status 1: one node left (s[0], sd[0] hold it), 2: the profile
-    stalls (sd = 0 at both ends of an interval)."""
+    """Phases of a profile with q = sd^2 linear in s between the nodes: (status, buf), the P
+    phases in one array (one array to hand back to Python, not four: planner.optimal._phases
+    takes the views) ``buf`` = [t (P+1) | s (P) | sd (P) | sdd (P)], t the phase boundaries
+    and s, sd, sdd at each phase start.  Nodes closer than 1e-14 to the next are dropped;
+    status 1: one node left (buf = [0, s, sd, 0]), 2: the profile stalls (sd = 0 at both
+    ends of an interval)."""
     n = s.shape[0]
     keep = np.empty(n, dtype=np.int64)
     m = 0
@@ -458,21 +460,24 @@ def grid_profile(s: np.ndarray, q: np.ndarray):
         ss[i] = s[keep[i]]
         qq[i] = max(q[keep[i]], 0.0)
         sd[i] = math.sqrt(qq[i])
-    t = np.empty(m)
-    sdd = np.empty(max(m - 1, 1))
     if m < 2:
-        t[0] = 0.0
-        sdd[0] = 0.0
-        return 1, t, ss, sd, sdd
-    t[0] = 0.0
-    for k in range(m - 1):
+        out = np.zeros(4)
+        out[1] = ss[0]
+        out[2] = sd[0]
+        return 1, out
+    p = m - 1
+    out = np.empty(4 * p + 1)
+    out[0] = 0.0
+    for k in range(p):
         vsum = sd[k] + sd[k + 1]
         if vsum <= 0.0:
-            return 2, t, ss, sd, sdd
+            return 2, out
         h2 = (ss[k + 1] - ss[k]) + (ss[k + 1] - ss[k])
-        t[k + 1] = t[k] + h2 / vsum
-        sdd[k] = (qq[k + 1] - qq[k]) / h2
-    return 0, t, ss[: m - 1], sd[: m - 1], sdd
+        out[k + 1] = out[k] + h2 / vsum
+        out[3 * p + 1 + k] = (qq[k + 1] - qq[k]) / h2
+        out[p + 1 + k] = ss[k]
+        out[2 * p + 1 + k] = sd[k]
+    return 0, out
 
 
 @njit(**_JIT)
@@ -522,8 +527,7 @@ def line_profile(sa: np.ndarray, qa: np.ndarray, brake_dist: np.ndarray, brake_q
         ia = _search(diff, 0.0, True)  # acceleration nodes on the profile
         if ia == 0:
             if q0 > fb0 * (1.0 + tol) + 1e-300:
-                t = np.zeros(1)
-                return 3, t, t, t, t
+                return 3, np.zeros(4)
             ia = 1
         diffb = np.empty(nb)
         for i in range(nb):
@@ -636,14 +640,14 @@ def const_profile(uv: np.ndarray, ug: np.ndarray, uq: np.ndarray, udist: np.ndar
     bd, bq = _ramp(dv, dg, dq, ddist, k, top, min(v_b, top), False)
     q0 = min(v0 * v0, qtop)
     ad, aq = _ramp(uv, ug, uq, udist, k, top, math.sqrt(q0), True)
-    status, t, s, sd, sdd = line_profile(ad, aq, bd, bq, length, qtop, q0, tol)
+    status, buf = line_profile(ad, aq, bd, bq, length, qtop, q0, tol)
     if status == 0:
-        tau = t[t.shape[0] - 1] - t[t.shape[0] - 2]
-        last = sd.shape[0] - 1
-        sd_end = sd[last] + sdd[last] * tau + 0.5 * 0.0 * tau * tau
+        p = (buf.shape[0] - 1) // 4  # (grid_profile's layout: the last phase's t, sd, sdd)
+        tau = buf[p] - buf[p - 1]
+        sd_end = buf[3 * p] + buf[4 * p] * tau + 0.5 * 0.0 * tau * tau
     else:
-        sd_end = sd[0]
-    return status, t, s, sd, sdd, sd_end
+        sd_end = buf[2]
+    return status, buf, sd_end
 
 
 # ---------------------------------------------------------------------- curves in one call
@@ -653,17 +657,23 @@ def curve_forward(m: np.ndarray, b: np.ndarray, c: np.ndarray, sing: np.ndarray,
                   cap: np.ndarray, fcap: np.ndarray, s: np.ndarray, sub_m: np.ndarray,
                   sub_b: np.ndarray, sub_c: np.ndarray, tau: np.ndarray):
     """:func:`forward_pass`, :func:`grid_profile` of its node values and
-    :func:`torque_ratio` of them (against ``tau``), in one call: (q, status, t, s, sd, sdd,
-    ratio, the largest ratio)."""
+    :func:`torque_ratio` of them (against ``tau``), in one call: (status, the largest ratio,
+    buf), ``buf`` = [q (N) | ratio (N-1, 2) row by row | grid_profile's array]."""
     q = forward_pass(m, b, c, sing, h, tau_int, q0, qb, cap, fcap)
-    status, t, ss, sd, sdd = grid_profile(s, q)
+    status, prof = grid_profile(s, q)
     ratio = torque_ratio(q, h, sub_m, sub_b, sub_c, tau)
+    n = q.shape[0]
+    out = np.empty(3 * n - 2 + prof.shape[0])
+    out[:n] = q
     worst = -math.inf
-    for i in range(ratio.shape[0]):
+    for i in range(n - 1):
         for w in range(2):
-            if ratio[i, w] > worst or math.isnan(ratio[i, w]):
-                worst = ratio[i, w]
-    return q, status, t, ss, sd, sdd, ratio, worst
+            r = ratio[i, w]
+            out[n + 2 * i + w] = r
+            if r > worst or math.isnan(r):
+                worst = r
+    out[3 * n - 2:] = prof
+    return status, worst, out
 
 
 # ---------------------------------------------------------------------- curve grid

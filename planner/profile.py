@@ -204,19 +204,20 @@ class PhaseProfile:
 
 
 class LazyProfile(PhaseProfile):
-    """A profile made by ``make()`` at the first use of its phases, with its ``duration``
-    known before (optimal mode's fold: its paper-mode TVPs decide the corners by their
-    durations, and their phases are needed only if the retiming falls back to them).  It
-    pickles as the plain profile."""
+    """A profile made by ``make(*args)`` at the first use of its phases, with its
+    ``duration`` known before (optimal mode's fold: its paper-mode TVPs decide the corners by
+    their durations, and their phases are needed only if the retiming falls back to them).
+    It pickles as the plain profile."""
 
-    def __init__(self, make: Any, duration: float) -> None:  # (no dataclass __init__)
-        object.__setattr__(self, "_make", make)
-        object.__setattr__(self, "_duration", float(duration))
+    def __init__(self, make: Any, args: tuple, duration: float) -> None:
+        # (no dataclass __init__; a function and its arguments rather than a closure: one
+        # per segment of an optimal fold, and a closure is several objects for the GC)
+        self.__dict__.update(_make=make, _args=args, _duration=float(duration))
 
     def _real(self) -> PhaseProfile:
         real = self.__dict__.get("_done")
         if real is None:
-            real = self._make()
+            real = self._make(*self._args)
             object.__setattr__(self, "_done", real)
         return real
 

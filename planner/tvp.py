@@ -101,10 +101,19 @@ def plan_tvp(
 
 def tvp_duration(length: float, sd0: float, sdf: float, limits: AccelLimits) -> float:
     """The duration of :func:`plan_tvp`'s profile (the same sum), without building it."""
-    total = 0.0
-    for duration, _ in _tvp_phases(length, sd0, sdf, limits)[1]:
-        if duration > 0.0:
-            total += duration
+    return tvp_time(length, sd0, sdf, limits.accel, limits.decel, limits.sd_max)
+
+
+def tvp_time(length: float, sd0: float, sdf: float, accel: float, decel: float,
+             sd_max: float) -> float:
+    """:func:`tvp_duration` with the limits as plain floats (the fold times a few TVPs per
+    corner it decides: no limits record, no phase list)."""
+    _, t_up, cruise, t_down = _tvp_times(length, sd0, sdf, accel, decel, sd_max)
+    total = t_up if t_up > 0.0 else 0.0  # (the non-empty phases summed in their order)
+    if cruise is not None and cruise > 0.0:
+        total += cruise
+    if t_down > 0.0:
+        total += t_down
     return total
 
 
@@ -112,7 +121,18 @@ def _tvp_phases(
     length: float, sd0: float, sdf: float, limits: AccelLimits
 ) -> tuple[float, list[tuple[float, float]]]:
     """(start speed, [(duration, sdd)]) of the TVP (see :func:`plan_tvp`)."""
-    a, d, top = limits.accel, limits.decel, limits.sd_max
+    a, d = limits.accel, limits.decel
+    sd0, t_up, cruise, t_down = _tvp_times(length, sd0, sdf, a, d, limits.sd_max)
+    if cruise is None:
+        return sd0, [(t_up, a), (t_down, -d)]
+    return sd0, [(t_up, a), (cruise, 0.0), (t_down, -d)]
+
+
+def _tvp_times(
+    length: float, sd0: float, sdf: float, a: float, d: float, top: float
+) -> tuple[float, float, float | None, float]:
+    """(start speed, ramp-up time, cruise time (None: a triangle, no cruise), ramp-down
+    time) of the TVP."""
     tol = 1e-9 * max(1.0, sd0 * sd0, sdf * sdf)
     if sd0 * sd0 - sdf * sdf > 2.0 * d * length + tol:
         raise TVPInfeasibleError(
@@ -132,9 +152,8 @@ def _tvp_phases(
         t_down = (top - sdf) / d
         dist_up = (top * top - sd0 * sd0) / (2.0 * a)
         dist_down = (top * top - sdf * sdf) / (2.0 * d)
-        cruise = max(length - dist_up - dist_down, 0.0) / top
-        return sd0, [(t_up, a), (cruise, 0.0), (t_down, -d)]
-    return sd0, [(max(peak - sd0, 0.0) / a, a), (max(peak - sdf, 0.0) / d, -d)]
+        return sd0, t_up, max(length - dist_up - dist_down, 0.0) / top, t_down
+    return sd0, max(peak - sd0, 0.0) / a, None, max(peak - sdf, 0.0) / d
 
 
 def constant_speed(length: float, sd: float, s0: float = 0.0) -> PhaseProfile:
