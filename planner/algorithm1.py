@@ -422,14 +422,20 @@ def _fold_corner(
         # timed up to the next way-point.
         pivot_state = FoldState(state.a.copy(), state.v_a)
         if ctx.rotations is not None and seg_line is not None:
-            # Durations only; the stop and the rotation are made if they win.
-            pivot_time = _pivot_time(ctx, corner, state)
-            wins = pivot_time is not None and (
-                _time_to(ctx, FoldState(np.asarray(p, dtype=float), 0.0), q, corner.v_end)
-                + pivot_time
-                < _time_to(ctx, curve_state, q, corner.v_end)
-                + sum(s.duration for s in seg_line)
-                + seg_curve.duration)
+            # Durations only; the stop and the rotation are made if they win.  The rotation
+            # alone bounds the stop-and-turn's time from below (the other terms are >= 0, and
+            # so is a float sum's growth): where it is already no faster, the decision is made
+            # without timing the stop and the line after it.
+            by_curve = (_time_to(ctx, curve_state, q, corner.v_end)
+                        + sum(s.duration for s in seg_line)
+                        + seg_curve.duration)
+            wins = _rotation_time(ctx, corner) < by_curve
+            if wins:
+                pivot_time = _pivot_time(ctx, corner, state)
+                wins = pivot_time is not None and (
+                    _time_to(ctx, FoldState(np.asarray(p, dtype=float), 0.0), q, corner.v_end)
+                    + pivot_time
+                    < by_curve)
             pivot = _pivot(ctx, corner, pivot_state) if wins else None
         else:
             try:
@@ -483,9 +489,15 @@ def _pivot_time(ctx: FoldContext, corner: Corner, state: FoldState) -> float | N
     stop = _time_to(ctx, state, corner.p, 0.0)
     if stop == math.inf:
         return None
+    return stop + _rotation_time(ctx, corner)
+
+
+def _rotation_time(ctx: FoldContext, corner: Corner) -> float:
+    """Duration of the corner's rotation in place: the unit rotation of its sign over
+    |turn| rad (``ctx.rotations``)."""
     assert ctx.rotations is not None
     unit = ctx.rotations[0 if corner.turn >= 0.0 else 1]
-    return stop + tvp_time(abs(corner.turn), 0.0, 0.0, unit.accel, unit.decel, unit.sd_max)
+    return tvp_time(abs(corner.turn), 0.0, 0.0, unit.accel, unit.decel, unit.sd_max)
 
 
 def _pivot(ctx: FoldContext, corner: Corner, state: FoldState) -> list[TimedSegment]:
