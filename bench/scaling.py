@@ -14,8 +14,11 @@ record (planner/reuse.py); a replan the planner refuses (at speed too close to a
 corner) is counted, not timed.  toppra: TOPP-RA on the optimal plan's path (wheel space, as
 bench/optimal_bench.py), ``--grid-per-corner`` grid points per corner of each piece between
 rest points (at least that many per piece), p50 of ``--toppra-runs`` (at least 20 / n).
-The modes and toppra are timed in turns, size by size, after a few untimed plans and
-replans of a small chain per mode (the first plans of a process run slower).  Then per
+Size by size, each mode's plans, its replans and toppra's runs are timed in a block of
+their own (a paper plan before each optimal one, as this bench once took them, left the
+optimal plan the CPU caches the paper plan had filled: 0.27 against 0.33 ms on the 2-corner
+chain), after a few untimed plans and replans of a small chain per mode (the first plans of
+a process run slower).  Then per
 series the least-squares line T = a + b n over the sizes (b: ms per corner, with its
 standard error; the replan fit uses the sizes from 10 on) and the ratios, as a table, and a
 plot (``--png``).
@@ -153,8 +156,8 @@ def measure(planner: Planner, n: int, args) -> dict:
     start = StartState((0.0, 0.0), 0.0, 0.0)
     plans: dict[str, list[float]] = {m: [] for m in MODES}
     trajs = {}
-    for _ in range(max(args.runs, 100 // n)):
-        for mode in MODES:
+    for mode in MODES:
+        for _ in range(max(args.runs, 100 // n)):
             planner.curve_cache.clear()
             planner.retime_cache.clear_curves()
             t0 = time.perf_counter()
@@ -165,8 +168,8 @@ def measure(planner: Planner, n: int, args) -> dict:
     fracs = rng.uniform(0.05, 0.95, args.replans)
     replans: dict[str, list[float]] = {m: [] for m in MODES}
     refused = dict.fromkeys(MODES, 0)
-    for frac in fracs.tolist():
-        for mode in MODES:
+    for mode in MODES:
+        for frac in fracs.tolist():
             cur = trajs[mode]
             t = frac * cur.duration
             k = cur.segments[cur.segment_index(t)].target

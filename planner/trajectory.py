@@ -8,7 +8,6 @@ eq. 25: R_v = max_i |qd_i/qd_max_i|, R_tau = max_i |tau_i/tau_max_i|, R_p = max(
 
 from __future__ import annotations
 
-import bisect
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -71,12 +70,9 @@ class Trajectory:
         object.__setattr__(self, "waypoints", wp)
         if isinstance(self.segments, SegmentChain):  # (a replan's: shares its segments)
             starts_arr = self.segments.starts
-            starts = starts_arr.tolist()
         else:
-            starts = [seg.t_start for seg in self.segments] + [self.duration]
-            starts_arr = np.array(starts)
+            starts_arr = np.array([seg.t_start for seg in self.segments] + [self.duration])
         object.__setattr__(self, "_starts", starts_arr)
-        object.__setattr__(self, "_starts_list", starts)
 
     @property
     def duration(self) -> float:
@@ -160,8 +156,10 @@ class Trajectory:
         return self.sample(t)
 
     def segment_index(self, t: float) -> int:
-        """:meth:`locate` at one time, without numpy."""
-        k = bisect.bisect_right(self._starts_list, float(t), 1, len(self._starts_list) - 1)
+        """:meth:`locate` at one time (a bisection of the start times: no list of them is
+        made, a replan's trajectory shares its start times with the chain)."""
+        starts = self._starts
+        k = 1 + int(starts[1:-1].searchsorted(float(t), side="right"))
         return min(k, len(self.segments)) - 1 if self.segments else 0
 
     def state_at(self, t: float) -> tuple[np.ndarray, float, float]:

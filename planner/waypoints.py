@@ -51,6 +51,8 @@ def validate_points(points: object, *, name: str = "points") -> np.ndarray:
         raise WaypointError(f"{name} must have shape (N, 2), got {arr.shape}", field=name)
     if arr.shape[0] == 0:
         raise WaypointError(f"{name} is empty: at least one way-point is needed", field=name)
+    if (np.abs(arr) <= MAX_COORDINATE).all():  # (false for a NaN or an infinity too)
+        return merge_repeated(arr)
     bad = ~np.isfinite(arr)
     if bad.any():
         i, j = map(int, np.argwhere(bad)[0])
