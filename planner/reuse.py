@@ -254,31 +254,53 @@ class FoldTrace:
         where they apply.  None when no corner can be taken over."""
         n_old, n_new = len(self.targets), len(targets)
         p = targets[k]
-        cand = np.flatnonzero((self.targets[:-1, 0] == p[0]) & (self.targets[:-1, 1] == p[1]))
         ax, ay = float(a[0]), float(a[1])
+        # A replan's route ends as this one does, usually (the rest of it, or way-points
+        # changed or inserted before its end): its corner k is this fold's corner
+        # k + n_old - n_new.  Where that corner's way-point is p_k it is the one candidate,
+        # found without a pass over the route (a route through the same point twice may
+        # then miss a corner it could take over: that corner is computed, to the same
+        # result); elsewhere (way-points appended, say) every old way-point at p_k is.
+        guess = k + n_old - n_new
+        if (0 <= guess < n_old - 1 and self.targets[guess, 0] == p[0]
+                and self.targets[guess, 1] == p[1]):
+            return self._splice_at(guess, targets, k, ax, ay, v_a, moving, radii, v_final)
+        cand = np.flatnonzero((self.targets[:-1, 0] == p[0]) & (self.targets[:-1, 1] == p[1]))
         for j in cand.tolist():
-            if not (same_float(float(self.x[j]), ax) and same_float(float(self.y[j]), ay)
-                    and same_float(float(self.v[j]), float(v_a))):
-                continue
-            m = min(n_old - j, n_new - k)
-            eq = np.all(self.targets[j:j + m] == targets[k:k + m], axis=1)
-            run = m if eq.all() else int(np.argmin(eq))  # way-points in common from p_k on
-            c = run - 1  # corners need their next way-point too
-            if c <= 0:
-                continue
-            # The end speed of the last corner taken over (v_final on a plan's last corner).
-            last_old = j + c == n_old - 1
-            last_new = k + c == n_new - 1
-            if (v_final if last_new else 0.0) != (self.v_final if last_old else 0.0):
-                c -= 1
-            if c > 0 and (moving and k == 0) != (self.moving and j == 0):
-                continue
-            if radii is not None or self.radii is not None:  # (replans have none)
-                while c > 0 and any(_r(radii, k + i) != self.r_of(j + i) for i in range(c)):
-                    c -= 1
-            if c > 0:
-                return j, c
+            hit = self._splice_at(j, targets, k, ax, ay, v_a, moving, radii, v_final)
+            if hit is not None:
+                return hit
         return None
+
+    def _splice_at(self, j: int, targets: np.ndarray, k: int, ax: float, ay: float,
+                   v_a: float, moving: bool, radii: Sequence[float | None] | None,
+                   v_final: float) -> tuple[int, int] | None:
+        """:meth:`splice` with this fold's corner j as the candidate for the new corner k."""
+        n_old, n_new = len(self.targets), len(targets)
+        if not (same_float(float(self.x[j]), ax) and same_float(float(self.y[j]), ay)
+                and same_float(float(self.v[j]), float(v_a))):
+            return None
+        m = min(n_old - j, n_new - k)
+        old_pts, new_pts = self.targets[j:j + m], targets[k:k + m]
+        if old_pts.tobytes() == new_pts.tobytes():  # (a replan's rest of the route: one
+            run = m  # memcmp; the same doubles compare equal, and no NaN gets here)
+        else:
+            eq = np.all(old_pts == new_pts, axis=1)
+            run = m if eq.all() else int(np.argmin(eq))  # way-points in common from p_k on
+        c = run - 1  # corners need their next way-point too
+        if c <= 0:
+            return None
+        # The end speed of the last corner taken over (v_final on a plan's last corner).
+        last_old = j + c == n_old - 1
+        last_new = k + c == n_new - 1
+        if (v_final if last_new else 0.0) != (self.v_final if last_old else 0.0):
+            c -= 1
+        if c > 0 and (moving and k == 0) != (self.moving and j == 0):
+            return None
+        if radii is not None or self.radii is not None:  # (replans have none)
+            while c > 0 and any(_r(radii, k + i) != self.r_of(j + i) for i in range(c)):
+                c -= 1
+        return (j, c) if c > 0 else None
 
 
 def _r(radii: Sequence[float | None] | None, k: int) -> float | None:
