@@ -30,6 +30,7 @@ from twr.planner.curve_speed import curve_speed, first_violation_speed
 from twr.planner.path import Bezier5
 from twr.planner.robot import Reserve
 from twr.planner.spline import CubicSpline
+from twr.planner.tvp import AccelLimits, TVPInfeasibleError, plan_tvp, tvp_time
 from twr.planner.waypoints import polyline_from_turns
 
 # The algorithms at the robot's own limits: the reserve only scales the limits plans see
@@ -156,6 +157,30 @@ def test_first_line_is_the_paper_tvp() -> None:
     assert prof.sd[1] == pytest.approx(v_max)
     t_expected = v_max / a + v_max / d + (1.0 - v_max**2 / (2 * a) - v_max**2 / (2 * d)) / v_max
     assert traj.duration == pytest.approx(t_expected, rel=1e-12)
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    st.floats(1e-3, 5.0), st.floats(0.0, 3.0), st.floats(0.0, 3.0), st.floats(0.05, 20.0),
+    st.floats(0.05, 20.0), st.floats(0.05, 3.0),
+)
+def test_tvp_time_is_the_duration_of_the_tvp(length: float, sd0: float, sdf: float,
+                                             accel: float, decel: float, top: float) -> None:
+    """The fold decides corners by TVP durations without building the profiles
+    (planner.tvp.tvp_time): the same double as the built profile's last phase boundary,
+    and the same infeasibility."""
+    limits = AccelLimits(accel, decel, top)
+    try:
+        prof = plan_tvp(length, sd0, sdf, limits)
+    except TVPInfeasibleError as exc:
+        with pytest.raises(TVPInfeasibleError) as again:
+            tvp_time(length, sd0, sdf, accel, decel, top)
+        assert again.value.needs_decel == exc.needs_decel
+        return
+    assert tvp_time(length, sd0, sdf, accel, decel, top) == float(prof.t[-1])
+    # and it is a TVP: the phases cover the length
+    end = prof.evaluate(np.array([prof.duration]))[0]
+    assert float(end[0]) == pytest.approx(length, rel=1e-9, abs=1e-6)  # (tvp.py: tol)
 
 
 def brute_force_sd(curve: Bezier5, n: int = 200_001) -> float:
