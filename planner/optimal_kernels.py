@@ -645,8 +645,10 @@ def const_profile(uv: np.ndarray, ug: np.ndarray, uq: np.ndarray, udist: np.ndar
         p = (buf.shape[0] - 1) // 4  # (grid_profile's layout: the last phase's t, sd, sdd)
         tau = buf[p] - buf[p - 1]
         sd_end = buf[3 * p] + buf[4 * p] * tau + 0.5 * 0.0 * tau * tau
-    else:
+    elif status == 1:  # (one node: its speed)
         sd_end = buf[2]
+    else:  # (no profile: the caller raises)
+        sd_end = 0.0
     return status, buf, sd_end
 
 
