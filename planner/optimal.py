@@ -480,10 +480,12 @@ def _new_curve(cp: np.ndarray, tau: np.ndarray, st: RetimeSettings, consts: np.n
                ) -> tuple[_Curve, _Tables]:
     """:func:`_curve` of the control points ``cp`` (6, 2) and its pass data with every
     interval at ``tau``, in one compiled call (:func:`planner.optimal_kernels.curve_entry`)."""
-    (s, h, m, b, c, sing, cap, sub_m, sub_b, sub_c, tau_int, lo_cap, hi_cap, scale0, scale1,
-     sd_kin, sd_boundary, sd_dyn, any_singular) = kernels.curve_entry(
+    (buf, sing, lo_cap, hi_cap, scale0, scale1, sd_kin, sd_boundary, sd_dyn,
+     any_singular) = kernels.curve_entry(
         cp, _D5, _GRID_U, st.curve_nodes, st.curvature_weight, st.end_splits, st.fine, consts,
         tau, st.mvc_margin, SINGULAR_RTOL)
+    s, h, cap, m, b, c, sub_m, sub_b, sub_c, tau_int, fcap, bcap = _entry_views(
+        buf, sing.shape[0], st.fine)
     if any_singular:  # a wheel with m_i ~ 0 at a node: the exact MVC criterion there
         np.minimum(cap, ((1.0 - st.mvc_margin) * torque_mvc(m, b, c, tau)) ** 2, out=cap)
         lo_cap, hi_cap = float(_amin(cap)), float(_amax(cap))
@@ -497,8 +499,23 @@ def _new_curve(cp: np.ndarray, tau: np.ndarray, st: RetimeSettings, consts: np.n
     speed = CurveSpeed(sd, sd_kin, sd_boundary, sd_dyn, sd_table, sd / sd_table, _EMPTY, ())
     cv = _Curve(s=s, h=h, m=m, b=b, c=c, sing=sing, cap=cap, scale0=scale0, scale1=scale1,
                 sub_m=sub_m, sub_b=sub_b, sub_c=sub_c, speed=speed)
-    n = h.size
-    return cv, _Tables(tau_int, _nans(n), _nans(n))
+    return cv, _Tables(tau_int, fcap, bcap)
+
+
+def _entry_views(buf: np.ndarray, n: int, f: int) -> tuple[np.ndarray, ...]:
+    """The pieces of a curve entry's array (kernels.curve_entry lays them end to end) for N
+    = ``n`` nodes and ``f`` sub-samples per interval: s, h, cap (N, N-1, N), m, b, c (N, 2),
+    sub_m, sub_b, sub_c ((N-1) f + 1, 2), tau_int (N-1, 2), fcap, bcap (N-1)."""
+    n1, p = n - 1, (n - 1) * f + 1
+    out = []
+    i = 0
+    for size, shape in ((n, None), (n1, None), (n, None), (2 * n, n), (2 * n, n), (2 * n, n),
+                        (2 * p, p), (2 * p, p), (2 * p, p), (2 * n1, n1), (n1, None),
+                        (n1, None)):
+        piece = buf[i:i + size]
+        out.append(piece if shape is None else piece.reshape(shape, 2))
+        i += size
+    return tuple(out)
 
 
 def _model_constants(model: DiffDriveModel) -> np.ndarray:

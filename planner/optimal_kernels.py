@@ -761,22 +761,40 @@ def curve_entry(cp: np.ndarray, d5: np.ndarray, u: np.ndarray, nodes: int, weigh
                 end_splits: int, f: int, consts: np.ndarray, tau: np.ndarray,
                 mvc_margin: float, singular_rtol: float):
     """A new curve in one call (its power basis, :func:`curve_grid`, :func:`curve_terms`):
-    a new corner of optimal mode pays one call and one set of returned arrays.  Returns
-    curve_terms' values with the intervals' torque limits (every one at ``tau``; the passes'
-    tau_int) and the least and largest cap inserted after sub_c."""
+    a new corner of optimal mode pays one call and two arrays handed back.  Returns (buf,
+    sing, the least and largest cap, scale0, scale1, sd_kin, sd_boundary, sd_dyn,
+    any_singular) with curve_terms' arrays, the intervals' torque limits (every one at
+    ``tau``: the passes' tau_int) and their kept steps (NaN: none yet) laid end to end in
+    ``buf`` (planner.optimal._ENTRY_LAYOUT names the pieces)."""
     power = power_basis(cp, d5)
     s = curve_grid(power, u, nodes, weight, end_splits)
     (h, m, b, c, sing, cap, sub_m, sub_b, sub_c, scale0, scale1, sd_kin, sd_boundary,
      sd_dyn, any_singular) = curve_terms(power, s, f, consts, tau, mvc_margin, singular_rtol)
-    n1 = h.shape[0]
-    tau_int = np.empty((n1, 2))
+    n = s.shape[0]
+    n1 = n - 1
+    p = sub_m.shape[0]
+    buf = np.empty(n + n1 + 6 * n + n + 6 * p + 2 * n1 + 2 * n1)
+    i = 0
+    for piece in (s, h, cap):
+        i = _put(buf, i, piece)
+    for piece in (m, b, c, sub_m, sub_b, sub_c):
+        i = _put(buf, i, piece.ravel())
     for k in range(n1):
-        tau_int[k, 0] = tau[0]
-        tau_int[k, 1] = tau[1]
+        buf[i + 2 * k] = tau[0]
+        buf[i + 2 * k + 1] = tau[1]
+    i += 2 * n1
+    buf[i:] = np.nan
     lo = math.inf
     hi = -math.inf
     for k in range(cap.shape[0]):
         lo = min(lo, cap[k])
         hi = max(hi, cap[k])
-    return (s, h, m, b, c, sing, cap, sub_m, sub_b, sub_c, tau_int, lo, hi, scale0, scale1,
-            sd_kin, sd_boundary, sd_dyn, any_singular)
+    return (buf, sing, lo, hi, scale0, scale1, sd_kin, sd_boundary, sd_dyn, any_singular)
+
+
+@njit(**_JIT)
+def _put(buf: np.ndarray, i: int, piece: np.ndarray) -> int:
+    """``piece`` (1-d) into ``buf`` from index i; the index after it."""
+    k = piece.shape[0]
+    buf[i:i + k] = piece
+    return i + k
