@@ -6,6 +6,7 @@ import dataclasses
 import math
 import subprocess
 import sys
+from fractions import Fraction
 
 import numpy as np
 import pytest
@@ -247,17 +248,34 @@ def test_torque_mvc_is_the_feasibility_boundary(coef, t1, t2, zero) -> None:
     assert mvc > 0.0
 
     def feasible(sd: float) -> bool:
-        lo, hi = sdd_bounds(m, b, c, tau, np.array([sd]))
-        ok = lo[0] <= hi[0] + 1e-12 * max(1.0, abs(hi[0]))
-        p = b[0] * sd * sd + c[0] * sd
-        sing = np.abs(m[0]) == 0.0
-        return bool(ok and np.all(np.abs(p[sing]) <= tau[sing] * (1 + 1e-12)))
+        """Some sdd meets |m_i sdd + b_i sd^2 + c_i sd| <= tau_i for both wheels, decided in
+        exact rational arithmetic (an independent computation: with a tiny m the sdd bounds
+        are huge and nearly equal, and a float comparison of them cannot tell a point 1e-6
+        above the boundary from one on it)."""
+        x = Fraction(float(sd))
+        lows, highs = [], []
+        for mi, bi, ci, ti in zip(m[0].tolist(), b[0].tolist(), c[0].tolist(), tau.tolist(),
+                                  strict=True):
+            mi, ti = Fraction(mi), Fraction(ti)
+            p = Fraction(bi) * x * x + Fraction(ci) * x
+            if mi == 0:
+                if abs(p) > ti:
+                    return False
+                continue
+            a1, a2 = (-ti - p) / mi, (ti - p) / mi
+            lows.append(min(a1, a2))
+            highs.append(max(a1, a2))
+        return not lows or max(lows) <= min(highs)
 
     if math.isinf(mvc):
         assert all(feasible(v) for v in (1.0, 10.0, 1e3))
         return
+    # The float boundary is the exact one to 1e-6 (relative): feasible below it, not above.
+    assert feasible(mvc * (1.0 - 1e-6))
     for f in np.linspace(0.0, 0.999, 20):
         assert feasible(f * mvc)
+        lo, hi = sdd_bounds(m, b, c, tau, np.array([f * mvc]))  # the solver's own bounds agree
+        assert lo[0] <= hi[0] + 1e-12 * max(1.0, abs(hi[0]))
     assert not feasible(mvc * (1.0 + 1e-6) + 1e-300)
 
 
