@@ -57,6 +57,7 @@ class Planner:
         self.line_bounds = LineBounds.of(self.line_limits)
         self.rotation_units = rotation_units(self.model)
         self.curve_cache = CurveSpeedCache(self.model)
+        self.curve_cache.warm()
         self.retime_cache = RetimeCache(self.model)
         self.retime_cache.warm(DEFAULT_SETTINGS)
         self.reuse = reuse

@@ -81,17 +81,18 @@ def curve_speed(model: DiffDriveModel, curve: Bezier5, rule: KnotRule | None = N
     """Largest constant pseudovelocity on ``curve`` (eq. 24), the paper's way plus a check."""
     rule = rule or KnotRule()
     tau = model.tau_max
+    consts = _constants(model)
     dense = _DENSE
     z1_d, z2_d = curve.zeta(dense)
     knots = curvature_knots(z1_d[:, 1] / z1_d[:, 0], rule)
-    kin_d, dyn_d, _, _ = _limits(model, z1_d, z2_d)
+    kin_d, dyn_d, _, _ = _limits(consts, z1_d, z2_d)
     # The true functions near their dense-grid minima are evaluated in the same call as the
     # knots (one evaluation of the curve instead of three).
     zoom_kin = _brackets(dense, kin_d)
     zoom_dyn = _brackets(dense, dyn_d)
     nk = len(knots)
     z1_a, z2_a = curve.zeta(np.concatenate((knots, zoom_kin, zoom_dyn)))
-    kin_a, dyn_a, b_a, c_a = _limits(model, z1_a, z2_a)
+    kin_a, dyn_a, b_a, c_a = _limits(consts, z1_a, z2_a)
 
     # Steps 1-2: splines of sd_max, b, c on the knots; global minimum of the sd_max spline.
     b_k, c_k = b_a[:nk], c_a[:nk]
@@ -146,37 +147,25 @@ def curve_speed(model: DiffDriveModel, curve: Bezier5, rule: KnotRule | None = N
 
 
 def _limits(
-    model: DiffDriveModel, z1: np.ndarray, z2: np.ndarray
+    consts: np.ndarray, z1: np.ndarray, z2: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(sd_max(s) of eq. 20, the largest constant sd of eq. 24 at s, b(s), c(s)).
 
-    eq. 19 written out per wheel (the hot path of the planner):
-        w = J^-1 zeta',  b = M J^-1 zeta'' + k [w2 (w1 - w2), -w1 (w1 - w2)],  c = fv w.
+    eq. 19 written out per wheel (the hot path of paper mode: compiled, one point at a
+    time, :func:`planner.optimal_kernels.curve_limits`; ``consts``: :func:`_constants`):
+        w = J^-1 zeta',  b = M J^-1 zeta'' + k [w2 (w1 - w2), -w1 (w1 - w2)],  c = fv w,
+        sd_max = min_i qd_max_i / |w_i|,  sd_eq24 = min_i first_violation_speed(b_i, c_i).
     """
-    R, L = model.robot.wheel_radius, model.robot.half_track
+    from .optimal_kernels import curve_limits  # (numba: loaded by the first Planner)
+
+    return curve_limits(z1, z2, consts)
+
+
+def _constants(model: DiffDriveModel) -> np.ndarray:
+    """What :func:`_limits` needs of the model: R, L, M11, M12, k, fv, qd_max, tau_max."""
     (m11, m12), _ = model.M
-    k = model.k
-    v1, o1 = z1[:, 0], z1[:, 1]
-    lo1 = L * o1
-    w1 = (v1 + lo1) / R
-    w2 = (v1 - lo1) / R
-    lo2 = L * z2[:, 1]
-    a1 = (z2[:, 0] + lo2) / R
-    a2 = (z2[:, 0] - lo2) / R
-    dw = w1 - w2
-    n = len(v1)
-    b = np.empty((n, 2))
-    c = np.empty((n, 2))
-    b[:, 0] = m11 * a1 + m12 * a2 + k * w2 * dw
-    b[:, 1] = m12 * a1 + m11 * a2 - k * w1 * dw
-    c[:, 0] = model.fv[0] * w1
-    c[:, 1] = model.fv[1] * w2
-    qd_max = model.qd_max
-    with np.errstate(divide="ignore"):
-        kin = np.minimum(qd_max[0] / np.abs(w1), qd_max[1] / np.abs(w2))
-    fv = first_violation_speed(b, c, model.tau_max)
-    dyn = np.minimum(fv[:, 0], fv[:, 1])  # not .min(axis=1): slow along a length-2 axis
-    return kin, dyn, b, c
+    return np.array((model.robot.wheel_radius, model.robot.half_track, m11, m12, model.k,
+                     *model.fv, *model.qd_max, *model.tau_max), dtype=float)
 
 
 def _brackets(grid: np.ndarray, values: np.ndarray) -> np.ndarray:
@@ -249,3 +238,8 @@ class CurveSpeedCache:
     def clear(self) -> None:
         with self._lock:
             self._items.clear()
+
+    def warm(self) -> None:
+        """Load the compiled limits now (compile them, the first time on a machine): one
+        corner's speed, not kept, so that no plan waits for them."""
+        curve_speed(self.model, Bezier5.corner((-0.1, 0.0), (0.0, 0.0), (0.0, 0.1), 3))

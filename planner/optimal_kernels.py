@@ -1,4 +1,5 @@
-"""Compiled inner loops of the optimal retiming (:mod:`planner.optimal`).
+"""Compiled inner loops of the optimal retiming (:mod:`planner.optimal`), and paper mode's
+curve limits at many points (:func:`planner.curve_speed._limits`).
 
 The passes step node by node, and a new curve's tables are a few hundred small array
 expressions: in plain Python or numpy both are bound by the interpreter's per-operation cost
@@ -798,3 +799,40 @@ def _put(buf: np.ndarray, i: int, piece: np.ndarray) -> int:
     k = piece.shape[0]
     buf[i:i + k] = piece
     return i + k
+
+
+# ---------------------------------------------------------------------- paper mode's limits
+@njit(**_JIT)
+def curve_limits(z1: np.ndarray, z2: np.ndarray, consts: np.ndarray):
+    """planner.curve_speed._limits at the rows of zeta' ``z1`` and zeta'' ``z2`` (n, 2):
+    (sd_max of eq. 20 (n,), the largest constant sd of eq. 24 (n,), b (n, 2), c (n, 2));
+    ``consts`` = (R, L, M11, M12, k, fv_1, fv_2, qd_max_1, qd_max_2, tau_max_1, tau_max_2).
+    The same operations in the same order as that function's numpy expressions (eq. 19
+    written out per wheel), one point at a time."""
+    R, L, m11, m12, kc = consts[0], consts[1], consts[2], consts[3], consts[4]
+    fv0, fv1, qd0, qd1, t0, t1 = consts[5], consts[6], consts[7], consts[8], consts[9], consts[10]
+    n = z1.shape[0]
+    kin = np.empty(n)
+    dyn = np.empty(n)
+    b = np.empty((n, 2))
+    c = np.empty((n, 2))
+    for i in range(n):
+        v1 = z1[i, 0]
+        lo1 = L * z1[i, 1]
+        w1 = (v1 + lo1) / R
+        w2 = (v1 - lo1) / R
+        lo2 = L * z2[i, 1]
+        a1 = (z2[i, 0] + lo2) / R
+        a2 = (z2[i, 0] - lo2) / R
+        dw = w1 - w2
+        b0 = m11 * a1 + m12 * a2 + kc * w2 * dw
+        b1 = m12 * a1 + m11 * a2 - kc * w1 * dw
+        c0 = fv0 * w1
+        c1 = fv1 * w2
+        b[i, 0] = b0
+        b[i, 1] = b1
+        c[i, 0] = c0
+        c[i, 1] = c1
+        kin[i] = min(qd0 / abs(w1), qd1 / abs(w2))
+        dyn[i] = min(_first_violation(b0, c0, t0), _first_violation(b1, c1, t1))
+    return kin, dyn, b, c
