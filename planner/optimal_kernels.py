@@ -766,7 +766,7 @@ def curve_entry(cp: np.ndarray, d5: np.ndarray, u: np.ndarray, nodes: int, weigh
     sing, the least and largest cap, scale0, scale1, sd_kin, sd_boundary, sd_dyn,
     any_singular) with curve_terms' arrays, the intervals' torque limits (every one at
     ``tau``: the passes' tau_int) and their kept steps (NaN: none yet) laid end to end in
-    ``buf`` (planner.optimal._ENTRY_LAYOUT names the pieces)."""
+    ``buf`` (planner.optimal._entry_views takes the pieces)."""
     power = power_basis(cp, d5)
     s = curve_grid(power, u, nodes, weight, end_splits)
     (h, m, b, c, sing, cap, sub_m, sub_b, sub_c, scale0, scale1, sd_kin, sd_boundary,
