@@ -228,7 +228,6 @@ class _ConstSeg:
         return out
 
 
-
 def _rates(m: np.ndarray, b: np.ndarray, c: np.ndarray, tau: np.ndarray, v: np.ndarray,
            accel: bool) -> np.ndarray:
     """U(v) (accel) or D(v) (braking magnitude) of a constant segment at the speeds v (the
@@ -355,8 +354,9 @@ class _Grid(NamedTuple):
 
 def _curve_forward(cs: _CurveState, q0: float, qb: np.ndarray, tau: np.ndarray
                    ) -> tuple[_Grid, PhaseProfile]:
-    """:func:`_forward` from q0 under the braking limit qb, its profile and its check
-    (:func:`_violation`), in one compiled call."""
+    """:func:`_forward` from q0 under the braking limit qb, its profile and its torque check
+    (per interval and wheel, max |tau_i| / tau_i over its sub-samples, both ends included:
+    :func:`planner.optimal_kernels.torque_ratio`), in one compiled call."""
     cv, tb = cs.cv, cs.tables
     status, worst, buf = kernels.curve_forward(cv.m, cv.b, cv.c, cv.sing, cv.h, tb.tau, q0,
                                                qb, cs.cap, tb.fcap, cv.s, cv.sub_m, cv.sub_b,
@@ -573,8 +573,7 @@ class RetimeCache:
         # curve through every step of a retiming, not kept.
         curve = Bezier5.corner((-0.1, 0.0), (0.0, 0.0), (0.0, 0.1), 3)
         kernels.curve_shape(curve.control_points, _SHAPE_QUANTUM)
-        cv = _curve(self.model, curve, tau, st)
-        tb = _tables(cv, _interval_limits(tau, cv.h.size))
+        cv, tb = _new_curve(np.array(curve.control_points), tau, st, self._consts)
         qb = _backward(cv, tb, 0.0, cv.cap)
         _curve_forward(_CurveState(cv, cv.cap, cv.h, tb), 0.0, qb, tau)
         line = self.line(Line((0.0, 0.0), (1.0, 0.0)), tau, st)
@@ -636,13 +635,6 @@ class RetimeCache:
         return out
 
 
-def _tables(cv: _Curve, tau_int: np.ndarray) -> _Tables:
-    """Pass data of a curve for per-interval torque limits ``tau_int`` (N-1, 2), no steps
-    kept yet."""
-    n = cv.h.size
-    return _Tables(tau_int, _nans(n), _nans(n))
-
-
 def _patched(tb: _Tables, cv: _Curve, tau_int: np.ndarray, rows: np.ndarray) -> _Tables:
     """``tb`` with the new torque limits ``tau_int`` (lowered on the intervals ``rows``) and
     no cap steps kept next to those intervals (a repair lowers their limits and maybe the
@@ -654,12 +646,6 @@ def _patched(tb: _Tables, cv: _Curve, tau_int: np.ndarray, rows: np.ndarray) -> 
         fcap[lo:hi] = np.nan
         bcap[lo:hi] = np.nan
     return _Tables(tau_int, fcap, bcap)
-
-
-def _violation(cv: _Curve, q: np.ndarray, tau: np.ndarray) -> np.ndarray:
-    """Per interval and wheel, max |tau_i| / tau_i over its sub-samples (both ends included;
-    q linear in s, sdd constant), shape (N-1, 2)."""
-    return kernels.torque_ratio(q, cv.h, cv.sub_m, cv.sub_b, cv.sub_c, tau)
 
 
 def _backward(cv: _Curve, tb: _Tables, q_end: float, cap: np.ndarray) -> np.ndarray:
@@ -734,13 +720,6 @@ def retime_traced(
         return out, None, trace
     except RetimeInfeasibleError as exc:
         return segments, str(exc), None
-
-
-def _interval_limits(tau: np.ndarray, n: int) -> np.ndarray:
-    """(n, 2) writable per-interval torque limits, all tau (np.tile costs ten times more)."""
-    out = np.empty((n, 2))
-    out[:] = tau
-    return out
 
 
 @dataclass(slots=True)
