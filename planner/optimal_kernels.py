@@ -1,5 +1,5 @@
 """Compiled inner loops of the optimal retiming (:mod:`planner.optimal`), and paper mode's
-curve limits at many points (:func:`planner.curve_speed._limits`).
+constant curve speed (:func:`planner.curve_speed.curve_speed`: knots, splines, ADLC, check).
 
 The passes step node by node, and a new curve's tables are a few hundred small array
 expressions: in plain Python or numpy both are bound by the interpreter's per-operation cost
@@ -8,7 +8,8 @@ over scalars, compiled by numba (``cache=True``: the machine code is kept next t
 after the first compilation).  Without numba they run as plain Python, correctly but slowly.
 
 Every formula is the one documented in :mod:`planner.optimal` (module docstring, ``_Curve``,
-``_Tables``); the notation here follows it.  Arrays are float64; a NaN in a kept-step array
+``_Tables``) or, for the curve speed, :mod:`planner.curve_speed`; the notation here follows
+them.  Arrays are float64; a NaN in a kept-step array
 (``fcap``, ``bcap``) means "not computed yet".
 """
 
@@ -801,38 +802,315 @@ def _put(buf: np.ndarray, i: int, piece: np.ndarray) -> int:
     return i + k
 
 
-# ---------------------------------------------------------------------- paper mode's limits
+# ---------------------------------------------------------------------- paper mode's curve speed
+# planner.curve_speed (Section IV-B, eq. 24, Algorithm 1 steps 6-7): a new corner's knots,
+# splines, ADLC and check in one call.  Each piece below is named after the step it does.
+_DENSE_POINTS = 129  # the check's grid on s in [0, 1] (planner.curve_speed.DENSE_POINTS)
+_ZOOM_POINTS = 33  # each zoom grid around a dense-grid minimum
+
+
 @njit(**_JIT)
-def curve_limits(z1: np.ndarray, z2: np.ndarray, consts: np.ndarray):
-    """planner.curve_speed._limits at the rows of zeta' ``z1`` and zeta'' ``z2`` (n, 2):
-    (sd_max of eq. 20 (n,), the largest constant sd of eq. 24 (n,), b (n, 2), c (n, 2));
-    ``consts`` = (R, L, M11, M12, k, fv_1, fv_2, qd_max_1, qd_max_2, tau_max_1, tau_max_2).
-    The same operations in the same order as that function's numpy expressions (eq. 19
-    written out per wheel), one point at a time."""
+def _zeta(power: np.ndarray, u: float) -> tuple[float, float, float, float]:
+    """zeta'(u) = |f'| [1, kappa], zeta''(u) = (f'.f''/|f'|) [1, kappa] + |f'| [0, kappa']
+    (planner.path.Bezier5.zeta at one point)."""
+    x1, y1, x2, y2, x3, y3 = _derivatives(power, u)
+    speed2 = x1 * x1 + y1 * y1
+    speed = math.sqrt(speed2)
+    c12 = x1 * y2 - y1 * x2
+    dot12 = x1 * x2 + y1 * y2
+    inv3 = 1.0 / (speed2 * speed)
+    kappa = c12 * inv3
+    dkappa = ((x1 * y3 - y1 * x3) - 3.0 * c12 * dot12 / speed2) * inv3
+    dspeed = dot12 / speed
+    return speed, speed * kappa, dspeed, dspeed * kappa + speed * dkappa
+
+
+@njit(**_JIT)
+def _point_limits(power: np.ndarray, u: float, consts: np.ndarray, out: np.ndarray,
+                  i: int) -> None:
+    """Row i of ``out`` (n, 7): (sd_max of eq. 20, the largest constant sd of eq. 24, b_1,
+    b_2, c_1, c_2, kappa) at u; ``consts`` = (R, L, M11, M12, k, fv_1, fv_2, qd_max_1, qd_max_2,
+    tau_max_1, tau_max_2).  Eq. 19 written out per wheel:
+        w = J^-1 zeta',  b = M J^-1 zeta'' + k [w2 (w1 - w2), -w1 (w1 - w2)],  c = fv w."""
     R, L, m11, m12, kc = consts[0], consts[1], consts[2], consts[3], consts[4]
-    fv0, fv1, qd0, qd1, t0, t1 = consts[5], consts[6], consts[7], consts[8], consts[9], consts[10]
-    n = z1.shape[0]
-    kin = np.empty(n)
-    dyn = np.empty(n)
-    b = np.empty((n, 2))
-    c = np.empty((n, 2))
-    for i in range(n):
-        v1 = z1[i, 0]
-        lo1 = L * z1[i, 1]
-        w1 = (v1 + lo1) / R
-        w2 = (v1 - lo1) / R
-        lo2 = L * z2[i, 1]
-        a1 = (z2[i, 0] + lo2) / R
-        a2 = (z2[i, 0] - lo2) / R
-        dw = w1 - w2
-        b0 = m11 * a1 + m12 * a2 + kc * w2 * dw
-        b1 = m12 * a1 + m11 * a2 - kc * w1 * dw
-        c0 = fv0 * w1
-        c1 = fv1 * w2
-        b[i, 0] = b0
-        b[i, 1] = b1
-        c[i, 0] = c0
-        c[i, 1] = c1
-        kin[i] = min(qd0 / abs(w1), qd1 / abs(w2))
-        dyn[i] = min(_first_violation(b0, c0, t0), _first_violation(b1, c1, t1))
-    return kin, dyn, b, c
+    z10, z11, z20, z21 = _zeta(power, u)
+    lo1 = L * z11
+    w1 = (z10 + lo1) / R
+    w2 = (z10 - lo1) / R
+    lo2 = L * z21
+    a1 = (z20 + lo2) / R
+    a2 = (z20 - lo2) / R
+    dw = w1 - w2
+    b0 = m11 * a1 + m12 * a2 + kc * w2 * dw
+    b1 = m12 * a1 + m11 * a2 - kc * w1 * dw
+    c0 = consts[5] * w1
+    c1 = consts[6] * w2
+    out[i, 0] = min(consts[7] / abs(w1), consts[8] / abs(w2))
+    out[i, 1] = min(_first_violation(b0, c0, consts[9]), _first_violation(b1, c1, consts[10]))
+    out[i, 2] = b0
+    out[i, 3] = b1
+    out[i, 4] = c0
+    out[i, 5] = c1
+    out[i, 6] = z11 / z10
+
+
+@njit(**_JIT)
+def _knot_step(kappa: float, rule: np.ndarray) -> float:
+    """Fig. 8: ds = ds_min + (ds_max - ds_min) (1 - u)^2, u = (|kappa| - kappa_min) /
+    (kappa_max - kappa_min) clipped to [0, 1]; ``rule`` = (ds_max, ds_min, kappa_min,
+    kappa_max) (planner.spline.KnotRule)."""
+    u = min(max((kappa - rule[2]) / (rule[3] - rule[2]), 0.0), 1.0)
+    return rule[1] + (rule[0] - rule[1]) * (1.0 - u) * (1.0 - u)
+
+
+@njit(**_JIT)
+def _knots(kap: np.ndarray, rule: np.ndarray) -> np.ndarray:
+    """Step 1, Fig. 7: s_h = s_{h-1} + ds from 0 to 1, ds from |kappa| at s_{h-1}
+    (interpolated on the uniform grid ``kap``) and, so that a step does not jump over a
+    curvature peak, no larger than the step the largest grid |kappa| inside it asks for."""
+    n = kap.shape[0] - 1
+    out = np.empty(int(math.ceil(1.0 / rule[1])) + 2)
+    out[0] = 0.0
+    count = 1
+    s = 0.0
+    while True:
+        i = min(int(s * n), n - 1)
+        ds = _knot_step(kap[i] + (kap[i + 1] - kap[i]) * (s * n - i), rule)
+        j = min(int((s + ds) * n) + 1, n)
+        top = kap[i]
+        for q in range(i + 1, j + 1):
+            top = max(top, kap[q])
+        ds = min(ds, _knot_step(top, rule))
+        s += ds
+        if s >= 1.0 - 0.5 * rule[1]:
+            break
+        out[count] = s
+        count += 1
+    out[count] = 1.0
+    return out[:count + 1]
+
+
+@njit(**_JIT)
+def _natural_spline(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Natural cubic spline through (x_j, y_j) (n, k), k columns at once: (B, C, D) (n-1, k)
+    of S(t) = y_j + B_j t + C_j t^2 + D_j t^3 on [x_j, x_{j+1}], t = x - x_j.  The second
+    derivatives m_j (m_0 = m_{n-1} = 0) solve the tridiagonal system
+        h_{j-1} m_{j-1} + 2 (h_{j-1} + h_j) m_j + h_j m_{j+1} = 6 (dy_j - dy_{j-1}),
+    dy_j = (y_{j+1} - y_j) / h_j, by elimination (diagonally dominant: no pivoting); then
+    B = dy - h (2 m_j + m_{j+1}) / 6,  C = m_j / 2,  D = (m_{j+1} - m_j) / (6 h)."""
+    n, k = y.shape
+    h = np.empty(n - 1)
+    dy = np.empty((n - 1, k))
+    for j in range(n - 1):
+        h[j] = x[j + 1] - x[j]
+        for c in range(k):
+            dy[j, c] = (y[j + 1, c] - y[j, c]) / h[j]
+    mom = np.zeros((n, k))
+    if n > 2:
+        upper = np.empty(n - 2)  # the eliminated system's super-diagonal and right side
+        rhs = np.empty((n - 2, k))
+        for i in range(n - 2):
+            diag = 2.0 * (h[i] + h[i + 1])
+            if i > 0:
+                diag -= h[i] * upper[i - 1]
+            upper[i] = h[i + 1] / diag
+            for c in range(k):
+                r = 6.0 * (dy[i + 1, c] - dy[i, c])
+                if i > 0:
+                    r -= h[i] * rhs[i - 1, c]
+                rhs[i, c] = r / diag
+        for c in range(k):
+            mom[n - 2, c] = rhs[n - 3, c]
+        for i in range(n - 4, -1, -1):
+            for c in range(k):
+                mom[i + 1, c] = rhs[i, c] - upper[i] * mom[i + 2, c]
+    B = np.empty((n - 1, k))
+    C = np.empty((n - 1, k))
+    D = np.empty((n - 1, k))
+    for j in range(n - 1):
+        for c in range(k):
+            B[j, c] = dy[j, c] - h[j] * (2.0 * mom[j, c] + mom[j + 1, c]) / 6.0
+            C[j, c] = 0.5 * mom[j, c]
+            D[j, c] = (mom[j + 1, c] - mom[j, c]) / (6.0 * h[j])
+    return B, C, D
+
+
+@njit(**_JIT)
+def _stationary(b3: float, b2: float, b1: float, h: float) -> tuple[float, float]:
+    """The roots t in (0, h) of S'(t) = b1 + 2 b2 t + 3 b3 t^2, 0.0 for each one missing
+    (which only repeats a knot): the cancellation-free pair t1 = q / a, t2 = c / q,
+    q = -(b + sign(b) sqrt(b^2 - 4ac)) / 2 with a = 3 b3, b = 2 b2, c = b1 (t2 is the root
+    of the linear case a = 0)."""
+    a, b, c = 3.0 * b3, 2.0 * b2, b1
+    q = -0.5 * (b + math.copysign(math.sqrt(b * b - 4.0 * a * c), b))
+    t1 = q / a
+    t2 = c / q
+    if not (t1 > 0.0 and t1 < h):  # (NaN, where b^2 < 4ac, compares False)
+        t1 = 0.0
+    if not (t2 > 0.0 and t2 < h):
+        t2 = 0.0
+    return t1, t2
+
+
+@njit(**_JIT)
+def _argmin(v: np.ndarray) -> int:
+    """np.argmin: the first smallest entry (the first NaN if there is one)."""
+    k = 0
+    for i in range(v.shape[0]):
+        if math.isnan(v[i]):
+            return i
+        if v[i] < v[k]:
+            k = i
+    return k
+
+
+@njit(**_JIT)
+def _zoom(values: np.ndarray, out: np.ndarray, at: int) -> int:
+    """Zoom grids (into ``out`` from ``at``) over the four dense-grid intervals around the
+    smallest value and around the smallest one away from it (a narrow dip can hide next to
+    a node that is not the smallest, and the two ends of a curve often tie)."""
+    n = values.shape[0]
+    k1 = _argmin(values)
+    rest = values.copy()
+    rest[max(k1 - 4, 0):k1 + 5] = math.inf
+    k2 = _argmin(rest)
+    for k in (k1, k2):
+        lo = max(k - 2, 0) / (n - 1)
+        hi = min(k + 2, n - 1) / (n - 1)
+        for j in range(_ZOOM_POINTS):
+            out[at] = lo + (hi - lo) * (j / (_ZOOM_POINTS - 1))
+            at += 1
+    return at
+
+
+@njit(**_JIT)
+def _parabola_min(v: np.ndarray) -> float:
+    """Smallest value, refined by the parabola through it and its two neighbours."""
+    k = _argmin(v)
+    best = v[k]
+    if 0 < k < v.shape[0] - 1:
+        denom = v[k - 1] - 2.0 * v[k] + v[k + 1]
+        if denom > 0.0:
+            d = v[k - 1] - v[k + 1]
+            best = min(best, v[k] - 0.125 * (d * d) / denom)
+    return best
+
+
+@njit(**_JIT)
+def _min(v: np.ndarray) -> float:
+    """np.min (NaN if there is one)."""
+    return v[_argmin(v)]
+
+
+@njit(**_JIT)
+def curve_speed(power: np.ndarray, consts: np.ndarray, rule: np.ndarray) -> np.ndarray:
+    """Largest constant pseudovelocity on the Bezier curve with power-basis matrix ``power``
+    (6, 8), the paper's way (Algorithm 1 steps 6-7) plus a check; ``consts`` as
+    :func:`_point_limits`, ``rule`` as :func:`_knot_step`.
+
+    One array: (sd, sd_kin, sd_boundary, sd_dyn, sd_paper, nk, np), then the nk knots, then
+    np ADLC peaks as (s, wheel, torque at sd_dyn_0) (planner.curve_speed.curve_speed gives
+    them names).
+    """
+    nd = _DENSE_POINTS
+    dense = np.empty((nd, 7))
+    for i in range(nd):
+        _point_limits(power, i / (nd - 1), consts, dense, i)
+    # Step 1: knots spaced by curvature, the limits there (and on the check's zoom grids,
+    # in the same pass over the curve), splines of sd_max, b and c through them.
+    knots = _knots(np.abs(dense[:, 6]), rule)
+    nk = knots.shape[0]
+    zoom_at = np.empty(4 * _ZOOM_POINTS)
+    _zoom(dense[:, 0], zoom_at, 0)
+    _zoom(dense[:, 1], zoom_at, 2 * _ZOOM_POINTS)
+    at_knots = np.empty((nk, 7))
+    for j in range(nk):
+        _point_limits(power, knots[j], consts, at_knots, j)
+    zoomed = np.empty((4 * _ZOOM_POINTS, 7))
+    for j in range(4 * _ZOOM_POINTS):
+        _point_limits(power, zoom_at[j], consts, zoomed, j)
+
+    y = np.empty((nk, 5))  # sd_max, b_1, b_2, c_1, c_2
+    y[:, 0] = at_knots[:, 0]
+    y[:, 1:] = at_knots[:, 2:6]
+    B, C, D = _natural_spline(knots, y)
+    # Step 2: sd_kin = the global minimum of the sd_max spline, over its knots and
+    # stationary points.
+    sd_kin = _min(y[:, 0])
+    for j in range(nk - 1):
+        for t in _stationary(D[j, 0], C[j, 0], B[j, 0], knots[j + 1] - knots[j]):
+            v = y[j, 0] + t * (B[j, 0] + t * (C[j, 0] + t * D[j, 0]))
+            if v < sd_kin or math.isnan(v):
+                sd_kin = v
+
+    # Step 3: eq. 24 at s = 0 and s = 1 (the dense grid's ends).
+    sd_boundary = min(dense[0, 1], dense[nd - 1, 1])
+    sd0 = sd_kin if not sd_boundary < sd_kin else sd_boundary
+
+    # Step 4: the ADLC, tau_i = b_i sd0^2 + c_i sd0 as one spline per wheel (its
+    # coefficients the same combination of b_i's and c_i's); wherever one of its knots or
+    # stationary points has |tau_i| > tau_max_i, eq. 24 solved with the splines' b_i, c_i
+    # there gives sd_dyn_k.  Rows as planner.spline's critical points: the nk knots, then
+    # each interval's first root, then its second.
+    sq = sd0 * sd0
+    tau = consts[9:11]
+    rows = 3 * nk - 2
+    peak_s = np.full((rows, 2), np.nan)  # NaN: no peak at (row, wheel)
+    peak_tau = np.empty((rows, 2))
+    sd_dyn = math.inf
+    for row in range(rows):
+        for w in range(2):
+            j, t = 0, 0.0
+            if row < nk:
+                s = knots[row]
+            else:
+                j = (row - nk) % (nk - 1)
+                roots = _stationary(sq * D[j, 1 + w] + sd0 * D[j, 3 + w],
+                                    sq * C[j, 1 + w] + sd0 * C[j, 3 + w],
+                                    sq * B[j, 1 + w] + sd0 * B[j, 3 + w],
+                                    knots[j + 1] - knots[j])
+                t = roots[0] if row < 2 * nk - 1 else roots[1]
+                s = knots[j] + t
+            if row < nk:
+                val = sq * y[row, 1 + w] + sd0 * y[row, 3 + w]
+            else:
+                val = (sq * y[j, 1 + w] + sd0 * y[j, 3 + w]) + t * (
+                    (sq * B[j, 1 + w] + sd0 * B[j, 3 + w]) + t * (
+                        (sq * C[j, 1 + w] + sd0 * C[j, 3 + w])
+                        + t * (sq * D[j, 1 + w] + sd0 * D[j, 3 + w])))
+            if not abs(val) > tau[w] * (1.0 + 1e-9):
+                continue
+            i = min(max(_search(knots, s, True) - 1, 0), nk - 2)  # (s's interval, found again)
+            u = s - knots[i]
+            bw = y[i, 1 + w] + u * (B[i, 1 + w] + u * (C[i, 1 + w] + u * D[i, 1 + w]))
+            cw = y[i, 3 + w] + u * (B[i, 3 + w] + u * (C[i, 3 + w] + u * D[i, 3 + w]))
+            peak_s[row, w] = s
+            peak_tau[row, w] = val
+            sd_k = _first_violation(bw, cw, tau[w])
+            if sd_k < sd_dyn or math.isnan(sd_k):
+                sd_dyn = sd_k
+    sd_paper = sd_dyn if sd_dyn < sd0 else sd0
+
+    # The check against the true functions: the dense grid and the zoomed minima.
+    z = _ZOOM_POINTS
+    kin_true = min(_min(dense[:, 0]), min(_parabola_min(zoomed[:z, 0]),
+                                          _parabola_min(zoomed[z:2 * z, 0])))
+    dyn_true = min(_min(dense[:, 1]), min(_parabola_min(zoomed[2 * z:3 * z, 1]),
+                                          _parabola_min(zoomed[3 * z:, 1])))
+    # A hair below the kinematic minimum, so that rounding never lifts a wheel above qd_max.
+    sd = min(sd_paper, kin_true * (1.0 - 1e-9), dyn_true)
+    count = 0
+    for row in range(rows):
+        for w in range(2):
+            count += 0 if math.isnan(peak_s[row, w]) else 1
+    out = np.empty(7 + nk + 3 * count)
+    out[0], out[1], out[2], out[3], out[4] = sd, sd_kin, sd_boundary, sd_dyn, sd_paper
+    out[5], out[6] = nk, count
+    out[7:7 + nk] = knots
+    at = 7 + nk
+    for row in range(rows):
+        for w in range(2):
+            if not math.isnan(peak_s[row, w]):
+                out[at], out[at + 1], out[at + 2] = peak_s[row, w], w, peak_tau[row, w]
+                at += 3
+    return out

@@ -114,6 +114,9 @@ class PlanOptions:
                                      f"{self.creep_speed!r}", field="creep_speed")
         if self.approach_distance is not None and not self.approach_distance > 0.0:
             raise PathParameterError("approach_distance must be > 0", field="approach_distance")
+        if not isinstance(self.knots, KnotRule):
+            raise PathParameterError("knots must be a KnotRule", field="knots")
+        self.knots.validate()
         object.__setattr__(self, "_valid", True)
 
 

@@ -488,10 +488,10 @@ def test_kernels_are_compiled_once() -> None:
         planner.plan(StartState(), pts)  # (paper mode: its curve speeds' limits)
     # (curve_terms, curve_grid and power_basis are compiled inside curve_entry, a new curve's
     # one call; forward_pass, grid_profile and torque_ratio inside curve_forward; the line
-    # staircases and line_profile inside line_brake and const_profile; paper mode's limits
-    # in curve_limits.)
+    # staircases and line_profile inside line_brake and const_profile; paper mode's knots,
+    # splines and check inside curve_speed.)
     names = ("backward_pass", "curve_entry", "curve_forward", "curve_shape", "line_brake",
-             "const_profile", "curve_limits")
+             "const_profile", "curve_speed")
     kernel = [getattr(kernels, name) for name in names]
     if not hasattr(kernel[0], "signatures"):
         pytest.skip("numba is not installed: the kernels run as plain Python")

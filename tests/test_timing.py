@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from scipy.interpolate import CubicSpline
 
 from twr.planner import (
     DiffDriveModel,
@@ -29,7 +30,7 @@ from twr.planner import (
 from twr.planner.curve_speed import curve_speed, first_violation_speed
 from twr.planner.path import Bezier5
 from twr.planner.robot import Reserve
-from twr.planner.spline import CubicSpline
+from twr.planner.spline import KnotRule
 from twr.planner.tvp import AccelLimits, TVPInfeasibleError, plan_tvp, tvp_time
 from twr.planner.waypoints import polyline_from_turns
 
@@ -221,15 +222,104 @@ def test_spline_error_is_bounded_on_paper_curves() -> None:
             z1k, z2k = c.zeta(cs.knots)
             z1, z2 = c.zeta(s)
             true = MODEL.speed_limit(z1)
-            spl = CubicSpline.fit(cs.knots, MODEL.speed_limit(z1k))
-            assert np.max(np.abs(spl(s)[:, 0] - true) / true) < 0.05
+            spl = CubicSpline(cs.knots, MODEL.speed_limit(z1k), bc_type="natural")
+            assert np.max(np.abs(spl(s) - true) / true) < 0.05
             assert abs(cs.sd_kin / np.min(true) - 1) < 0.01
             _, bk, ck = MODEL.path_coefficients(z1k, z2k)
             _, b, cc = MODEL.path_coefficients(z1, z2)
             sd = cs.sd
-            sb = CubicSpline.fit(cs.knots, np.column_stack((bk, ck)))(s)
+            sb = CubicSpline(cs.knots, np.column_stack((bk, ck)), bc_type="natural")(s)
             approx = sb[:, :2] * sd**2 + sb[:, 2:] * sd
             assert np.max(np.abs(approx - (b * sd**2 + cc * sd))) < 0.15 * MODEL.tau_max[0]
+
+
+def _spline_extrema(spl: CubicSpline) -> tuple[np.ndarray, np.ndarray]:
+    """Knots and interior stationary points of a scipy spline (one column): (s, value)."""
+    roots = spl.derivative().roots(extrapolate=False)
+    s = np.unique(np.concatenate((spl.x, roots[np.isfinite(roots)])))
+    return s, spl(s)
+
+
+@settings(max_examples=60, deadline=None)
+@given(turn=st.floats(5, 170), r=st.floats(0.005, 0.8), m=st.integers(3, 5),
+       sign=st.sampled_from([-1.0, 1.0]))
+def test_curve_speed_steps_match_scipy_splines(turn: float, r: float, m: int,
+                                               sign: float) -> None:
+    """Steps 6-7 recomputed with scipy's natural cubic splines on the planner's knots (an
+    implementation nobody here wrote): sd_kin is the sd_max spline's global minimum,
+    sd_boundary eq. 24 at the ends, and the ADLC's violated local maxima and sd_dyn the
+    torque splines' at sd_dyn_0 = min(sd_kin, sd_boundary)."""
+    c = corner(sign * turn, r, m)
+    cs = curve_speed(MODEL, c)
+    z1k, z2k = c.zeta(cs.knots)
+    _, bk, ck = MODEL.path_coefficients(z1k, z2k)
+    s_kin, v_kin = _spline_extrema(CubicSpline(cs.knots, MODEL.speed_limit(z1k),
+                                               bc_type="natural"))
+    assert cs.sd_kin == pytest.approx(np.min(v_kin), rel=1e-9)
+    z1e, z2e = c.zeta(np.array([0.0, 1.0]))
+    _, be, ce = MODEL.path_coefficients(z1e, z2e)
+    assert cs.sd_boundary == pytest.approx(
+        np.min(first_violation_speed(be, ce, MODEL.tau_max)), rel=1e-12)
+    sd0 = min(cs.sd_kin, cs.sd_boundary)
+    sd_dyn, peaks = math.inf, []
+    for w in range(2):
+        b_spl = CubicSpline(cs.knots, bk[:, w], bc_type="natural")
+        c_spl = CubicSpline(cs.knots, ck[:, w], bc_type="natural")
+        tau_spl = CubicSpline(cs.knots, bk[:, w] * sd0**2 + ck[:, w] * sd0, bc_type="natural")
+        s_pk, v_pk = _spline_extrema(tau_spl)
+        over = np.abs(v_pk) > MODEL.tau_max[w] * (1 + 1e-9)
+        # (a peak within 1e-9 of the limit may fall either side: neither counted nor missed)
+        near = np.abs(np.abs(v_pk) / MODEL.tau_max[w] - (1 + 1e-9)) < 1e-7
+        for s_ in s_pk[over & ~near]:
+            peaks.append((s_, w))
+            sd_dyn = min(sd_dyn, float(first_violation_speed(b_spl(s_), c_spl(s_),
+                                                             MODEL.tau_max[w])))
+    found = {(round(s_, 6), w) for s_, w, _ in cs.adlc_peaks}
+    assert {(round(s_, 6), w) for s_, w in peaks} <= found
+    if peaks and len(found) == len(peaks):
+        assert cs.sd_dyn == pytest.approx(sd_dyn, rel=1e-9)
+    assert cs.sd_paper == min(cs.sd_kin, cs.sd_boundary, cs.sd_dyn)
+    assert cs.sd <= cs.sd_paper and cs.spline_correction == cs.sd / cs.sd_paper
+
+
+@settings(max_examples=40, deadline=None)
+@given(turn=st.floats(5, 170), r=st.floats(0.005, 0.8), m=st.integers(3, 5),
+       ds_min=st.floats(0.005, 0.05), ds_max=st.floats(0.05, 0.25),
+       kappa_max=st.floats(2.0, 200.0))
+def test_knots_follow_the_step_law(turn: float, r: float, m: int, ds_min: float,
+                                   ds_max: float, kappa_max: float) -> None:
+    """Fig. 7-8: knots from 0 to 1, each step at most the law's step at the curvature where
+    it starts (the march reads kappa on a 129-point grid: within 1 % of the curvature), at
+    least ds_min (the last one at least half of it), and never past the largest curvature
+    inside it."""
+    rule = KnotRule(ds_max=ds_max, ds_min=ds_min, kappa_max=kappa_max)
+    c = corner(turn, r, m)
+    knots = curve_speed(MODEL, c, rule).knots
+    assert knots[0] == 0.0 and knots[-1] == 1.0
+    ds = np.diff(knots)
+    assert np.all(ds[:-1] >= ds_min * (1 - 1e-12)) and ds[-1] >= 0.5 * ds_min * (1 - 1e-12)
+
+    def law(kappa: np.ndarray) -> np.ndarray:
+        u = np.clip(np.abs(kappa) / kappa_max, 0.0, 1.0)
+        return ds_min + (ds_max - ds_min) * (1.0 - u) ** 2
+
+    kappa_at = np.abs(c.curvature(knots[:-1]))
+    slack = 0.01 * (ds_max - ds_min) + 1e-12
+    assert np.all(ds[:-1] <= law(kappa_at[:-1]) + slack)
+    for a, b in zip(knots[:-2], knots[1:-1], strict=True):
+        inside = np.abs(c.curvature(np.linspace(a, b, 50)))
+        assert b - a <= law(np.max(inside)) + slack
+
+
+@pytest.mark.parametrize("rule, words", [
+    (KnotRule(ds_min=0.0), "ds_min"), (KnotRule(ds_min=0.2, ds_max=0.1), "ds_max"),
+    (KnotRule(ds_max=2.0), "ds_max"), (KnotRule(kappa_max=0.0), "kappa_max"),
+    (KnotRule(kappa_max=math.inf), "kappa_max"), (KnotRule(ds_min=math.nan), "ds_min"),
+])
+def test_bad_knot_rule_is_refused(rule: KnotRule, words: str) -> None:
+    with pytest.raises(PathParameterError, match=words) as err:
+        PLANNER.plan(StartState(), [[1.0, 0.0], [1.0, 1.0]], PlanOptions(knots=rule))
+    assert err.value.field == "knots"
 
 
 def test_r_backoff_terminates_and_stays_feasible() -> None:
