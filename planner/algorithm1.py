@@ -101,10 +101,12 @@ class FoldContext:
     # Optimal mode without a jerk limit: the fold's TVPs only decide the corners (by their
     # durations) and are replaced by the retiming, so their phases are made only if used
     # (planner.profile.LazyProfile), and a sharp turn's stop-and-turn alternative is timed
-    # from durations alone, its rotation in units of the unit rotation of its sign
-    # (``rotations``: their TVP limits); paper mode builds everything as it goes.
+    # from durations alone (``by_durations``); paper mode builds everything as it goes.
+    # ``rotations``: the TVP limits of the unit rotations (rotation_units), in whose units
+    # every rotation is timed and made.
     lazy: bool = False
     rotations: tuple[AccelLimits, AccelLimits] | None = None
+    by_durations: bool = False
 
     @classmethod
     def of(cls, model: DiffDriveModel, lim: LineLimits, options: PlanOptions,
@@ -113,8 +115,8 @@ class FoldContext:
         jerk = (None if options.wheel_jerk_max is None
                 else options.wheel_jerk_max * model.robot.wheel_radius)
         lazy = options.mode == "optimal" and jerk is None
-        return cls(model, lim, options, curves, jerk, space, lazy,
-                   rotations if lazy and space is None else None)
+        return cls(model, lim, options, curves, jerk, space, lazy, rotations,
+                   lazy and space is None and rotations is not None)
 
 
 def rotation_units(model: DiffDriveModel) -> tuple[AccelLimits, AccelLimits]:
@@ -216,9 +218,18 @@ def rotation_segment(
     angle: float,
     target: int,
     wheel_jerk: float | None = None,
+    units: tuple[AccelLimits, AccelLimits] | None = None,
 ) -> TimedSegment:
+    """A rotation in place by ``angle`` from rest to rest, its TVP (or S-curve) on s in
+    [0, 1].  ``units``: :func:`rotation_units` of the model, whose limits over |angle| are
+    the rotation's (w, m, c scale with the angle, b with its square: eq. 23 divides by
+    |angle|), found without evaluating the model again; None: from the model."""
     rot = Rotation((float(position[0]), float(position[1])), float(yaw0), float(angle))
-    limits = segment_limits(model, rot, 0.0)
+    if units is None:
+        limits = segment_limits(model, rot, 0.0)
+    else:
+        unit, size = units[0 if angle >= 0.0 else 1], abs(float(angle))
+        limits = AccelLimits(unit.accel / size, unit.decel / size, unit.sd_max / size)
     if wheel_jerk is None:
         prof = plan_tvp(1.0, 0.0, 0.0, limits)
     else:  # wheel speeds are +-(L |angle| / R) sd
@@ -256,7 +267,8 @@ def fold(
     with the same way-points, end speeds and r from there on, that fold's corners are taken
     over as they are (each corner depends on nothing else): the result is the same as
     without ``previous``, bit for bit.  ``rotations``: :func:`rotation_units` of the model
-    (optimal mode times its stop-and-turn alternatives with them; None: as paper mode).
+    (every rotation is made from them, and optimal mode times its stop-and-turn
+    alternatives with them; None: from the model, and timed as paper mode).
     """
     ctx = FoldContext.of(model, lim, options, curves, space, rotations)
     segs: Runs[TimedSegment] = Runs(shift_segment)
@@ -271,9 +283,8 @@ def fold(
         if heading is not None:
             turn = wrap_scalar(first_yaw - heading)
             if abs(turn) > ANGLE_EPS:
-                segs.append(
-                    rotation_segment(model, state.a, heading, turn, 0, options.wheel_jerk_max)
-                )
+                segs.append(rotation_segment(model, state.a, heading, turn, 0,
+                                             options.wheel_jerk_max, ctx.rotations))
     n = len(targets)
     k = 0
     while k < n - 1:
@@ -421,7 +432,7 @@ def _fold_corner(
         # stopping at the way-point and turning in place; keep the faster of the two,
         # timed up to the next way-point.
         pivot_state = FoldState(state.a.copy(), state.v_a)
-        if ctx.rotations is not None and seg_line is not None:
+        if ctx.by_durations and seg_line is not None:
             # Durations only; the stop and the rotation are made if they win.  The rotation
             # alone bounds the stop-and-turn's time from below (the other terms are >= 0, and
             # so is a float sum's growth): where it is already no faster, the decision is made
@@ -444,7 +455,7 @@ def _fold_corner(
                 pivot = None
         if pivot is not None and (
             seg_line is None
-            or ctx.rotations is not None  # (it won above)
+            or ctx.by_durations  # (it won above)
             or _time_to(ctx, pivot_state, q, corner.v_end)
             + sum(s.duration for s in pivot)
             < _time_to(ctx, curve_state, q, corner.v_end)
@@ -512,7 +523,7 @@ def _pivot(ctx: FoldContext, corner: Corner, state: FoldState) -> list[TimedSegm
             field="points",
         ) from exc
     out.append(rotation_segment(ctx.model, p, line.yaw, corner.turn, k + 1,
-                                ctx.options.wheel_jerk_max))
+                                ctx.options.wheel_jerk_max, ctx.rotations))
     state.a = np.asarray(p, dtype=float)
     state.v_a = 0.0
     return out
