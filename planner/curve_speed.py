@@ -16,11 +16,11 @@ around the smallest one away from it, refined by a parabola) and lowered where t
 were optimistic, so that the limits hold exactly; :attr:`CurveSpeed.spline_correction`
 reports by how much.
 
-Splines: natural cubic splines through the knots, all columns at once; their global minimum
-and local maxima are searched in closed form over each interval's stationary points
-(planner/spline.py).  A new corner's steps run compiled, as one call
-(:func:`planner.optimal_kernels.curve_speed`): in numpy they were some sixty small array
-operations, 0.3 ms a corner, most of a paper-mode plan.
+Splines: natural cubic splines through the knots (spaced by :class:`planner.spline.KnotRule`),
+all columns at once; their global minimum and local maxima are searched in closed form over
+each interval's stationary points.  A new corner's steps run compiled, as one call
+(:func:`planner.optimal_kernels.curve_speed`): as numpy code they are some sixty small array
+operations, about 0.3 ms a corner, most of a paper-mode plan.
 """
 
 from __future__ import annotations
@@ -93,6 +93,7 @@ def _curve_speed(consts: np.ndarray, curve: Bezier5, rule: KnotRule) -> CurveSpe
     out = compiled(curve.power_basis, consts, _rule_array(rule))
     sd, sd_kin, sd_boundary, sd_dyn, sd_paper, nk, npk = out[:7].tolist()
     knots = out[7 : 7 + int(nk)]
+    knots.setflags(write=False)  # (kept in the cache, shared by every plan with the corner)
     peaks = out[7 + int(nk) :].reshape(int(npk), 3).tolist()
     return CurveSpeed(
         sd=sd,

@@ -220,6 +220,22 @@ def _derivatives(power: np.ndarray, u: float) -> tuple[float, float, float, floa
 
 
 @njit(**_JIT)
+def _zeta(power: np.ndarray, u: float) -> tuple[float, float, float, float]:
+    """zeta'(u) = |f'| [1, kappa], zeta''(u) = (f'.f''/|f'|) [1, kappa] + |f'| [0, kappa']
+    (planner.path.Bezier5.zeta at one point)."""
+    x1, y1, x2, y2, x3, y3 = _derivatives(power, u)
+    speed2 = x1 * x1 + y1 * y1
+    speed = math.sqrt(speed2)
+    c12 = x1 * y2 - y1 * x2
+    dot12 = x1 * x2 + y1 * y2
+    inv3 = 1.0 / (speed2 * speed)
+    kappa = c12 * inv3
+    dkappa = ((x1 * y3 - y1 * x3) - 3.0 * c12 * dot12 / speed2) * inv3
+    dspeed = dot12 / speed
+    return speed, speed * kappa, dspeed, dspeed * kappa + speed * dkappa
+
+
+@njit(**_JIT)
 def curve_terms(power: np.ndarray, s: np.ndarray, f: int, consts: np.ndarray,
                 tau: np.ndarray, mvc_margin: float, singular_rtol: float):
     """Everything :class:`planner.optimal._Curve` holds for the nodes ``s`` of a Bezier curve
@@ -257,17 +273,7 @@ def curve_terms(power: np.ndarray, s: np.ndarray, f: int, consts: np.ndarray,
         else:
             k = p // f
             u = s[k] + h[k] * ((p - k * f) / f)
-        x1, y1, x2, y2, x3, y3 = _derivatives(power, u)
-        speed2 = x1 * x1 + y1 * y1
-        speed = math.sqrt(speed2)
-        c12 = x1 * y2 - y1 * x2
-        dot12 = x1 * x2 + y1 * y2
-        inv3 = 1.0 / (speed2 * speed)
-        kappa = c12 * inv3
-        dkappa = ((x1 * y3 - y1 * x3) - 3.0 * c12 * dot12 / speed2) * inv3
-        dspeed = dot12 / speed
-        z10, z11 = speed, speed * kappa  # zeta'
-        z20, z21 = dspeed, dspeed * kappa + speed * dkappa  # zeta''
+        z10, z11, z20, z21 = _zeta(power, u)
         if p == 0:
             scale0 = z10
         if p == P - 1:
@@ -807,22 +813,6 @@ def _put(buf: np.ndarray, i: int, piece: np.ndarray) -> int:
 # splines, ADLC and check in one call.  Each piece below is named after the step it does.
 _DENSE_POINTS = 129  # the check's grid on s in [0, 1] (planner.curve_speed.DENSE_POINTS)
 _ZOOM_POINTS = 33  # each zoom grid around a dense-grid minimum
-
-
-@njit(**_JIT)
-def _zeta(power: np.ndarray, u: float) -> tuple[float, float, float, float]:
-    """zeta'(u) = |f'| [1, kappa], zeta''(u) = (f'.f''/|f'|) [1, kappa] + |f'| [0, kappa']
-    (planner.path.Bezier5.zeta at one point)."""
-    x1, y1, x2, y2, x3, y3 = _derivatives(power, u)
-    speed2 = x1 * x1 + y1 * y1
-    speed = math.sqrt(speed2)
-    c12 = x1 * y2 - y1 * x2
-    dot12 = x1 * x2 + y1 * y2
-    inv3 = 1.0 / (speed2 * speed)
-    kappa = c12 * inv3
-    dkappa = ((x1 * y3 - y1 * x3) - 3.0 * c12 * dot12 / speed2) * inv3
-    dspeed = dot12 / speed
-    return speed, speed * kappa, dspeed, dspeed * kappa + speed * dkappa
 
 
 @njit(**_JIT)
