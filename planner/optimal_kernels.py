@@ -811,7 +811,7 @@ def _put(buf: np.ndarray, i: int, piece: np.ndarray) -> int:
 # ---------------------------------------------------------------------- paper mode's curve speed
 # planner.curve_speed (Section IV-B, eq. 24, Algorithm 1 steps 6-7): a new corner's knots,
 # splines, ADLC and check in one call.  Each piece below is named after the step it does.
-_DENSE_POINTS = 129  # the check's grid on s in [0, 1] (planner.curve_speed.DENSE_POINTS)
+_DENSE_POINTS = 129  # the check's grid on s in [0, 1], its ends included
 _ZOOM_POINTS = 33  # each zoom grid around a dense-grid minimum
 
 
@@ -849,7 +849,10 @@ def _knot_step(kappa: float, rule: np.ndarray) -> float:
     """Fig. 8: ds = ds_min + (ds_max - ds_min) (1 - u)^2, u = (|kappa| - kappa_min) /
     (kappa_max - kappa_min) clipped to [0, 1]; ``rule`` = (ds_max, ds_min, kappa_min,
     kappa_max) (planner.spline.KnotRule)."""
-    u = min(max((kappa - rule[2]) / (rule[3] - rule[2]), 0.0), 1.0)
+    u = (kappa - rule[2]) / (rule[3] - rule[2])
+    # (a NaN curvature, where |f'| = 0 on a degenerate curve, steps as a straight piece:
+    # the march stays finite and inside its grid)
+    u = 0.0 if not u > 0.0 else min(u, 1.0)
     return rule[1] + (rule[0] - rule[1]) * (1.0 - u) * (1.0 - u)
 
 
@@ -869,7 +872,8 @@ def _knots(kap: np.ndarray, rule: np.ndarray) -> np.ndarray:
         j = min(int((s + ds) * n) + 1, n)
         top = kap[i]
         for q in range(i + 1, j + 1):
-            top = max(top, kap[q])
+            if kap[q] > top or math.isnan(top):
+                top = kap[q]
         ds = min(ds, _knot_step(top, rule))
         s += ds
         if s >= 1.0 - 0.5 * rule[1]:

@@ -311,6 +311,29 @@ def test_knots_follow_the_step_law(turn: float, r: float, m: int, ds_min: float,
         assert b - a <= law(np.max(inside)) + slack
 
 
+@pytest.mark.parametrize("start, end", [((-0.1, 0.0), (-0.1, 0.0)), ((-0.1, 0.0), (0.0, 0.0)),
+                                        ((0.0, 0.0), (0.0, 0.0))])
+def test_degenerate_curve_keeps_the_knot_march_finite(start, end) -> None:
+    """A curve with f' = 0 somewhere (an exact reversal; an end on the corner; all three
+    points one) has no curvature there (NaN): the compiled march steps over it as over a
+    straight piece and ends, with knots from 0 to 1, instead of indexing its grid with a NaN
+    (a crash).  The fold never builds such a curve (r >= r_min, reversals pivot)."""
+    rule = KnotRule()
+    cs = curve_speed(MODEL, Bezier5.corner(start, (0.0, 0.0), end, 3), rule)
+    assert cs.knots[0] == 0.0 and cs.knots[-1] == 1.0
+    assert np.all(np.diff(cs.knots) > 0.0)
+    assert len(cs.knots) <= math.ceil(1.0 / rule.ds_min) + 2
+
+
+def test_exact_reversal_with_pivot_angle_pi_stops_and_turns() -> None:
+    """pivot_angle = pi lets a reversal reach the curve code: no curve has speed there, so
+    the corner stops and turns in place, within the limits."""
+    traj = PLANNER.plan(StartState(), [[1.0, 0.0], [0.0, 0.0]],
+                        PlanOptions(pivot_angle=math.pi))
+    assert [s.geometry.kind for s in traj.segments] == ["line", "rotation", "line"]
+    check_limits(traj)
+
+
 @pytest.mark.parametrize("rule, words", [
     (KnotRule(ds_min=0.0), "ds_min"), (KnotRule(ds_min=0.2, ds_max=0.1), "ds_max"),
     (KnotRule(ds_max=2.0), "ds_max"), (KnotRule(kappa_max=0.0), "kappa_max"),
