@@ -106,7 +106,10 @@ class FoldContext:
     # every rotation is timed and made.
     lazy: bool = False
     rotations: tuple[AccelLimits, AccelLimits] | None = None
-    by_durations: bool = False
+
+    @property
+    def by_durations(self) -> bool:
+        return self.lazy and self.space is None and self.rotations is not None
 
     @classmethod
     def of(cls, model: DiffDriveModel, lim: LineLimits, options: PlanOptions,
@@ -115,8 +118,7 @@ class FoldContext:
         jerk = (None if options.wheel_jerk_max is None
                 else options.wheel_jerk_max * model.robot.wheel_radius)
         lazy = options.mode == "optimal" and jerk is None
-        return cls(model, lim, options, curves, jerk, space, lazy, rotations,
-                   lazy and space is None and rotations is not None)
+        return cls(model, lim, options, curves, jerk, space, lazy, rotations)
 
 
 def rotation_units(model: DiffDriveModel) -> tuple[AccelLimits, AccelLimits]:

@@ -164,4 +164,5 @@ class CurveSpeedCache:
     def warm(self) -> None:
         """Load the compiled limits now (compile them, the first time on a machine): one
         corner's speed, not kept, so that no plan waits for them."""
-        curve_speed(self.model, Bezier5.corner((-0.1, 0.0), (0.0, 0.0), (0.0, 0.1), 3))
+        _curve_speed(self._consts, Bezier5.corner((-0.1, 0.0), (0.0, 0.0), (0.0, 0.1), 3),
+                     KnotRule())

@@ -99,15 +99,11 @@ def plan_tvp(
     return PhaseProfile.from_phases(s0, sd0, phases)
 
 
-def tvp_duration(length: float, sd0: float, sdf: float, limits: AccelLimits) -> float:
-    """The duration of :func:`plan_tvp`'s profile (the same sum), without building it."""
-    return tvp_time(length, sd0, sdf, limits.accel, limits.decel, limits.sd_max)
-
-
 def tvp_time(length: float, sd0: float, sdf: float, accel: float, decel: float,
              sd_max: float) -> float:
-    """:func:`tvp_duration` with the limits as plain floats (the fold times a few TVPs per
-    corner it decides: no limits record, no phase list)."""
+    """The duration of :func:`plan_tvp`'s profile (the same sum), without building it, the
+    limits as plain floats (the fold times a few TVPs per corner it decides: no limits
+    record, no phase list)."""
     _, t_up, cruise, t_down = _tvp_times(length, sd0, sdf, accel, decel, sd_max)
     total = t_up if t_up > 0.0 else 0.0  # (the non-empty phases summed in their order)
     if cruise is not None and cruise > 0.0:
