@@ -261,22 +261,31 @@ def test_curve_speed_steps_match_scipy_splines(turn: float, r: float, m: int,
     assert cs.sd_boundary == pytest.approx(
         np.min(first_violation_speed(be, ce, MODEL.tau_max)), rel=1e-12)
     sd0 = min(cs.sd_kin, cs.sd_boundary)
-    sd_dyn, peaks = math.inf, []
+
+    def near_limit(torque: float, w: int) -> bool:
+        # (a peak within 1e-7 of the limit may fall either side: neither counted nor missed)
+        return abs(abs(torque) / MODEL.tau_max[w] - (1 + 1e-9)) < 1e-7
+
+    sd_dyn, peaks, ambiguous = math.inf, [], False
     for w in range(2):
         b_spl = CubicSpline(cs.knots, bk[:, w], bc_type="natural")
         c_spl = CubicSpline(cs.knots, ck[:, w], bc_type="natural")
         tau_spl = CubicSpline(cs.knots, bk[:, w] * sd0**2 + ck[:, w] * sd0, bc_type="natural")
-        s_pk, v_pk = _spline_extrema(tau_spl)
-        over = np.abs(v_pk) > MODEL.tau_max[w] * (1 + 1e-9)
-        # (a peak within 1e-9 of the limit may fall either side: neither counted nor missed)
-        near = np.abs(np.abs(v_pk) / MODEL.tau_max[w] - (1 + 1e-9)) < 1e-7
-        for s_ in s_pk[over & ~near]:
-            peaks.append((s_, w))
-            sd_dyn = min(sd_dyn, float(first_violation_speed(b_spl(s_), c_spl(s_),
-                                                             MODEL.tau_max[w])))
-    found = {(round(s_, 6), w) for s_, w, _ in cs.adlc_peaks}
-    assert {(round(s_, 6), w) for s_, w in peaks} <= found
-    if peaks and len(found) == len(peaks):
+        for s_, v in zip(*_spline_extrema(tau_spl), strict=True):
+            if near_limit(v, w):
+                ambiguous = True
+            elif abs(v) > MODEL.tau_max[w] * (1 + 1e-9):
+                peaks.append((float(s_), w))
+                sd_dyn = min(sd_dyn, float(first_violation_speed(b_spl(s_), c_spl(s_),
+                                                                 MODEL.tau_max[w])))
+
+    def among(s_: float, w: int, others) -> bool:
+        return any(w == w2 and abs(s_ - s2) < 1e-7 for s2, w2 in others)
+
+    found = [(s_, w) for s_, w, v in cs.adlc_peaks if not near_limit(v, w)]
+    assert all(among(s_, w, [(a, b) for a, b, _ in cs.adlc_peaks]) for s_, w in peaks)
+    assert all(among(s_, w, peaks) for s_, w in found)  # (no peak scipy's spline lacks)
+    if not ambiguous:
         assert cs.sd_dyn == pytest.approx(sd_dyn, rel=1e-9)
     assert cs.sd_paper == min(cs.sd_kin, cs.sd_boundary, cs.sd_dyn)
     assert cs.sd <= cs.sd_paper and cs.spline_correction == cs.sd / cs.sd_paper
