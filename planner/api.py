@@ -60,6 +60,9 @@ class Planner:
         self.curve_cache.warm()
         self.retime_cache = RetimeCache(self.model)
         self.retime_cache.warm(DEFAULT_SETTINGS)
+        from . import route_kernels  # (loaded now, not at the first long route)
+
+        route_kernels.warm()
         self.reuse = reuse
         self._records: weakref.WeakKeyDictionary[Trajectory, PlanRecord] = (
             weakref.WeakKeyDictionary())
@@ -328,15 +331,13 @@ def _chained(prefix: list[TimedSegment], segs: Sequence[TimedSegment]) -> Segmen
 
 def _drop_collinear(route: np.ndarray) -> np.ndarray:
     """Remove interior points where the path goes straight on."""
-    if len(route) > 8:
-        # All turns at once (the same products as turn_angle's); where none is near the
-        # threshold and none is dropped, the loop below would keep every point.
-        u = route[1:-1] - route[:-2]
-        w = route[2:] - route[1:-1]
-        ang = np.abs(np.arctan2(u[:, 0] * w[:, 1] - u[:, 1] * w[:, 0],
-                                u[:, 0] * w[:, 0] + u[:, 1] * w[:, 1]))
-        if np.all(ang > COLLINEAR_EPS + 1e-15):  # (a margin for atan2's last bits)
-            return route.copy()
+    from . import route_kernels  # (numba: loaded when a Planner is made, not at import)
+
+    if len(route) > 2 and route_kernels.turns_clear(route, COLLINEAR_EPS + 1e-15):
+        # Every turn at once (the same products as turn_angle's, compiled), with a margin
+        # for atan2's last bits: where none is near the threshold, none is dropped and the
+        # loop below would keep every point.
+        return route.copy()
     pts = route.tolist()  # (plain floats: the same doubles, no numpy call per point)
     keep = [pts[0]]
     for i in range(1, len(pts) - 1):

@@ -105,7 +105,17 @@ from .model import DiffDriveModel
 from .path import _D5, Bezier5, Line, Rotation
 from .profile import PhaseProfile
 from .reference import SINGULAR_RTOL, solve_time_optimal_path, torque_mvc
-from .reuse import Aligned, RetimeTrace, RoundTrace, Runs, Spliced, same_float, shift_segment
+from .reuse import (
+    Aligned,
+    Repairs,
+    RetimeTrace,
+    RoundTrace,
+    Runs,
+    Spliced,
+    overlay,
+    same_float,
+    shift_segment,
+)
 from .segment_limits import constant_coefficients
 from .speed_cap import speed_bound
 from .timed_segment import SpeedLimit, TimedSegment
@@ -787,10 +797,10 @@ def _retime(
     if previous is not None and aligned is not None:
         delta = aligned.delta
         lo0, hi0 = aligned.lo, aligned.hi
-        old0 = previous.rounds[0].items
-        items: list = ([_item(cache, segments[k], tau, st) for k in range(lo0)]
-                       + old0[lo0 + delta:hi0 + delta]
-                       + [_item(cache, segments[k], tau, st) for k in range(hi0, n)])
+        items: Sequence = overlay(n, [_item(cache, segments[k], tau, st) for k in range(lo0)],
+                                  lo0, previous.rounds[0].items, hi0, delta,
+                                  [_item(cache, segments[k], tau, st) for k in range(hi0, n)],
+                                  -hi0)
         same = (lo0, hi0)
     else:
         delta = 0
@@ -811,7 +821,7 @@ def _retime(
         outs, vf, grids, spliced_f = _forward_chain(
             items, segments, brakes, vb, v_start, v_end, memo, tau, old, spliced_b, delta,
             aligned.d if aligned is not None else 0)
-        new_items: dict[int, _CurveState] = {}
+        own: dict[int, _CurveState] = {}  # the repairs of the curves computed here
         for k, grid in grids.items():
             q = grid.q
             if passed.get(k) is q:
@@ -839,33 +849,37 @@ def _retime(
                     shrink = 1.0 - max(0.02, 2.0 * (float(worst[j]) - 1.0))
                     for node in (j, j + 1):
                         cap_k[node] = min(cap_k[node], float(q[node]) * shrink)
-            new_items[k] = _CurveState(cs.cv, cap_k, cs.h,
-                                       _patched(cs.tables, cs.cv, tau_k, bad), cs.version + 1)
-        repairs = set(new_items)
+            own[k] = _CurveState(cs.cv, cap_k, cs.h, _patched(cs.tables, cs.cv, tau_k, bad),
+                                 cs.version + 1)
+        # Where the forward pass was taken over, this round's profiles, and so its repairs,
+        # are the previous plan's: the next round's states there are that plan's next ones
+        # (the same as this round's where it repaired nothing).
+        taken = None
         if old is not None and not old_final:
-            # The previous plan's repairs of this round where its forward pass was taken over.
-            after = previous.rounds[r + 1].items
             for a, b in spliced_f:
-                for j in old.repairs:
-                    if a + delta <= j < b + delta:
-                        new_items[j - delta] = after[j]
+                if old.repairs.any_in(a + delta, b + delta):
+                    taken = (a, b)  # (one forward splice at most)
             # A segment computed here inside ``same`` stays the previous plan's only if
-            # neither plan repaired it.
-            computed = [k for k in grids if same[0] <= k < same[1]
-                        and not any(a <= k < b for a, b in spliced_f)]
-            diverged = sorted(k for k in computed if k in repairs or k + delta in old.repairs)
+            # neither plan repaired it (the forward pass computes none it took over).
+            diverged = sorted(k for k in grids if same[0] <= k < same[1]
+                              and (k in own or (k + delta) in old.repairs))
         elif old is not None:
-            computed = [k for k in grids if same[0] <= k < same[1]
-                        and not any(a <= k < b for a, b in spliced_f)]
-            diverged = sorted(k for k in computed if k in repairs)
+            diverged = sorted(k for k in grids if same[0] <= k < same[1] and k in own)
         else:
             diverged = []
-        rounds.append(RoundTrace(items, brakes, vb, vf, outs, frozenset(new_items)))
-        if not new_items:
+        repairs = Repairs(own) if taken is None else Repairs(own, old.repairs, *taken, delta)
+        rounds.append(RoundTrace(items, brakes, vb, vf, outs, repairs))
+        if not repairs:
             return outs, RetimeTrace(rounds)
-        items = items.copy()
-        for k, it in new_items.items():
-            items[k] = it
+        if previous is None:  # (a plan from scratch: lists, every state is read)
+            items = list(items)
+            for k, it in own.items():
+                items[k] = it
+        elif taken is None:
+            items = overlay(n, items, n, None, n, 0, None, 0, own)
+        else:
+            items = overlay(n, items, taken[0], previous.rounds[r + 1].items, taken[1], delta,
+                            items, 0, own)
         if diverged:
             same = _widest_gap(same, diverged)
     raise RetimeInfeasibleError("torque violations remain after repairing the caps")
@@ -896,13 +910,13 @@ def _node_excess(cv: _Curve, q: np.ndarray, j: int, tau: np.ndarray) -> float:
 
 
 def _backward_chain(
-    items: list[_ConstSeg | _CurveState | None],
+    items: Sequence[_ConstSeg | _CurveState | None],
     v_end: float,
     memo: dict,
     old: RoundTrace | None = None,
     same: tuple[int, int] = (0, 0),
     delta: int = 0,
-) -> tuple[list, list[float], tuple[int, int]]:
+) -> tuple[Sequence, Sequence[float], tuple[int, int]]:
     """Braking limits of every segment, from the end: the limit speed at its end (line,
     rotation: its braking ramp is the staircase cut there, :func:`_const_brake`) or the
     node values q_back (curve), and ``vb``, the limit speed at each segment's start
@@ -913,49 +927,64 @@ def _backward_chain(
     end) where the limit equals its limit there, its limits are taken over down to the
     start of ``same`` (the range returned; (0, 0): none)."""
     n = len(items)
-    brakes: list = [None] * n
-    vb = [0.0] * (n + 1)
-    vb[n] = v_b = v_end
+    # Computed from the end: brakes[k], vb[k] for k = n - 1, n - 2, ... (then, after a
+    # splice, those below it in new lists).
+    brakes: list = []
+    vb = [v_end]
+    v_b = v_end
     spliced = (0, 0)
+    above: tuple = ()
     k = n - 1
     while k >= 0:
         if old is not None and same[0] <= k < same[1] and same_float(v_b, old.vb[k + 1 + delta]):
             lo = same[0]
-            brakes[lo:k + 1] = old.brakes[lo + delta:k + 1 + delta]
-            vb[lo:k + 1] = old.vb[lo + delta:k + 1 + delta]
             spliced = (lo, k + 1)
-            v_b = vb[lo]
+            v_b = old.vb[lo + delta]
+            above = (brakes, vb, old)
+            brakes, vb = [], []
             old = None  # (one splice: the range ends at the start of ``same``)
             k = lo - 1
             continue
         it = items[k]
+        brake = None
         if it is not None:
             key = ("b", k, v_b, it.version if isinstance(it, _CurveState) else 0)
             hit = memo.get(key)
             if hit is not None:
-                brakes[k], v_b = hit
+                brake, v_b = hit
             else:
                 if isinstance(it, _CurveState):
-                    qb = _backward(it.cv, it.tables, (v_b / it.cv.scale1) ** 2, it.cap)
-                    brakes[k] = qb
-                    v_b = math.sqrt(qb[0]) * it.cv.scale0
+                    brake = _backward(it.cv, it.tables, (v_b / it.cv.scale1) ** 2, it.cap)
+                    v_b = math.sqrt(brake[0]) * it.cv.scale0
                 elif it.rotation:  # rest to rest
-                    brakes[k] = 0.0
+                    brake = 0.0
                     v_b = 0.0
                 else:
-                    brakes[k] = v_b  # (its braking ramp: from min(v_b, top), _const_brake)
+                    brake = v_b  # (its braking ramp: from min(v_b, top), _const_brake)
                     v_b = _const_brake(it, v_b)
-                memo[key] = (brakes[k], v_b)
-        vb[k] = v_b
+                memo[key] = (brake, v_b)
+        brakes.append(brake)
+        vb.append(v_b)
         k -= 1
-    return brakes, vb, spliced
+    brakes.reverse()
+    vb.reverse()
+    if not above:
+        return brakes, vb, spliced
+    # Segments lo:hi are the previous plan's (its lo + delta : hi + delta), those from hi on
+    # were computed first.
+    lo, hi = spliced
+    hi_b, hi_v, prev = above
+    hi_b.reverse()
+    hi_v.reverse()
+    return (overlay(n, brakes, lo, prev.brakes, hi, delta, hi_b, -hi),
+            overlay(n + 1, vb, lo, prev.vb, hi, delta, hi_v, -hi), spliced)
 
 
 def _forward_chain(
-    items: list[_ConstSeg | _CurveState | None],
+    items: Sequence[_ConstSeg | _CurveState | None],
     segments: Sequence[TimedSegment],
-    brakes: list,
-    vb: list[float],
+    brakes: Sequence,
+    vb: Sequence[float],
     v_start: float,
     v_end: float,
     memo: dict,
@@ -964,7 +993,7 @@ def _forward_chain(
     spliced_b: tuple[int, int] = (0, 0),
     delta: int = 0,
     d: int = 0,
-) -> tuple[Spliced, list[float], dict[int, _Grid], list[tuple[int, int]]]:
+) -> tuple[Spliced, Sequence[float], dict[int, _Grid], list[tuple[int, int]]]:
     """Profiles of every segment from v_start, capped by the braking limits (``memo`` as in
     :func:`_backward_chain`); also the speed at every segment's start (``vf[n]``: the end),
     the curves' node values computed here and the ranges taken over from ``old``: inside the
@@ -976,26 +1005,29 @@ def _forward_chain(
         raise RetimeInfeasibleError("start speed above the braking limit")
     n = len(segments)
     out: Runs[TimedSegment] = Runs(shift_segment)
-    vf = [0.0] * (n + 1)
+    v = min(v_start, v_b)
+    vf = [v]
     grids: dict[int, _Grid] = {}
     spliced: list[tuple[int, int]] = []
-    v = vf[0] = min(v_start, v_b)
+    below: tuple = ()
     k = 0
     while k < n:
         if (old is not None and spliced_b[0] <= k < spliced_b[1]
                 and same_float(v, old.vf[k + delta])):
             e = spliced_b[1]
             out.add(old.outs, k + delta, e + delta, d)
-            vf[k + 1:e + 1] = old.vf[k + 1 + delta:e + 1 + delta]
+            below = (vf, k + 1, e + 1, old.vf)  # vf[k + 1 : e + 1] are the previous plan's
+            vf = []
             spliced.append((k, e))
-            v = vf[e]
+            v = old.vf[e + delta]
+            old = None  # (one splice: it ends where the backward one does)
             k = e
             continue
         it = items[k]
         seg = segments[k]
         if it is None:
             out.append(seg)
-            vf[k + 1] = v
+            vf.append(v)
             k += 1
             continue
         brake = brakes[k]
@@ -1006,12 +1038,12 @@ def _forward_chain(
             out.append(new)
             if q is not None:
                 grids[k] = q
-            vf[k + 1] = v
+            vf.append(v)
             k += 1
             continue
         q = None
         if isinstance(it, _CurveState):
-            qb = brakes[k]
+            qb = brake
             assert isinstance(qb, np.ndarray)
             q0 = (v / it.cv.scale0) ** 2
             if q0 > qb[0] * (1.0 + 2.0 * _TOL) + 1e-300:
@@ -1032,10 +1064,13 @@ def _forward_chain(
         new = TimedSegment(seg.geometry, prof, 0.0, seg.target, seg.corner_r)
         memo[key] = (new, v, q)
         out.append(new)
-        vf[k + 1] = v
+        vf.append(v)
         k += 1
     if abs(v - v_end) > 1e-6 * max(1.0, v_end):
         raise RetimeInfeasibleError(f"final speed {v:.6g} instead of {v_end:.6g}")
+    if below:
+        head, lo, hi, prev = below
+        return out.build(), overlay(n + 1, head, lo, prev, hi, delta, vf, -hi), grids, spliced
     return out.build(), vf, grids, spliced
 
 

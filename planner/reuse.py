@@ -100,7 +100,7 @@ class Spliced(Sequence[T], Generic[T]):
             n += r.hi - r.lo
             ends.append(n)
         self._ends = ends
-        self._cache: list[Any] | None = None
+        self._cache: dict[int, Any] | None = None
 
     @classmethod
     def of(cls, items: Sequence[Any], shift: Callable[[Any, int], Any]) -> Spliced:
@@ -120,8 +120,8 @@ class Spliced(Sequence[T], Generic[T]):
             raise IndexError("Spliced index out of range")
         cache = self._cache
         if cache is None:
-            cache = self._cache = [None] * n
-        hit = cache[i]
+            cache = self._cache = {}  # (a dict: a replan reads a few of its n items)
+        hit = cache.get(i)
         if hit is None:
             j = bisect.bisect_right(self._ends, i)
             run = self.runs[j]
@@ -308,6 +308,129 @@ def _r(radii: Sequence[float | None] | None, k: int) -> float | None:
 
 
 # ---------------------------------------------------------------------- the retiming
+MAX_DEPTH = 8  # overlays below an Overlay or Repairs before it is copied into a list
+
+
+class Overlay(Sequence[T], Generic[T]):
+    """n values of a replan's retiming round that share the previous plan's: value k is
+    ``patches[k]`` where given (not None), else ``head[k]`` for k < lo, ``base[k + delta]`` for
+    lo <= k < hi and ``tail[k + offset]`` from hi on.  Made in O(1), read in O(depth) (the
+    overlays below it), so that a replan pays for the values it computes, not for n of them
+    copied; :func:`overlay` copies into a list where the depth would pass
+    :data:`MAX_DEPTH`."""
+
+    __slots__ = ("n", "head", "lo", "base", "hi", "delta", "tail", "offset", "patches",
+                 "depth", "_list")
+
+    def __init__(self, n: int, head: Sequence[T] | None, lo: int, base: Sequence[T] | None,
+                 hi: int, delta: int, tail: Sequence[T] | None, offset: int,
+                 patches: dict[int, T] | None, depth: int) -> None:
+        self.n, self.head, self.lo, self.base, self.hi = n, head, lo, base, hi
+        self.delta, self.tail, self.offset, self.patches = delta, tail, offset, patches
+        self.depth = depth
+        self._list: list[T] | None = None
+
+    def __len__(self) -> int:
+        return self.n
+
+    def __getitem__(self, k):  # type: ignore[override]
+        if not 0 <= k < self.n:  # (no slices, no negative indices: the passes need neither)
+            raise IndexError("Overlay index out of range")
+        p = self.patches
+        if p is not None:
+            hit = p.get(k)
+            if hit is not None:
+                return hit
+        if k < self.lo:
+            return self.head[k]  # type: ignore[index]
+        if k < self.hi:
+            return self.base[k + self.delta]  # type: ignore[index]
+        return self.tail[k + self.offset]  # type: ignore[index]
+
+    def __iter__(self) -> Iterator[T]:
+        return iter(self.tolist())
+
+    def tolist(self) -> list[T]:
+        """The values as a list (kept: made once)."""
+        if self._list is None:
+            out = (_as_list(self.head)[:self.lo]
+                   + _as_list(self.base)[self.lo + self.delta:self.hi + self.delta]
+                   + _as_list(self.tail)[self.hi + self.offset:self.n + self.offset])
+            for k, v in (self.patches or {}).items():
+                out[k] = v
+            self._list = out
+        return self._list
+
+
+def _as_list(seq: Sequence | None) -> list:
+    if seq is None or type(seq) is list:
+        return seq or []
+    return seq.tolist()  # type: ignore[attr-defined]
+
+
+def _depth(seq: object) -> int:
+    return seq.depth if isinstance(seq, Overlay | Repairs) else 0
+
+
+def overlay(n: int, head: Sequence[T] | None, lo: int, base: Sequence[T] | None, hi: int,
+            delta: int, tail: Sequence[T] | None, offset: int,
+            patches: dict[int, T] | None = None) -> Sequence[T]:
+    """An :class:`Overlay` of these parts, or a list of its values where it would lie more
+    than :data:`MAX_DEPTH` overlays deep."""
+    depth = 1 + max(_depth(head), _depth(base), _depth(tail))
+    out = Overlay(n, head, lo, base, hi, delta, tail, offset, patches, depth)
+    return out.tolist() if depth > MAX_DEPTH else out
+
+
+class Repairs:
+    """The segments whose state a retiming round's repairs changed: ``own`` (sorted), and
+    where the round took over the previous plan's profiles on ``lo:hi``, the previous
+    round's repairs ``base`` there (its index k + delta)."""
+
+    __slots__ = ("own", "base", "lo", "hi", "delta", "depth", "_any")
+
+    def __init__(self, own: Sequence[int], base: Repairs | None = None, lo: int = 0,
+                 hi: int = 0, delta: int = 0) -> None:
+        self.own = tuple(sorted(own))
+        if base is not None and base.depth + 1 > MAX_DEPTH:
+            # (copied: the taken-over ones as own repairs, nothing below)
+            self.own = tuple(sorted((*self.own, *(j - delta for j in base.within(
+                lo + delta, hi + delta)))))
+            base = None
+        self.base, self.lo, self.hi, self.delta = base, lo, hi, delta
+        self.depth = 0 if base is None else base.depth + 1
+        self._any = bool(self.own) or self.any_in(lo, hi)
+
+    def __contains__(self, k: int) -> bool:
+        own = self.own
+        i = bisect.bisect_left(own, k)
+        if i < len(own) and own[i] == k:
+            return True
+        return self.base is not None and self.lo <= k < self.hi and (k + self.delta) in self.base
+
+    def __bool__(self) -> bool:
+        return self._any
+
+    def any_in(self, lo: int, hi: int) -> bool:
+        """Whether one of them lies in lo:hi."""
+        own = self.own
+        if bisect.bisect_left(own, lo) < bisect.bisect_left(own, hi):
+            return True
+        a, b = max(lo, self.lo), min(hi, self.hi)
+        return self.base is not None and a < b and self.base.any_in(a + self.delta,
+                                                                    b + self.delta)
+
+    def within(self, lo: int, hi: int) -> list[int]:
+        """Those in lo:hi, sorted."""
+        own = self.own
+        out = list(own[bisect.bisect_left(own, lo):bisect.bisect_left(own, hi)])
+        a, b = max(lo, self.lo), min(hi, self.hi)
+        if self.base is not None and a < b:
+            out += [j - self.delta for j in self.base.within(a + self.delta, b + self.delta)]
+            out.sort()
+        return out
+
+
 @dataclass(frozen=True, eq=False)
 class RoundTrace:
     """One round of the retiming (:func:`planner.optimal._retime`) over its n segments:
@@ -315,14 +438,15 @@ class RoundTrace:
     the backward limit speed at its start (``vb[n]`` = v_end), ``vf[k]`` the forward speed
     at its start (``vf[n]``: at the end), ``outs`` the profiles it gave, ``repairs`` the
     segments whose state the round's repairs changed (the next round's ``items`` differ
-    there)."""
+    there).  A plan from scratch keeps lists; a replan :class:`Overlay` s of its own values
+    and the previous plan's."""
 
-    items: list
-    brakes: list
-    vb: list[float]
-    vf: list[float]
+    items: Sequence
+    brakes: Sequence
+    vb: Sequence[float]
+    vf: Sequence[float]
     outs: Spliced
-    repairs: frozenset[int]
+    repairs: Repairs
 
 
 @dataclass(frozen=True, eq=False)

@@ -31,6 +31,18 @@ def validate_points(points: object, *, name: str = "points") -> np.ndarray:
         return merge_repeated(fast)
     if isinstance(points, np.ndarray):
         arr = points
+        if arr.ndim == 2 and arr.shape[1] == 2 and arr.dtype == np.float64 and len(arr) > 32:
+            # A long route (a Nav2 path, a replan's rest of the route): one compiled loop
+            # instead of numpy's several passes; what is not valid is named below.
+            from . import route_kernels as rk
+
+            arr = np.ascontiguousarray(arr)
+            keep = np.empty(len(arr), dtype=bool)
+            status = rk.points_status(arr, MAX_COORDINATE, MERGE_DISTANCE**2, keep)
+            if status == rk.OK:
+                return arr.copy()
+            if status == rk.MERGED:
+                return arr[keep]
     else:
         if not isinstance(points, Sequence) or isinstance(points, str | bytes):
             raise WaypointError(f"{name} must be a list of [x, y] pairs", field=name)

@@ -19,7 +19,17 @@ from test_timing import ROBOT, check_limits
 from twr.planner import Planner, PlanOptions, StartState, Trajectory
 from twr.planner.errors import PlannerError
 from twr.planner.occupancy import OccupancyGrid
-from twr.planner.reuse import MAX_RUNS, Block, Run, Spliced, shift_corner
+from twr.planner.reuse import (
+    MAX_DEPTH,
+    MAX_RUNS,
+    Block,
+    Overlay,
+    Repairs,
+    Run,
+    Spliced,
+    overlay,
+    shift_corner,
+)
 from twr.planner.waypoints import polyline_from_turns
 
 REUSE = Planner(ROBOT)
@@ -213,3 +223,120 @@ def test_spliced_sequences_shift_on_read_and_stay_bounded() -> None:
     many = Spliced([Run(Block(items), i % 10, i % 10 + 1, 0) for i in range(3 * MAX_RUNS)],
                    shift_corner)
     assert len(many.runs) == 1 and len(many) == 3 * MAX_RUNS
+
+
+def test_overlays_read_as_the_lists_they_stand_for() -> None:
+    """Random replan-like compositions (a new head and tail around a shifted run of the
+    previous sequence, patches), many generations deep: every value as in a list built by
+    copying, and the depth bounded (copied into a list beyond MAX_DEPTH)."""
+    rng = np.random.default_rng(3)
+    seq: object = list(range(100))
+    model = list(range(100))
+    depths = []
+    for gen in range(40):
+        n_old = len(model)
+        lo, hi = sorted(int(v) for v in rng.integers(0, min(n_old, 60) + 1, 2))
+        delta = int(rng.integers(0, n_old - hi + 1))  # base[k + delta] for lo <= k < hi
+        tail = [f"t{gen}.{i}" for i in range(int(rng.integers(5, 30)))]
+        head = [f"h{gen}.{i}" for i in range(lo)]
+        n = hi + len(tail)
+        patches = ({int(k): f"p{gen}.{k}" for k in rng.integers(0, n, 3)}
+                   if n and rng.uniform() < 0.5 else None)
+        seq = overlay(n, head, lo, seq, hi, delta, tail, -hi, patches)
+        model = head + model[lo + delta:hi + delta] + tail
+        for k, v in (patches or {}).items():
+            model[k] = v
+        assert len(seq) == n
+        assert [seq[k] for k in range(n)] == model
+        assert list(seq) == model
+        depths.append(seq.depth if isinstance(seq, Overlay) else 0)
+        with pytest.raises(IndexError):
+            seq[n]
+    assert max(depths) == MAX_DEPTH and 0 in depths[MAX_DEPTH:]  # deep, then copied
+
+
+def test_repairs_answer_as_the_set_they_stand_for() -> None:
+    rng = np.random.default_rng(4)
+    rep = Repairs([int(k) for k in rng.integers(0, 200, 30)])
+    model = set(rep.own)
+    for _ in range(3 * MAX_DEPTH):
+        lo, hi = sorted(int(v) for v in rng.integers(0, 150, 2))
+        delta = int(rng.integers(0, 50))
+        own = {int(k) for k in rng.integers(0, 200, 4)} - set(range(lo, hi))
+        rep = Repairs(own, rep, lo, hi, delta)
+        model = own | {j - delta for j in model if lo + delta <= j < hi + delta}
+        assert rep.depth <= MAX_DEPTH
+        assert bool(rep) == bool(model)
+        assert [k for k in range(-60, 260) if k in rep] == sorted(model)
+        assert rep.within(-60, 260) == sorted(model)
+        for a, b in rng.integers(-10, 210, (20, 2)).tolist():
+            assert rep.any_in(a, b) == any(a <= k < b for k in model)
+
+
+def test_long_chains_of_replans_are_the_plans_from_scratch() -> None:
+    """Replans of replans past MAX_DEPTH generations (the shared per-segment values are
+    copied there), in optimal mode with repairs taken over: each the plan from scratch."""
+    rng = np.random.default_rng(21)
+    options = PlanOptions(mode="optimal")
+    pts = random_chain(rng, 60, sharp=False)
+    cur = REUSE.plan(StartState((0.0, 0.0), 0.0, 0.0), pts[1:], options)
+    deepest = 0
+    for _ in range(MAX_DEPTH + 4):
+        t = 0.02 * cur.duration * rng.uniform(0.5, 1.5)  # (a little further each time)
+        k = cur.segments[cur.segment_index(t)].target
+        route = np.asarray(cur.info["route"])[max(k, 0) + 1:]
+        a = REUSE.replan(cur, t, route, options)
+        same(a, SCRATCH.replan(cur, t, route, options))
+        vb = REUSE.record_of(a).retime.rounds[0].vb
+        deepest = max(deepest, vb.depth if isinstance(vb, Overlay) else 0)
+        cur = a
+    assert deepest >= MAX_DEPTH - 1
+
+
+def _same_state(a: object, b: object) -> bool:
+    """Two retiming states (planner.optimal: a curve's, a line's, None) with the same values."""
+    if a is None or b is None or type(a) is not type(b):
+        return a is b
+    if hasattr(a, "cv"):  # a curve: its limits after the repairs so far
+        return (a.version == b.version and np.array_equal(a.cap, b.cap)
+                and np.array_equal(a.tables.tau, b.tables.tau))
+    return a.length == b.length and a.top == b.top and a.rotation == b.rotation
+
+
+def _same_value(a: object, b: object) -> bool:
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        return isinstance(a, np.ndarray) and isinstance(b, np.ndarray) and np.array_equal(a, b)
+    return a == b
+
+
+def test_a_replans_retiming_rounds_are_those_of_a_plan_from_scratch() -> None:
+    """Stronger than the same result: every round of a replan's retiming (states, limits,
+    speeds, repairs), shared with the previous plan's where it took them over, has the
+    values the same round from scratch has, so that the next replan takes over true ones."""
+    rng = np.random.default_rng(8)
+    options = PlanOptions(mode="optimal")
+    fresh = Planner(ROBOT)  # (replans of REUSE's plans: from scratch, and keeps the trace)
+    rounds_seen = 0
+    for n in (40, 120):
+        cur = REUSE.plan(StartState((0.0, 0.0), 0.0, 0.0), random_chain(rng, n)[1:], options)
+        for _ in range(5):
+            for _ in range(20):
+                try:
+                    a = _replan(rng, cur, options, None, REUSE)
+                    break
+                except PlannerError:
+                    continue
+            b = _replan(rng, cur, options, None, fresh, again=True)
+            ra, rb = REUSE.record_of(a).retime, fresh.record_of(b).retime
+            assert len(ra.rounds) == len(rb.rounds)
+            for x, y in zip(ra.rounds, rb.rounds, strict=True):
+                m = len(y.items)
+                assert len(x.items) == m and len(x.vb) == len(x.vf) == m + 1
+                assert all(_same_state(x.items[k], y.items[k]) for k in range(m))
+                assert all(_same_value(x.brakes[k], y.brakes[k]) for k in range(m))
+                assert [x.vb[k] for k in range(m + 1)] == [y.vb[k] for k in range(m + 1)]
+                assert [x.vf[k] for k in range(m + 1)] == [y.vf[k] for k in range(m + 1)]
+                assert x.repairs.within(0, m) == y.repairs.within(0, m)
+            rounds_seen += len(ra.rounds) - 1
+            cur = a
+    assert rounds_seen > 0  # (repairs were taken over or made)
