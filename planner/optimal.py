@@ -381,8 +381,9 @@ def _phases(status: int, buf: np.ndarray) -> PhaseProfile:
     views of it)."""
     if status == 0:
         p = (buf.shape[0] - 1) // 4  # [t (P+1) | s | sd | sdd]
+        buf.setflags(write=False)  # (its views too: once, not per piece)
         return PhaseProfile.adopt(buf[:p + 1], buf[p + 1:2 * p + 1], buf[2 * p + 1:3 * p + 1],
-                                  buf[3 * p + 1:])
+                                  buf[3 * p + 1:], read_only=True)
     if status == 1:  # a single node
         return PhaseProfile.from_phases(float(buf[1]), float(buf[2]), [])
     if status == 2:
@@ -626,13 +627,18 @@ class RetimeCache:
 
     def curve(self, curve: Bezier5, tau: np.ndarray, st: RetimeSettings
               ) -> tuple[_Curve, _Tables]:
-        shape = curve.__dict__.get("_shape")  # (the fold's lookup of the same curve left it)
+        tau_key = tau.tobytes()
+        seen = curve.__dict__.get("_entry")  # (the fold's lookup of the same curve left it)
+        if seen is not None and seen[0] is self and seen[1] == tau_key and seen[2] == st:
+            return seen[3]
+        shape = curve.__dict__.get("_shape")
         if shape is None:
             shape = kernels.curve_shape(curve.control_points, _SHAPE_QUANTUM)
             object.__setattr__(curve, "_shape", shape)  # a rigid-motion invariant of it
-        key = (tau.tobytes(), st, shape.tobytes())
+        key = (tau_key, st, shape.tobytes())
         hit = self._curves.get(key)
         if hit is not None:
+            object.__setattr__(curve, "_entry", (self, tau_key, st, hit))
             return hit
         # From the key's own polygon, not from this curve: an entry is then a function of
         # its key alone, whichever curve of that shape came first or after an eviction
@@ -642,6 +648,9 @@ class RetimeCache:
             while len(self._curves) >= self.max_curves:
                 self._curves.popitem(last=False)  # (O(1): a dict's first key is not)
             self._curves[key] = out
+        # The retiming looks the curve up again: the entry goes with it (a function of its
+        # key: the same after an eviction).
+        object.__setattr__(curve, "_entry", (self, tau_key, st, out))
         return out
 
 

@@ -179,6 +179,11 @@ class Bezier5:
         object.__setattr__(self, "_a", stacked)
         return stacked
 
+    def __getstate__(self) -> dict[str, Any]:
+        # What the curve is; not what its first uses left on it (the power basis, a
+        # planner's cache key and entry: planner.optimal.RetimeCache.curve).
+        return {"control_points": self.control_points, "kind": self.kind}
+
     @classmethod
     def corner(cls, start: np.ndarray, corner: np.ndarray, end: np.ndarray, m: int = 3) -> Bezier5:
         """Control points of eq. 8: b_k = (k/m)(p_n - f_n(s_i)) + f_n(s_i), k = 0, 1, 2 and

@@ -43,21 +43,23 @@ class PhaseProfile:
 
     @classmethod
     def adopt(cls, t: np.ndarray, s: np.ndarray, sd: np.ndarray, sdd: np.ndarray,
-              sddd: np.ndarray | None = None) -> PhaseProfile:
+              sddd: np.ndarray | None = None, read_only: bool = False) -> PhaseProfile:
         """A profile that takes ownership of the given float arrays (made read-only, not
-        copied): for callers that have just built them.  ``sddd`` None: all zero."""
+        copied): for callers that have just built them.  ``sddd`` None: all zero.
+        ``read_only``: they are already (views of one read-only array, say)."""
         out = object.__new__(cls)
         if sddd is None:
             # A view of one read-only zero array (most profiles have a few hundred phases
             # at most): no allocation per profile.
             n = s.shape[0]
             sddd = _ZEROS[:n] if n <= _ZEROS.size else np.zeros(n)
-        else:
+        elif not read_only:
             sddd.setflags(write=False)
-        t.setflags(write=False)
-        s.setflags(write=False)
-        sd.setflags(write=False)
-        sdd.setflags(write=False)
+        if not read_only:
+            t.setflags(write=False)
+            s.setflags(write=False)
+            sd.setflags(write=False)
+            sdd.setflags(write=False)
         # (the fields at once, as the frozen dataclass's own __init__ would set them)
         out.__dict__.update(t=t, s=s, sd=sd, sdd=sdd, sddd=sddd)
         return out

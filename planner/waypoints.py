@@ -36,13 +36,15 @@ def validate_points(points: object, *, name: str = "points") -> np.ndarray:
             # instead of numpy's several passes; what is not valid is named below.
             from . import route_kernels as rk
 
-            arr = np.ascontiguousarray(arr)
-            keep = np.empty(len(arr), dtype=bool)
-            status = rk.points_status(arr, MAX_COORDINATE, MERGE_DISTANCE**2, keep)
+            # (one compiled signature: a C-contiguous, writeable array; else a copy first)
+            own = arr.flags.c_contiguous and arr.flags.writeable
+            work = arr if own else np.array(arr, order="C")
+            keep = np.empty(len(work), dtype=bool)
+            status = rk.points_status(work, MAX_COORDINATE, MERGE_DISTANCE**2, keep)
             if status == rk.OK:
-                return arr.copy()
+                return work.copy() if own else work
             if status == rk.MERGED:
-                return arr[keep]
+                return work[keep]
     else:
         if not isinstance(points, Sequence) or isinstance(points, str | bytes):
             raise WaypointError(f"{name} must be a list of [x, y] pairs", field=name)

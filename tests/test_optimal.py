@@ -525,3 +525,19 @@ def test_no_fallback_is_reported_where_there_is_none() -> None:
     for options in (OPT, PlanOptions(mode="paper"), PlanOptions(mode="optimal", m=7)):
         traj = PLANNER.plan(StartState(), [[0.5, 0.0], [0.8, 0.4]], options)
         assert traj.info["mode_used"] == options.mode and traj.info["fallback"] is None
+
+
+def test_optimal_plans_pickle_without_the_planners_caches() -> None:
+    """The planner service builds trajectory documents in worker processes (a pickled
+    trajectory): its curves travel as what they are, not with the cache entries (and the
+    cache's lock) that planning left on them."""
+    import pickle
+
+    planner = Planner(ROBOT)
+    traj = planner.plan(StartState(), [[0.6, 0.0], [0.6, 0.5], [1.2, 0.4]], OPT)
+    curves = [s.geometry for s in traj.segments if isinstance(s.geometry, Bezier5)]
+    assert curves and all("_entry" in c.__dict__ for c in curves)  # (what is left behind)
+    back = pickle.loads(pickle.dumps(traj))
+    t = np.linspace(0.0, traj.duration, 200)
+    np.testing.assert_array_equal(back.sample(t).tau, traj.sample(t).tau)
+    assert not any("_entry" in s.geometry.__dict__ for s in back.segments)

@@ -42,6 +42,9 @@ def test_long_routes_are_validated_and_merged_as_point_by_point(seed: int) -> No
     assert got is not pts and not np.shares_memory(got, pts)
     view = np.repeat(pts, 2, axis=1)[:, ::2]  # (not contiguous: the same points)
     assert validate_points(view).tolist() == got.tolist()
+    pts.setflags(write=False)
+    again = validate_points(pts)
+    assert again.tolist() == got.tolist() and again.flags.writeable
 
 
 @pytest.mark.parametrize("bad, message", [
@@ -72,3 +75,24 @@ def test_collinear_points_are_dropped_as_point_by_point(seed: int) -> None:
     got = _drop_collinear(route)
     assert got.tolist() == _without_collinear(route.tolist())
     assert not np.shares_memory(got, route)
+
+
+def test_route_kernels_are_compiled_once() -> None:
+    """Short and long routes, lists and arrays, contiguous or not, plans and replans: one
+    compiled signature per check (another would be compiled in the middle of a plan)."""
+    from twr.planner import Planner, PlanOptions, StartState, load_robot, route_kernels
+
+    planner = Planner(load_robot())
+    rng = np.random.default_rng(2)
+    long = np.cumsum(rng.uniform(0.3, 1.0, (40, 2)), axis=0)
+    frozen = long.copy()
+    frozen.setflags(write=False)  # (a trajectory's route: read-only)
+    for pts in ([[0.5, 0.0], [0.5, 0.5], [1.0, 0.5]], long, np.repeat(long, 2, axis=1)[:, ::2],
+                long.tolist(), frozen):
+        traj = planner.plan(StartState(), pts, PlanOptions(mode="optimal"))
+        planner.replan(traj, 0.3 * traj.duration, np.asarray(pts)[min(3, len(pts) - 1):])
+        validate_points(pts)
+    if not hasattr(route_kernels.turns_clear, "signatures"):
+        pytest.skip("numba is not installed: the checks run as plain Python")
+    assert len(route_kernels.turns_clear.signatures) == 1
+    assert len(route_kernels.points_status.signatures) == 1
