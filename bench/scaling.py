@@ -10,10 +10,12 @@ sub-millisecond plans need more samples for a stable median) with the Planner's 
 cleared before each (every corner new to the planner, as to toppra).  ``replan``: p50 (and
 p90) of ``--replans`` replans of that plan at random times (5-95 % of its duration, mid-line
 or mid-curve), re-sending the remaining way-points (a goal update), each on the plan's own
-record (planner/reuse.py); a replan the planner refuses (at speed too close to a sharp
-corner) is counted, not timed.  toppra: TOPP-RA on the optimal plan's path (wheel space, as
-bench/optimal_bench.py), ``--grid-per-corner`` grid points per corner of each piece between
-rest points (at least that many per piece), p50 of ``--toppra-runs`` (at least 20 / n).
+record (planner/reuse.py) and with the plan's corners in the planner's caches (the plan is
+made again, untimed, before its replans: the other mode's plans cleared them); a replan the
+planner refuses (at speed too close to a sharp corner) is counted, not timed.  toppra:
+TOPP-RA on the optimal plan's path (wheel space, as bench/optimal_bench.py),
+``--grid-per-corner`` grid points per corner of each piece between rest points (at least
+that many per piece), p50 of ``--toppra-runs`` (at least 20 / n).
 Size by size, each mode's plans, its replans and toppra's runs are timed in a block of
 their own (a paper plan before each optimal one, as this bench once took them, left the
 optimal plan the CPU caches the paper plan had filled: 0.27 against 0.33 ms on the 2-corner
@@ -169,6 +171,9 @@ def measure(planner: Planner, n: int, args) -> dict:
     replans: dict[str, list[float]] = {m: [] for m in MODES}
     refused = dict.fromkeys(MODES, 0)
     for mode in MODES:
+        # The plan again, untimed: its corners in the caches as right after planning it (the
+        # other mode's plans above cleared them), as a replan of a plan just made meets them.
+        trajs[mode] = planner.plan(start, pts[1:], opts[mode])
         for frac in fracs.tolist():
             cur = trajs[mode]
             t = frac * cur.duration

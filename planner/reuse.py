@@ -26,7 +26,11 @@ indices shifted (the new route starts later).  :class:`Spliced` is a read-only s
 runs of other sequences' items, each run with an index shift applied when an item is read (a
 new item is made only then), so that a replan costs what it recomputes, not the length of the
 path.  A sequence keeps at most :data:`MAX_RUNS` runs (then it is copied into one block), so the
-memory a plan's record holds stays bounded by a few times the plan's own.
+memory a plan's record holds stays bounded by a few times the plan's own.  The retiming's
+per-segment values (states, braking limits, junction speeds, repairs) are shared the same way:
+an :class:`Overlay` reads a replan's own values before and after the range it took over and the
+previous plan's inside it, a :class:`Repairs` the same for the set of repaired segments; both
+are made in O(1) and copied into a plain list once they lie :data:`MAX_DEPTH` replans deep.
 """
 
 from __future__ import annotations

@@ -104,12 +104,14 @@ class Trajectory:
         z1 = np.empty((n, 2))
         z2 = np.empty((n, 2))
         if n > 1 and np.all(idx[1:] >= idx[:-1]):
-            # Sorted times (the usual case): each segment is a slice, no boolean masks.
-            cuts = np.searchsorted(idx, np.arange(len(self.segments) + 1))
+            # Sorted times (the usual case): each segment is a slice, no boolean masks; only
+            # the segments the times fall in are visited (a streamed window of a long plan).
+            k0, k1 = int(idx[0]), int(idx[-1])
+            cuts = np.searchsorted(idx, np.arange(k0, k1 + 2)).tolist()
             groups = [
-                (k, slice(int(cuts[k]), int(cuts[k + 1])))
-                for k in range(len(self.segments))
-                if cuts[k + 1] > cuts[k]
+                (k0 + j, slice(cuts[j], cuts[j + 1]))
+                for j in range(k1 - k0 + 1)
+                if cuts[j + 1] > cuts[j]
             ]
         else:
             groups = [(int(k), idx == k) for k in np.unique(idx)]
