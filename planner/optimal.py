@@ -629,7 +629,8 @@ class RetimeCache:
               ) -> tuple[_Curve, _Tables]:
         tau_key = tau.tobytes()
         seen = curve.__dict__.get("_entry")  # (the fold's lookup of the same curve left it)
-        if seen is not None and seen[0] is self and seen[1] == tau_key and seen[2] == st:
+        if (seen is not None and seen[0] is self and seen[1] == tau_key
+                and (seen[2] is st or seen[2] == st)):
             return seen[3]
         shape = curve.__dict__.get("_shape")
         if shape is None:

@@ -442,8 +442,8 @@ class RoundTrace:
     the backward limit speed at its start (``vb[n]`` = v_end), ``vf[k]`` the forward speed
     at its start (``vf[n]``: at the end), ``outs`` the profiles it gave, ``repairs`` the
     segments whose state the round's repairs changed (the next round's ``items`` differ
-    there).  A plan from scratch keeps lists; a replan :class:`Overlay` s of its own values
-    and the previous plan's."""
+    there).  A plan from scratch keeps lists; a replan overlays (:class:`Overlay`) of its own
+    values and the previous plan's."""
 
     items: Sequence
     brakes: Sequence
