@@ -16,16 +16,16 @@ planner refuses (at speed too close to a sharp corner) is counted, not timed.  t
 TOPP-RA on the optimal plan's path (wheel space, as bench/optimal_bench.py),
 ``--grid-per-corner`` grid points per corner of each piece between rest points (at least
 that many per piece), p50 of ``--toppra-runs`` (at least 20 / n).
-Each size is measured ``--blocks`` times (default 2), one after the other, and each series
-keeps its least p50 over them: a slow spell of a shared machine (seconds long) then has to
-last through both blocks of a series to show in its figure or in a ratio.  Within a block
-each mode's plans, its replans and toppra's runs are timed in a sub-block of their own (a
-paper plan before each optimal one, as this bench once took them, left the optimal plan the
-CPU caches the paper plan had filled: 0.27 against 0.33 ms on the 2-corner chain), after a
-few untimed plans and replans of a small chain per mode (the first plans of a process run
-slower).  Then per series the least-squares line T = a + b n over the sizes (b: ms per
-corner, with its standard error; the replan fit uses the sizes from 10 on) and the ratios,
-as a table, and a plot (``--png``).
+Every size is measured in each of ``--passes`` passes over the sizes (default 2), and each
+series keeps its least p50 over them: a slow spell of a shared machine (seconds long) then
+has to fall on a size in both passes, tens of seconds apart, to show in its figure or in a
+ratio.  Within a pass each mode's plans, its replans and toppra's runs are timed in a block
+of their own (a paper plan before each optimal one, as this bench once took them, left the
+optimal plan the CPU caches the paper plan had filled: 0.27 against 0.33 ms on the 2-corner
+chain), after a few untimed plans and replans of a small chain per mode (the first plans of
+a process run slower).  Then per series the least-squares line T = a + b n over the sizes
+(b: ms per corner, with its standard error; the replan fit uses the sizes from 10 on) and the
+ratios, as a table, and a plot (``--png``).
 
 Then dense paths, as Nav2's planners give them: ``--dense`` seeded routes of 400 poses (a
 smooth random route through 8 control points, a pose every 2.5-5 cm, 2 mm of noise),
@@ -210,13 +210,13 @@ TIMES = ("paper_plan", "optimal_plan", "paper_replan", "optimal_replan", "paper_
          "optimal_replan90", "toppra")  # (the timed series of a row, in ms)
 
 
-def best_of(blocks: list[dict]) -> dict:
-    """One size's row from its blocks: each series' least p50 (p90) over them, the refused
-    replans of all; the plans themselves are the same in every block."""
-    row = dict(blocks[0])
+def best_of(passes: list[dict]) -> dict:
+    """One size's row from its passes: each series' least p50 (p90) over them, the refused
+    replans of all; the plans themselves are the same in every pass."""
+    row = dict(passes[0])
     for key in TIMES:
-        row[key] = min(b[key] for b in blocks)
-    row["refused"] = sum(b["refused"] for b in blocks)
+        row[key] = min(p[key] for p in passes)
+    row["refused"] = sum(p["refused"] for p in passes)
     return row
 
 
@@ -301,8 +301,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--replans", type=int, default=40)
     parser.add_argument("--toppra-runs", type=int, default=1)
     parser.add_argument("--grid-per-corner", type=int, default=100)
-    parser.add_argument("--blocks", type=int, default=2,
-                        help="blocks per size; each series keeps its least p50 over them")
+    parser.add_argument("--passes", type=int, default=2,
+                        help="passes over the sizes; each series keeps its least p50")
     parser.add_argument("--png", type=Path, default=Path("out/scaling.png"))
     parser.add_argument("--dense", type=int, default=5, help="dense routes (0: none)")
     parser.add_argument("--tolerances", default="0.02,0.05", help="simplify tolerances [m]")
@@ -321,14 +321,16 @@ def main(argv: list[str] | None = None) -> int:
             warm = planner.plan(StartState(), pts[1:], PlanOptions(mode=mode))
             planner.replan(warm, 0.5 * warm.duration, pts[3:], PlanOptions(mode=mode))
     toppra_solver(planner, warm, 20)()
-    rows = [best_of([measure(planner, n, args) for _ in range(args.blocks)]) for n in sizes]
-    print(f"p50 times in ms (each the least of {args.blocks} blocks); plans with every corner "
+    # Pass by pass over every size (a size's measurements tens of seconds apart).
+    passes = [[measure(planner, n, args) for n in sizes] for _ in range(args.passes)]
+    rows = [best_of([p[i] for p in passes]) for i in range(len(sizes))]
+    print(f"p50 times in ms (each the least of {args.passes} passes); plans with every corner "
           "new (caches cleared), replans warm on the plan's record; toppra at "
           f"{args.grid_per_corner} grid points per corner")
     print(table(rows))
     refused = sum(r["refused"] for r in rows)
     if refused:
-        print(f"({refused} of {len(rows) * 2 * args.replans * args.blocks} replans refused, too "
+        print(f"({refused} of {len(rows) * 2 * args.replans * args.passes} replans refused, too "
               "close to a sharp corner at speed: not timed)")
     print()
     text, fitted = fits(rows)
