@@ -561,6 +561,9 @@ class RetimeCache:
         self._lines: dict[tuple, _ConstSeg] = {}
         self._curves: OrderedDict[tuple, tuple[_Curve, _Tables]] = OrderedDict()
         self._lock = threading.Lock()
+        # What a curve's stashed entry names its cache by (not the cache itself: a
+        # trajectory that outlives its Planner must not keep every cached curve alive).
+        self._token = object()
 
     def clear(self) -> None:
         """Forget everything (for benchmarks of a cold start)."""
@@ -629,7 +632,7 @@ class RetimeCache:
               ) -> tuple[_Curve, _Tables]:
         tau_key = tau.tobytes()
         seen = curve.__dict__.get("_entry")  # (the fold's lookup of the same curve left it)
-        if (seen is not None and seen[0] is self and seen[1] == tau_key
+        if (seen is not None and seen[0] is self._token and seen[1] == tau_key
                 and (seen[2] is st or seen[2] == st)):
             return seen[3]
         shape = curve.__dict__.get("_shape")
@@ -639,7 +642,7 @@ class RetimeCache:
         key = (tau_key, st, shape.tobytes())
         hit = self._curves.get(key)
         if hit is not None:
-            object.__setattr__(curve, "_entry", (self, tau_key, st, hit))
+            object.__setattr__(curve, "_entry", (self._token, tau_key, st, hit))
             return hit
         # From the key's own polygon, not from this curve: an entry is then a function of
         # its key alone, whichever curve of that shape came first or after an eviction
@@ -651,7 +654,7 @@ class RetimeCache:
             self._curves[key] = out
         # The retiming looks the curve up again: the entry goes with it (a function of its
         # key: the same after an eviction).
-        object.__setattr__(curve, "_entry", (self, tau_key, st, out))
+        object.__setattr__(curve, "_entry", (self._token, tau_key, st, out))
         return out
 
 

@@ -529,8 +529,8 @@ def test_no_fallback_is_reported_where_there_is_none() -> None:
 
 def test_optimal_plans_pickle_without_the_planners_caches() -> None:
     """The planner service builds trajectory documents in worker processes (a pickled
-    trajectory): its curves travel as what they are, not with the cache entries (and the
-    cache's lock) that planning left on them."""
+    trajectory): its curves travel as what they are, not with the cache entries that
+    planning left on them."""
     import pickle
 
     planner = Planner(ROBOT)
@@ -541,3 +541,18 @@ def test_optimal_plans_pickle_without_the_planners_caches() -> None:
     t = np.linspace(0.0, traj.duration, 200)
     np.testing.assert_array_equal(back.sample(t).tau, traj.sample(t).tau)
     assert not any("_entry" in s.geometry.__dict__ for s in back.segments)
+
+
+def test_a_trajectory_does_not_keep_its_planners_cache_alive() -> None:
+    """The curve cache entries left on a plan's curves name their cache by a token, not the
+    cache itself: a trajectory kept after its Planner is gone holds its own curves only."""
+    import gc
+    import weakref
+
+    planner = Planner(ROBOT)
+    traj = planner.plan(StartState(), [[0.6, 0.0], [0.6, 0.5], [1.2, 0.4]], OPT)
+    cache = weakref.ref(planner.retime_cache)
+    del planner
+    gc.collect()
+    assert cache() is None
+    assert traj.duration > 0.0
