@@ -224,6 +224,13 @@ def _zeta(power: np.ndarray, u: float) -> tuple[float, float, float, float]:
     """zeta'(u) = |f'| [1, kappa], zeta''(u) = (f'.f''/|f'|) [1, kappa] + |f'| [0, kappa']
     (planner.path.Bezier5.zeta at one point)."""
     x1, y1, x2, y2, x3, y3 = _derivatives(power, u)
+    return _zeta_of(x1, y1, x2, y2, x3, y3)
+
+
+@njit(**_JIT)
+def _zeta_of(x1: float, y1: float, x2: float, y2: float, x3: float, y3: float
+             ) -> tuple[float, float, float, float]:
+    """:func:`_zeta` from the first three derivatives (x, y each) at the point."""
     speed2 = x1 * x1 + y1 * y1
     speed = math.sqrt(speed2)
     c12 = x1 * y2 - y1 * x2
@@ -233,6 +240,25 @@ def _zeta(power: np.ndarray, u: float) -> tuple[float, float, float, float]:
     dkappa = ((x1 * y3 - y1 * x3) - 3.0 * c12 * dot12 / speed2) * inv3
     dspeed = dot12 / speed
     return speed, speed * kappa, dspeed, dspeed * kappa + speed * dkappa
+
+
+@njit(**_JIT)
+def _derivative_table(power: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """(n, 6): :func:`_derivatives` at the points ``u``, one row each.  The loops that then
+    take square roots and divide read this table: one point's chain of them is long, and the
+    processor overlaps the chains of consecutive points only when an iteration holds little
+    else (the same operations as one loop doing both, about twice as fast)."""
+    n = u.shape[0]
+    der = np.empty((n, 6))
+    for i in range(n):
+        x1, y1, x2, y2, x3, y3 = _derivatives(power, u[i])
+        der[i, 0] = x1
+        der[i, 1] = y1
+        der[i, 2] = x2
+        der[i, 3] = y2
+        der[i, 4] = x3
+        der[i, 5] = y3
+    return der
 
 
 @njit(**_JIT)
@@ -261,6 +287,12 @@ def curve_terms(power: np.ndarray, s: np.ndarray, f: int, consts: np.ndarray,
     h = np.empty(n1)
     for k in range(n1):
         h[k] = s[k + 1] - s[k]
+    at = np.empty(P)  # the sub-samples
+    for p in range(P - 1):
+        k = p // f
+        at[p] = s[k] + h[k] * ((p - k * f) / f)
+    at[P - 1] = 1.0
+    der = _derivative_table(power, at)
     mf = np.empty((P, 2))
     bf = np.empty((P, 2))
     cf = np.empty((P, 2))
@@ -268,12 +300,8 @@ def curve_terms(power: np.ndarray, s: np.ndarray, f: int, consts: np.ndarray,
     scale0 = 0.0
     scale1 = 0.0
     for p in range(P):
-        if p == P - 1:
-            u = 1.0
-        else:
-            k = p // f
-            u = s[k] + h[k] * ((p - k * f) / f)
-        z10, z11, z20, z21 = _zeta(power, u)
+        z10, z11, z20, z21 = _zeta_of(der[p, 0], der[p, 1], der[p, 2], der[p, 3],
+                                      der[p, 4], der[p, 5])
         if p == 0:
             scale0 = z10
         if p == P - 1:
@@ -696,8 +724,9 @@ def curve_grid(power: np.ndarray, u: np.ndarray, n: int, weight: float,
     nu = u.shape[0]
     kap = np.empty(nu)
     dkap = np.empty(nu)
+    der = _derivative_table(power, u)
     for i in range(nu):
-        x1, y1, x2, y2, x3, y3 = _derivatives(power, u[i])
+        x1, y1, x2, y2, x3, y3 = der[i, 0], der[i, 1], der[i, 2], der[i, 3], der[i, 4], der[i, 5]
         speed2 = x1 * x1 + y1 * y1
         inv3 = 1.0 / (speed2 * math.sqrt(speed2))
         c12 = x1 * y2 - y1 * x2
@@ -816,14 +845,24 @@ _ZOOM_POINTS = 33  # each zoom grid around a dense-grid minimum
 
 
 @njit(**_JIT)
-def _point_limits(power: np.ndarray, u: float, consts: np.ndarray, out: np.ndarray,
-                  i: int) -> None:
+def _limits_at(power: np.ndarray, u: np.ndarray, consts: np.ndarray, out: np.ndarray) -> None:
     """Row i of ``out`` (n, 7): (sd_max of eq. 20, the largest constant sd of eq. 24, b_1,
-    b_2, c_1, c_2, kappa) at u; ``consts`` = (R, L, M11, M12, k, fv_1, fv_2, qd_max_1, qd_max_2,
-    tau_max_1, tau_max_2).  Eq. 19 written out per wheel:
+    b_2, c_1, c_2, kappa) at u[i]; ``consts`` = (R, L, M11, M12, k, fv_1, fv_2, qd_max_1,
+    qd_max_2, tau_max_1, tau_max_2)."""
+    der = _derivative_table(power, u)
+    for i in range(u.shape[0]):
+        _point_limits(_zeta_of(der[i, 0], der[i, 1], der[i, 2], der[i, 3], der[i, 4],
+                               der[i, 5]), consts, out, i)
+
+
+@njit(**_JIT)
+def _point_limits(zeta: tuple[float, float, float, float], consts: np.ndarray,
+                  out: np.ndarray, i: int) -> None:
+    """Row i of :func:`_limits_at`'s ``out`` from zeta' and zeta'' there.  Eq. 19 written
+    out per wheel:
         w = J^-1 zeta',  b = M J^-1 zeta'' + k [w2 (w1 - w2), -w1 (w1 - w2)],  c = fv w."""
     R, L, m11, m12, kc = consts[0], consts[1], consts[2], consts[3], consts[4]
-    z10, z11, z20, z21 = _zeta(power, u)
+    z10, z11, z20, z21 = zeta
     lo1 = L * z11
     w1 = (z10 + lo1) / R
     w2 = (z10 - lo1) / R
@@ -1000,7 +1039,7 @@ def _min(v: np.ndarray) -> float:
 def curve_speed(power: np.ndarray, consts: np.ndarray, rule: np.ndarray) -> np.ndarray:
     """Largest constant pseudovelocity on the Bezier curve with power-basis matrix ``power``
     (6, 8), the paper's way (Algorithm 1 steps 6-7) plus a check; ``consts`` as
-    :func:`_point_limits`, ``rule`` as :func:`_knot_step`.
+    :func:`_limits_at`, ``rule`` as :func:`_knot_step`.
 
     One array: (sd, sd_kin, sd_boundary, sd_dyn, sd_paper, nk, np), then the nk knots, then
     np ADLC peaks as (s, wheel, torque at sd_dyn_0) (planner.curve_speed.curve_speed gives
@@ -1008,8 +1047,10 @@ def curve_speed(power: np.ndarray, consts: np.ndarray, rule: np.ndarray) -> np.n
     """
     nd = _DENSE_POINTS
     dense = np.empty((nd, 7))
+    at_dense = np.empty(nd)
     for i in range(nd):
-        _point_limits(power, i / (nd - 1), consts, dense, i)
+        at_dense[i] = i / (nd - 1)
+    _limits_at(power, at_dense, consts, dense)
     # Step 1: knots spaced by curvature, the limits there (and on the check's zoom grids,
     # in the same pass over the curve), splines of sd_max, b and c through them.
     knots = _knots(np.abs(dense[:, 6]), rule)
@@ -1018,11 +1059,9 @@ def curve_speed(power: np.ndarray, consts: np.ndarray, rule: np.ndarray) -> np.n
     _zoom(dense[:, 0], zoom_at, 0)
     _zoom(dense[:, 1], zoom_at, 2 * _ZOOM_POINTS)
     at_knots = np.empty((nk, 7))
-    for j in range(nk):
-        _point_limits(power, knots[j], consts, at_knots, j)
+    _limits_at(power, knots, consts, at_knots)
     zoomed = np.empty((4 * _ZOOM_POINTS, 7))
-    for j in range(4 * _ZOOM_POINTS):
-        _point_limits(power, zoom_at[j], consts, zoomed, j)
+    _limits_at(power, zoom_at, consts, zoomed)
 
     y = np.empty((nk, 5))  # sd_max, b_1, b_2, c_1, c_2
     y[:, 0] = at_knots[:, 0]
