@@ -39,7 +39,7 @@ import bisect
 import math
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
-from typing import Any, Generic, TypeVar
+from typing import Any, Generic, NamedTuple, TypeVar
 
 import numpy as np
 
@@ -77,9 +77,10 @@ class Block:
         return self._durations
 
 
-@dataclass(frozen=True)
-class Run:
-    """Items ``lo:hi`` of ``block``, their indices shifted by ``d`` when read."""
+class Run(NamedTuple):
+    """Items ``lo:hi`` of ``block``, their indices shifted by ``d`` when read.  (A named
+    tuple: a replan makes a few per pass, and a frozen dataclass costs three times as much to
+    make.)"""
 
     block: Block
     lo: int
@@ -373,7 +374,7 @@ def _as_list(seq: Sequence | None) -> list:
 
 
 def _depth(seq: object) -> int:
-    return seq.depth if isinstance(seq, Overlay | Repairs) else 0
+    return seq.depth if type(seq) in _NESTED else 0  # type: ignore[attr-defined]
 
 
 def overlay(n: int, head: Sequence[T] | None, lo: int, base: Sequence[T] | None, hi: int,
@@ -433,6 +434,9 @@ class Repairs:
             out += [j - self.delta for j in self.base.within(a + self.delta, b + self.delta)]
             out.sort()
         return out
+
+
+_NESTED = (Overlay, Repairs)  # what has a depth (a type test: no subclasses, and faster)
 
 
 @dataclass(frozen=True, eq=False)

@@ -103,7 +103,7 @@ class Trajectory:
         sdd = np.empty(n)
         z1 = np.empty((n, 2))
         z2 = np.empty((n, 2))
-        if n > 1 and np.all(idx[1:] >= idx[:-1]):
+        if n > 1 and (idx[1:] >= idx[:-1]).all():  # (the method: np.all costs twice as much)
             # Sorted times (the usual case): each segment is a slice, no boolean masks; only
             # the segments the times fall in are visited (a streamed window of a long plan).
             k0, k1 = int(idx[0]), int(idx[-1])
