@@ -103,7 +103,7 @@ import numpy as np
 from .curve_speed import CurveSpeed
 from .model import DiffDriveModel
 from .path import _D5, Bezier5, Line, Rotation
-from .profile import PhaseProfile
+from .profile import PackedProfile, PhaseProfile
 from .reference import SINGULAR_RTOL, solve_time_optimal_path, torque_mvc
 from .reuse import (
     Aligned,
@@ -377,13 +377,11 @@ def _curve_forward(cs: _CurveState, q0: float, qb: np.ndarray, tau: np.ndarray
 
 
 def _phases(status: int, buf: np.ndarray) -> PhaseProfile:
-    """The profile of a kernels.grid_profile result (its array is new: the profile adopts
-    views of it)."""
+    """The profile of a kernels.grid_profile result (its array is new: the profile takes
+    it, read-only, and makes its views when they are read)."""
     if status == 0:
-        p = (buf.shape[0] - 1) // 4  # [t (P+1) | s | sd | sdd]
-        buf.setflags(write=False)  # (its views too: once, not per piece)
-        return PhaseProfile.adopt(buf[:p + 1], buf[p + 1:2 * p + 1], buf[2 * p + 1:3 * p + 1],
-                                  buf[3 * p + 1:], read_only=True)
+        buf.setflags(write=False)
+        return PackedProfile(buf, (buf.shape[0] - 1) // 4)  # [t (P+1) | s | sd | sdd]
     if status == 1:  # a single node
         return PhaseProfile.from_phases(float(buf[1]), float(buf[2]), [])
     if status == 2:

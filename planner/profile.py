@@ -43,23 +43,21 @@ class PhaseProfile:
 
     @classmethod
     def adopt(cls, t: np.ndarray, s: np.ndarray, sd: np.ndarray, sdd: np.ndarray,
-              sddd: np.ndarray | None = None, read_only: bool = False) -> PhaseProfile:
+              sddd: np.ndarray | None = None) -> PhaseProfile:
         """A profile that takes ownership of the given float arrays (made read-only, not
-        copied): for callers that have just built them.  ``sddd`` None: all zero.
-        ``read_only``: they are already (views of one read-only array, say)."""
+        copied): for callers that have just built them.  ``sddd`` None: all zero."""
         out = object.__new__(cls)
         if sddd is None:
             # A view of one read-only zero array (most profiles have a few hundred phases
             # at most): no allocation per profile.
             n = s.shape[0]
             sddd = _ZEROS[:n] if n <= _ZEROS.size else np.zeros(n)
-        elif not read_only:
+        else:
             sddd.setflags(write=False)
-        if not read_only:
-            t.setflags(write=False)
-            s.setflags(write=False)
-            sd.setflags(write=False)
-            sdd.setflags(write=False)
+        t.setflags(write=False)
+        s.setflags(write=False)
+        sd.setflags(write=False)
+        sdd.setflags(write=False)
         # (the fields at once, as the frozen dataclass's own __init__ would set them)
         out.__dict__.update(t=t, s=s, sd=sd, sdd=sdd, sddd=sddd)
         return out
@@ -236,3 +234,50 @@ class LazyProfile(PhaseProfile):
     def __reduce__(self):
         real = self._real()
         return (PhaseProfile.adopt, (real.t, real.s, real.sd, real.sdd, real.sddd))
+
+
+class _PhaseView:
+    """One of a :class:`PackedProfile`'s arrays, made as a view of its buffer at the first
+    read and then kept on the instance (a non-data descriptor: the instance's own entry
+    wins from then on; two threads reading it at once make the same view twice)."""
+
+    def __set_name__(self, owner: type, name: str) -> None:
+        self.name = name
+
+    def __get__(self, obj: Any, owner: type | None = None) -> Any:
+        if obj is None:
+            return self
+        view = obj._view(self.name)
+        obj.__dict__[self.name] = view
+        return view
+
+
+class PackedProfile(PhaseProfile):
+    """Phases without jerk laid end to end in one read-only array ``buf`` = [t (P+1) | s (P)
+    | sd (P) | sdd (P)] (optimal mode's compiled profiles), its arrays made as views of it
+    when first read: most of a plan's profiles are replaced by a replan before the robot
+    gets there, and a profile's duration is ``buf[P]``.  It pickles as the plain profile."""
+
+    def __init__(self, buf: np.ndarray, p: int) -> None:
+        # (no dataclass __init__, no views yet: one per segment of an optimal retiming)
+        self.__dict__.update(_buf=buf, _p=p)
+
+    def _view(self, name: str) -> np.ndarray:
+        buf, p = self._buf, self._p
+        if name == "sddd":
+            return _ZEROS[:p] if p <= _ZEROS.size else _read_only(np.zeros(p))
+        start = {"t": 0, "s": p + 1, "sd": 2 * p + 1, "sdd": 3 * p + 1}[name]
+        return buf[start:start + (p + 1 if name == "t" else p)]
+
+    t = _PhaseView()  # type: ignore[assignment]
+    s = _PhaseView()  # type: ignore[assignment]
+    sd = _PhaseView()  # type: ignore[assignment]
+    sdd = _PhaseView()  # type: ignore[assignment]
+    sddd = _PhaseView()  # type: ignore[assignment]
+
+    @property
+    def duration(self) -> float:
+        return float(self._buf[self._p])
+
+    def __reduce__(self):
+        return (PhaseProfile.adopt, (self.t, self.s, self.sd, self.sdd, self.sddd))

@@ -543,6 +543,38 @@ def test_optimal_plans_pickle_without_the_planners_caches() -> None:
     assert not any("_entry" in s.geometry.__dict__ for s in back.segments)
 
 
+def test_packed_profiles_read_as_the_arrays_of_their_buffer() -> None:
+    """Optimal mode's profiles keep the compiled profile's one array and make their views
+    when read: the same phases as a profile of those arrays, read-only, the same duration,
+    and pickled as a plain profile that samples the same."""
+    import pickle
+
+    from twr.planner.profile import PackedProfile
+
+    traj = Planner(ROBOT).plan(StartState(), [[0.6, 0.0], [0.6, 0.5], [1.2, 0.4]], OPT)
+    packed = [s.profile for s in traj.segments if isinstance(s.profile, PackedProfile)]
+    assert len(packed) >= 3  # (lines and curves)
+    for prof in packed:
+        duration = prof.duration  # (from the buffer, before any view is made)
+        assert "t" not in prof.__dict__
+        buf, p = prof._buf, prof._p
+        plain = PhaseProfile.adopt(buf[:p + 1].copy(), buf[p + 1:2 * p + 1].copy(),
+                                   buf[2 * p + 1:3 * p + 1].copy(), buf[3 * p + 1:].copy())
+        assert duration == plain.duration
+        for name in ("t", "s", "sd", "sdd", "sddd"):
+            view = getattr(prof, name)
+            np.testing.assert_array_equal(view, getattr(plain, name))
+            assert not view.flags.writeable
+            assert getattr(prof, name) is view  # (made once)
+        tau = np.linspace(-0.1, duration + 0.1, 57)
+        for a, b in zip(prof.evaluate(tau), plain.evaluate(tau), strict=True):
+            np.testing.assert_array_equal(a, b)
+        back = pickle.loads(pickle.dumps(prof))
+        assert type(back) is PhaseProfile and back.duration == duration
+        for a, b in zip(back.evaluate(tau), prof.evaluate(tau), strict=True):
+            np.testing.assert_array_equal(a, b)
+
+
 def test_a_trajectory_does_not_keep_its_planners_cache_alive() -> None:
     """The curve cache entries left on a plan's curves name their cache by a token, not the
     cache itself: a trajectory kept after its Planner is gone holds its own curves only."""
