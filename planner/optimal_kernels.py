@@ -530,6 +530,40 @@ def _search(a: np.ndarray, v: float, right: bool) -> int:
 
 
 @njit(**_JIT)
+def _below_braking(sa: np.ndarray, qa: np.ndarray, sb: np.ndarray, qb: np.ndarray,
+                   qtop: float) -> int:
+    """How many acceleration nodes (sa, qa) are at most the braking ramp (sb, qb) there:
+    np.searchsorted(diff, 0, "right") of diff_i = qa_i - braking q at sa_i (increasing in
+    i), by bisection with diff evaluated at the probed nodes only (the same probes, so the
+    same answer, as over the whole array: O(log n) interpolations, not n)."""
+    nb = sb.shape[0]
+    lo, hi = 0, sa.shape[0]
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if qa[mid] - _interp(sa[mid], sb, qb, qtop, qb[nb - 1]) <= 0.0:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo
+
+
+@njit(**_JIT)
+def _first_braking(sa: np.ndarray, qa: np.ndarray, sb: np.ndarray, qb: np.ndarray,
+                   qtop: float) -> int:
+    """The first braking node (sb, qb) at most the acceleration ramp (sa, qa) there:
+    np.searchsorted(diff, 0, "left") of diff_j = acceleration q at sb_j - qb_j (increasing
+    in j), by bisection as :func:`_below_braking`."""
+    lo, hi = 0, sb.shape[0]
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if _interp(sb[mid], sa, qa, qa[0], qtop) - qb[mid] < 0.0:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo
+
+
+@njit(**_JIT)
 def line_profile(sa: np.ndarray, qa: np.ndarray, brake_dist: np.ndarray, brake_q: np.ndarray,
                  length: float, qtop: float, q0: float, tol: float):
     """min(acceleration ramp (sa, qa) from q0, top speed, braking ramp) over [0, length] in
@@ -553,22 +587,12 @@ def line_profile(sa: np.ndarray, qa: np.ndarray, brake_dist: np.ndarray, brake_q
         s[na:] = sb[skip:]
         q[na:] = qb[skip:]
     else:
-        diff = np.empty(na)
-        fb0 = 0.0
-        for i in range(na):
-            fb = _interp(sa[i], sb, qb, qtop, qb[nb - 1])
-            if i == 0:
-                fb0 = fb
-            diff[i] = qa[i] - fb
-        ia = _search(diff, 0.0, True)  # acceleration nodes on the profile
+        ia = _below_braking(sa, qa, sb, qb, qtop)  # acceleration nodes on the profile
         if ia == 0:
-            if q0 > fb0 * (1.0 + tol) + 1e-300:
+            if q0 > _interp(sa[0], sb, qb, qtop, qb[nb - 1]) * (1.0 + tol) + 1e-300:
                 return 3, np.zeros(4)
             ia = 1
-        diffb = np.empty(nb)
-        for i in range(nb):
-            diffb[i] = _interp(sb[i], sa, qa, qa[0], qtop) - qb[i]
-        jb = _search(diffb, 0.0, False)  # first braking node on the profile
+        jb = _first_braking(sa, qa, sb, qb, qtop)  # first braking node on the profile
         if jb >= nb:  # the acceleration ends below the braking ramp: end on it at L
             m = 0
             for i in range(na):

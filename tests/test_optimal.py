@@ -383,6 +383,39 @@ def test_rotation_in_angular_units_matches_its_own_parametrisation(angle: float)
         np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-12)
 
 
+@pytest.mark.parametrize("length", [0.02, 0.05, 0.1, 0.6])
+def test_line_ramps_meet_where_searchsorted_finds_it(length: float) -> None:
+    """Where a line's acceleration and braking staircases meet, its profile's last
+    acceleration node and first braking node (found by bisection, the difference of the
+    ramps evaluated at the probed nodes only) are np.searchsorted's over the whole arrays of
+    differences (np.interp); and the profile runs along the acceleration ramp up to there."""
+    from twr.planner import optimal as po
+    from twr.planner import optimal_kernels as kernels
+
+    st_ = po.DEFAULT_SETTINGS
+    tau = MODEL.tau_max * (1.0 - st_.torque_margin)
+    seg = RetimeCache(MODEL).line(Line((0.0, 0.0), (length, 0.0)), tau, st_)
+    up, down, qtop = seg.up, seg.down, seg.top**2
+    crossed = 0
+    for v0, v_b in np.random.default_rng(7).uniform(0.0, seg.top, (25, 2)).tolist():
+        bd, bq = kernels._ramp(down.v, down.g, down.q, down.dist, seg.k, seg.top, v_b, False)
+        sa, qa = kernels._ramp(up.v, up.g, up.q, up.dist, seg.k, seg.top, v0, True)
+        sb, qb = length - bd[::-1], bq[::-1].copy()
+        diff_a = qa - np.interp(sa, sb, qb, left=qtop, right=qb[-1])
+        diff_b = np.interp(sb, sa, qa, left=qa[0], right=qtop) - qb
+        ia = kernels._below_braking(sa, qa, sb, qb, qtop)
+        jb = kernels._first_braking(sa, qa, sb, qb, qtop)
+        assert ia == np.searchsorted(diff_a, 0.0, "right")
+        assert jb == np.searchsorted(diff_b, 0.0, "left")
+        if sa[-1] <= sb[0] or not (1 < ia < sa.size and 0 < jb < sb.size):
+            continue  # (both ramps reach the top speed, or they meet at a ramp's end)
+        crossed += 1
+        prof, _ = po._const_profile(seg, v0, v_b)
+        np.testing.assert_allclose(prof.s[:ia] * length, sa[:ia], rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(prof.sd[:ia] ** 2 * length**2, qa[:ia], rtol=1e-9)
+    assert crossed or length > 0.5  # (a short line's ramps meet: lines of 0.6 m cruise)
+
+
 @settings(max_examples=60, deadline=None)
 @given(
     st.lists(st.tuples(st.one_of(st.just(0.0), st.floats(1e-6, 1.0)), st.floats(-2.0, 2.0),
