@@ -17,13 +17,13 @@ from .algorithm1 import V_EPS, fold, rotation_units
 from .braking import brake
 from .clearance import Clearance
 from .curve_speed import CurveSpeedCache
-from .errors import PathParameterError, WaypointError
+from .errors import PathParameterError, PlannerError, WaypointError
 from .jerk_ramps import LineBounds
 from .model import DiffDriveModel
 from .occupancy import OccupancyGrid
 from .optimal import DEFAULT_SETTINGS, RetimeCache
 from .options import DEFAULT_R, PlanOptions, StartState
-from .path import Bezier5, Rotation
+from .path import Bezier5, Line, Rotation
 from .profile import PhaseProfile
 from .reuse import PlanRecord, Runs, shift_segment
 from .robot import RobotParams
@@ -36,6 +36,9 @@ from .waypoints import MERGE_DISTANCE, merge_repeated, turn_angle, validate_poin
 
 COLLINEAR_EPS = 1e-9  # [rad] turns smaller than this need no curve
 AHEAD_EPS = 1e-6  # [rad] a moving robot "faces" a point within this angle
+# [m] a replaced plan's turn point is on the robot's line within this distance of it (the
+# robot's pose is sampled on that line: it is off by rounding only)
+HOLD_OFFSET = 1e-6
 
 
 class Planner:
@@ -122,13 +125,16 @@ class Planner:
         radii: Sequence[float | None] | None = None,
         occupancy: OccupancyGrid | None = None,
         previous: PlanRecord | None = None,
+        hold: np.ndarray | None = None,
     ) -> tuple[Sequence[TimedSegment], dict, np.ndarray, PlanRecord]:
         """The timed segments (not yet chained) of a plan from ``start`` through the
         validated ``pts`` with validated ``options``; also its info, the points and its
         record (what a replan may reuse).  On a map the route (start, way-points, inserted
         corners and the lines between them) is checked first: every line of the path lies
         on it.  ``previous``: the record of the plan being replaced; it is used only where
-        it was made with the same options and map (the result is the same either way)."""
+        it was made with the same options and map (the result is the same either way).
+        ``hold``: where the plan being replaced leaves the robot's current line
+        (:meth:`_insert_moving_corner`)."""
         start.validate()
         top = self.line_limits.v_max
         for name, value in (("start.speed", start.speed), ("v_final", options.v_final)):
@@ -139,7 +145,7 @@ class Planner:
                     f"{100 * self.robot.reserve.wheel_speed:g} % reserve)",
                     field=name,
                 )
-        route = self._route(np.asarray(start.position, dtype=float), start, pts, options)
+        route = self._route(np.asarray(start.position, dtype=float), start, pts, options, hold)
         space = None
         if occupancy is not None:
             clearance = Clearance.of(occupancy, self.robot.footprint, options.inflation)
@@ -184,7 +190,8 @@ class Planner:
         return timed.segments, info, pts, PlanRecord(key, trace, timed.trace)
 
     def _route(
-        self, p0: np.ndarray, start: StartState, pts: np.ndarray, options: PlanOptions
+        self, p0: np.ndarray, start: StartState, pts: np.ndarray, options: PlanOptions,
+        hold: np.ndarray | None = None,
     ) -> np.ndarray:
         """Start + targets: repeats merged, final-heading and moving-start corners inserted,
         collinear pass-through points dropped."""
@@ -205,7 +212,7 @@ class Planner:
             route = self._insert_approach(route, options)
         if start.speed > V_EPS and start.heading is not None:
             # Without a heading the robot faces the first way-point (StartState): no corner.
-            route = self._insert_moving_corner(route, start, options)
+            route = self._insert_moving_corner(route, start, options, hold)
         return _drop_collinear(route)
 
     def _insert_approach(self, route: np.ndarray, options: PlanOptions) -> np.ndarray:
@@ -222,16 +229,33 @@ class Planner:
         return merge_repeated(np.vstack((route[:-1], p3, goal)))
 
     def _insert_moving_corner(
-        self, route: np.ndarray, start: StartState, options: PlanOptions
+        self, route: np.ndarray, start: StartState, options: PlanOptions,
+        hold: np.ndarray | None = None,
     ) -> np.ndarray:
         """A moving robot cannot turn on the spot: unless it already faces the first target,
-        the first corner goes on its current line, far enough ahead to slow down for it."""
+        the first corner goes on its current line, far enough ahead to slow down for it: at
+        least its stopping distance ``b``, at most ``b + r``.  At ``b + r`` unless ``hold``
+        (a replan: where the plan it replaces leaves this line, its corner or its stop) lies
+        ahead on the line at most that far: then there, or at ``b`` if it is nearer (the
+        replaced plan brakes harder than the fold's ramps: optimal mode).  A corner put
+        ``b + r`` ahead anew at each replan would run ahead of a robot replanned more often
+        than it takes to cover r: its line would speed it up again each time, and it would
+        never reach the corner (a goal behind it, resent a few times a second, never turned
+        it round)."""
         h = float(start.heading)
         d = route[1] - route[0]
         if abs(math.remainder(math.atan2(d[1], d[0]) - h, 2 * math.pi)) <= AHEAD_EPS:
             return route
-        ahead = self.line_limits.stopping_distance(start.speed) + (options.r or DEFAULT_R)
-        corner = route[0] + ahead * np.array([math.cos(h), math.sin(h)])
+        stopping = self.line_limits.stopping_distance(start.speed)
+        ahead = stopping + (options.r or DEFAULT_R)
+        u = np.array([math.cos(h), math.sin(h)])
+        corner = route[0] + ahead * u
+        if hold is not None:
+            dx, dy = float(hold[0] - route[0][0]), float(hold[1] - route[0][1])
+            along, off = dx * u[0] + dy * u[1], abs(dx * u[1] - dy * u[0])
+            if off <= HOLD_OFFSET and 0.0 < along <= ahead:
+                # (the point itself: the same route point as the replaced plan's)
+                corner = hold if along >= stopping else route[0] + stopping * u
         return np.vstack((route[0], corner, route[1:]))
 
     # ------------------------------------------------------------------ replan
@@ -282,8 +306,18 @@ class Planner:
             # repeat at their junction is left to merge.
             pts = merge_repeated(np.vstack((remaining, pts))) if len(remaining) else pts
         start = StartState((float(pos[0]), float(pos[1])), heading, max(speed, 0.0))
-        segs, info, pts, record = self._segments(start, pts, options, occupancy=occupancy,
-                                                 previous=self.record_of(current))
+        hold = _line_end(current, t_branch)
+        try:
+            segs, info, pts, record = self._segments(start, pts, options, occupancy=occupancy,
+                                                     previous=self.record_of(current),
+                                                     hold=hold)
+        except PlannerError:
+            if hold is None:
+                raise
+            # No corner fits at the replaced plan's turn point (a sharper turn needs more
+            # room to slow down for its curve): the default one, further ahead.
+            segs, info, pts, record = self._segments(start, pts, options, occupancy=occupancy,
+                                                     previous=self.record_of(current))
         info["replanned_at"] = t
         info["branch_at"] = t_branch
         traj = Trajectory(
@@ -311,6 +345,16 @@ class Planner:
             out.info,
             self.full_model,
         )
+
+
+def _line_end(current: Trajectory, t: float) -> np.ndarray | None:
+    """Where ``current`` leaves the line it follows at its time ``t``: the route point the
+    line heads to (the corner of its curve, its stop or the goal); None off a line."""
+    seg = current.segments[current.segment_index(t)]
+    route = current.info.get("route")
+    if not isinstance(seg.geometry, Line) or route is None or not 0 <= seg.target + 1 < len(route):
+        return None
+    return np.asarray(route[seg.target + 1], dtype=float)
 
 
 def _chained(prefix: list[TimedSegment], segs: Sequence[TimedSegment]) -> SegmentChain:

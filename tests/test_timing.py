@@ -28,6 +28,7 @@ from twr.planner import (
     load_robot,
 )
 from twr.planner.curve_speed import curve_speed, first_violation_speed
+from twr.planner.options import DEFAULT_R
 from twr.planner.path import Bezier5
 from twr.planner.robot import Reserve
 from twr.planner.spline import KnotRule
@@ -624,3 +625,37 @@ def test_replan_mid_rotation_to_a_route_from_the_robot(mode: str) -> None:
         check_limits(traj, rate=2000.0)
         end = traj.sample([traj.duration])
         assert math.hypot(end.x[0] - 2.0, end.y[0] - 0.5) < 1e-6
+
+
+@pytest.mark.parametrize("mode", ["paper", "optimal"])
+@pytest.mark.parametrize("period", [0.1, 0.25, 0.5])
+def test_a_goal_behind_a_moving_robot_resent_often_turns_it_round(mode: str,
+                                                                  period: float) -> None:
+    """A navigator resending a goal behind a robot at full speed, every ``period`` s: each
+    replan keeps the turn point the previous one chose on the robot's line (while it lies
+    within a braking distance and r ahead), so the robot brakes, turns and gets there.  (A
+    turn point put a braking distance and r ahead anew at each replan ran ahead of the
+    robot: it never braked, and drove away from the goal for as long as the goal came.)"""
+    opts = PlanOptions(mode=mode)
+    traj = PLANNER.plan(StartState(), [[6.0, 0.0]], opts)
+    t = next(float(t) for t in np.arange(0.0, traj.duration, 0.01)
+             if traj.sample(t).v[0] >= 0.999 * PLANNER.line_limits.v_max)
+    x_top = float(traj.sample(t).x[0])
+    goal = [[x_top - 0.5, 0.3]]
+    lim = PLANNER.line_limits
+    # (optimal mode brakes harder than the fold's ramps, whose braking distance then puts
+    # the turn point up to a centimetre further: 2 cm allowed)
+    reach = x_top + lim.stopping_distance(lim.v_max) + DEFAULT_R + 0.02
+    elapsed = 0.0
+    # Resent until the robot is on its last line, facing the goal (a replan in optimal mode
+    # during the final braking is refused: left for another issue).
+    while elapsed < 20.0:
+        traj = PLANNER.replan(traj, t, goal, opts)
+        assert float(np.max(traj.sample(np.linspace(0.0, traj.duration, 400)).x)) <= reach
+        check_limits(traj)
+        t, elapsed = period, elapsed + period
+        if traj.segment_index(period) == len(traj.segments) - 1:
+            break
+    end = traj.sample(traj.duration)
+    assert math.hypot(end.x[0] - goal[0][0], end.y[0] - goal[0][1]) < 1e-6
+    assert elapsed < 10.0  # (the robot at top speed, 0.5 m past the goal: a few seconds)
