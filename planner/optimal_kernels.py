@@ -530,33 +530,20 @@ def _search(a: np.ndarray, v: float, right: bool) -> int:
 
 
 @njit(**_JIT)
-def _below_braking(sa: np.ndarray, qa: np.ndarray, sb: np.ndarray, qb: np.ndarray,
-                   qtop: float) -> int:
-    """How many acceleration nodes (sa, qa) are at most the braking ramp (sb, qb) there:
-    np.searchsorted(diff, 0, "right") of diff_i = qa_i - braking q at sa_i (increasing in
-    i), by bisection with diff evaluated at the probed nodes only (the same probes, so the
-    same answer, as over the whole array: O(log n) interpolations, not n)."""
-    nb = sb.shape[0]
-    lo, hi = 0, sa.shape[0]
+def _leading(s: np.ndarray, q: np.ndarray, so: np.ndarray, qo: np.ndarray,
+             q_before: float, q_after: float, above: bool) -> int:
+    """How many of the nodes (s, q), from the first, lie at most on the other ramp (so, qo)
+    there (``above``: strictly above it), the other ramp interpolated linearly (q_before /
+    q_after outside it).  The two ramps of a line cross once, so d_i = q_i - the other ramp
+    at s_i changes sign once and the nodes on one side are a prefix: the answer is
+    np.searchsorted(d, 0, "right") (``above``: np.searchsorted(-d, 0, "left")), found by
+    bisection with d evaluated at the probed nodes only (the same probes, so the same
+    answer, as over the whole array: O(log n) interpolations, not n)."""
+    lo, hi = 0, s.shape[0]
     while lo < hi:
         mid = (lo + hi) // 2
-        if qa[mid] - _interp(sa[mid], sb, qb, qtop, qb[nb - 1]) <= 0.0:
-            lo = mid + 1
-        else:
-            hi = mid
-    return lo
-
-
-@njit(**_JIT)
-def _first_braking(sa: np.ndarray, qa: np.ndarray, sb: np.ndarray, qb: np.ndarray,
-                   qtop: float) -> int:
-    """The first braking node (sb, qb) at most the acceleration ramp (sa, qa) there:
-    np.searchsorted(diff, 0, "left") of diff_j = acceleration q at sb_j - qb_j (increasing
-    in j), by bisection as :func:`_below_braking`."""
-    lo, hi = 0, sb.shape[0]
-    while lo < hi:
-        mid = (lo + hi) // 2
-        if _interp(sb[mid], sa, qa, qa[0], qtop) - qb[mid] < 0.0:
+        d = q[mid] - _interp(s[mid], so, qo, q_before, q_after)
+        if (d > 0.0) if above else (d <= 0.0):
             lo = mid + 1
         else:
             hi = mid
@@ -587,12 +574,12 @@ def line_profile(sa: np.ndarray, qa: np.ndarray, brake_dist: np.ndarray, brake_q
         s[na:] = sb[skip:]
         q[na:] = qb[skip:]
     else:
-        ia = _below_braking(sa, qa, sb, qb, qtop)  # acceleration nodes on the profile
+        ia = _leading(sa, qa, sb, qb, qtop, qb[nb - 1], False)  # acceleration nodes on it
         if ia == 0:
             if q0 > _interp(sa[0], sb, qb, qtop, qb[nb - 1]) * (1.0 + tol) + 1e-300:
                 return 3, np.zeros(4)
             ia = 1
-        jb = _first_braking(sa, qa, sb, qb, qtop)  # first braking node on the profile
+        jb = _leading(sb, qb, sa, qa, qa[0], qtop, True)  # its first braking node
         if jb >= nb:  # the acceleration ends below the braking ramp: end on it at L
             m = 0
             for i in range(na):

@@ -403,8 +403,8 @@ def test_line_ramps_meet_where_searchsorted_finds_it(length: float) -> None:
         sb, qb = length - bd[::-1], bq[::-1].copy()
         diff_a = qa - np.interp(sa, sb, qb, left=qtop, right=qb[-1])
         diff_b = np.interp(sb, sa, qa, left=qa[0], right=qtop) - qb
-        ia = kernels._below_braking(sa, qa, sb, qb, qtop)
-        jb = kernels._first_braking(sa, qa, sb, qb, qtop)
+        ia = kernels._leading(sa, qa, sb, qb, qtop, qb[-1], False)
+        jb = kernels._leading(sb, qb, sa, qa, qa[0], qtop, True)
         assert ia == np.searchsorted(diff_a, 0.0, "right")
         assert jb == np.searchsorted(diff_b, 0.0, "left")
         if sa[-1] <= sb[0] or not (1 < ia < sa.size and 0 < jb < sb.size):
