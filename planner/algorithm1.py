@@ -176,6 +176,19 @@ def _lazy_line_profile(lim: LineLimits, line: Line, v0: float, v1: float) -> Pha
     return LazyProfile(_tvp_of, (sd0, sd1, a, d, top), tvp_time(1.0, sd0, sd1, a, d, top))
 
 
+def _braking_line(lim: LineLimits, line: Line, v0: float, v1: float, target: int
+                  ) -> TimedSegment:
+    """The line from v0 to v1 < v0 braking all the way at the constant deceleration
+    (v0^2 - v1^2) / (2 L) it needs (above the TVP's: :func:`fold`'s final line in optimal
+    mode), its phases made when first used."""
+    length = line.length
+    decel = (v0 * v0 - v1 * v1) / (2.0 * length) * (1.0 + 1e-12) / length
+    a, top = lim.accel / length, lim.v_max / length
+    sd0, sd1 = v0 / length, v1 / length
+    return TimedSegment(line, LazyProfile(_tvp_of, (sd0, sd1, a, decel, top),
+                                          tvp_time(1.0, sd0, sd1, a, decel, top)), 0.0, target)
+
+
 def _tvp_of(sd0: float, sd1: float, accel: float, decel: float, sd_max: float
             ) -> PhaseProfile:
     """:func:`plan_tvp` over s in [0, 1] (a lazy line profile's phases)."""
@@ -319,25 +332,38 @@ def fold(
                 f"v_final = {options.v_final:.3f} m/s is above the speed cap "
                 f"{space.cap(after):.3f} m/s at the goal, near space that is not known free",
                 field="v_final")
+    info: dict[str, Any] = {}
     try:
         final_segs = _line_segments(ctx, final, state.v_a, options.v_final, n - 1, after)
     except TVPInfeasibleError as exc:
         if exc.needs_decel:
+            why = (f"cannot stop at the goal from {state.v_a:.3f} m/s within "
+                   f"{final.length:.3f} m")
+            if not (ctx.lazy and final.length > MIN_LINE
+                    and (space is None or space.line(
+                        final, space.clearance.room(final.p1) if after is None else after
+                    ).plain)):
+                raise InfeasibleError(why, field="points") from exc
+            # Optimal mode brakes with the model's torque, harder than the TVP's decel(0)
+            # (a replan in a plan's last braking starts where only that braking stops): the
+            # line at the deceleration it needs, for the retiming to time or refuse
+            # (info["stop_beyond_tvp"]: the error to raise if it falls back to this).  Not
+            # on a line the map caps (its pieces keep the TVP's braking).
+            final_segs = [_braking_line(ctx.lim, final, state.v_a, options.v_final, n - 1)]
+            info["stop_beyond_tvp"] = why
+        else:
+            reach = math.sqrt(state.v_a**2 + 2.0 * lim.accel * final.length)
             raise InfeasibleError(
-                f"cannot stop at the goal from {state.v_a:.3f} m/s within {final.length:.3f} m",
-                field="points",
+                f"v_final = {options.v_final:.3f} m/s cannot be reached on the last "
+                f"{final.length:.3f} m (at most {min(reach, lim.v_max):.3f} m/s)",
+                field="v_final",
             ) from exc
-        reach = math.sqrt(state.v_a**2 + 2.0 * lim.accel * final.length)
-        raise InfeasibleError(
-            f"v_final = {options.v_final:.3f} m/s cannot be reached on the last "
-            f"{final.length:.3f} m (at most {min(reach, lim.v_max):.3f} m/s)",
-            field="v_final",
-        ) from exc
     segs.extend(final_segs)
     out, corner_info = segs.build(), corners.build()
     folded = trace.build(np.asarray(targets, dtype=float), out, corner_info, moving,
                          None if radii is None else tuple(radii), options.v_final)
-    return out, {"corners": corner_info}, folded
+    info["corners"] = corner_info
+    return out, info, folded
 
 
 class _TraceBuilder:

@@ -17,7 +17,7 @@ from .algorithm1 import V_EPS, fold, rotation_units
 from .braking import brake
 from .clearance import Clearance
 from .curve_speed import CurveSpeedCache
-from .errors import PathParameterError, PlannerError, WaypointError
+from .errors import InfeasibleError, PathParameterError, PlannerError, WaypointError
 from .jerk_ramps import LineBounds
 from .model import DiffDriveModel
 from .occupancy import OccupancyGrid
@@ -175,6 +175,10 @@ class Planner:
         )
         timed = law.retime(self, segs, start.speed, options,
                            previous.retime if previous is not None else None, trace.taken)
+        beyond = info.pop("stop_beyond_tvp", None)
+        if beyond is not None and timed.mode_used != "optimal":
+            # (the fold's final line brakes harder than its TVP may: no fallback to it)
+            raise InfeasibleError(beyond, field="points")
         route.setflags(write=False)  # (a new array: kept as it is, not as a list)
         info["route"] = route
         info["mode_used"] = timed.mode_used

@@ -647,8 +647,8 @@ def test_a_goal_behind_a_moving_robot_resent_often_turns_it_round(mode: str,
     # the turn point up to a centimetre further: 2 cm allowed)
     reach = x_top + lim.stopping_distance(lim.v_max) + DEFAULT_R + 0.02
     elapsed = 0.0
-    # Resent until the robot is on its last line, facing the goal (a replan in optimal mode
-    # during the final braking is refused: left for another issue).
+    # Resent until the robot is on its last line, facing the goal (from there on a resent
+    # goal keeps the plan: the next test).
     while elapsed < 20.0:
         traj = PLANNER.replan(traj, t, goal, opts)
         assert float(np.max(traj.sample(np.linspace(0.0, traj.duration, 400)).x)) <= reach
@@ -659,3 +659,37 @@ def test_a_goal_behind_a_moving_robot_resent_often_turns_it_round(mode: str,
     end = traj.sample(traj.duration)
     assert math.hypot(end.x[0] - goal[0][0], end.y[0] - goal[0][1]) < 1e-6
     assert elapsed < 10.0  # (the robot at top speed, 0.5 m past the goal: a few seconds)
+
+
+@pytest.mark.parametrize("on_map", [False, True])
+@pytest.mark.parametrize("mode", ["paper", "optimal"])
+def test_the_same_goal_resent_during_the_final_braking_is_kept(mode: str, on_map: bool
+                                                               ) -> None:
+    """A goal resent while the robot brakes for it: each replan ends where and when the
+    plan it replaces does (the braking it started is already the quickest stop), within the
+    torque limits by finite differences.  (Optimal mode brakes with the model's torque,
+    harder than the fold's TVP, whose braking distance it overtakes in its last 0.3 s: such
+    replans were refused.)  A goal a robot at speed cannot stop at is still refused."""
+    from twr.planner.occupancy import OccupancyGrid
+
+    opts = PlanOptions(mode=mode)
+    goal = [[1.5, 0.4]]
+    cells = np.zeros((80, 80), dtype=np.int8)
+    cells[:, 70:] = -1  # (unknown beyond x = 2.5 m: the goal's line is not capped)
+    grid = OccupancyGrid(0.05, (-1.0, -2.0, 0.0), cells) if on_map else None
+    traj = PLANNER.plan(StartState(), goal, opts, occupancy=grid)
+    for t in np.linspace(traj.duration - 0.6, traj.duration - 1e-3, 30):
+        again = PLANNER.replan(traj, float(t), goal, opts, occupancy=grid)
+        assert again.info["mode_used"] == mode
+        assert again.duration + t == pytest.approx(traj.duration, abs=1e-9)
+        end = again.sample(again.duration)
+        assert math.hypot(end.x[0] - 1.5, end.y[0] - 0.4) < 1e-9
+        check_limits(again)
+    top = next(float(t) for t in np.arange(0.0, traj.duration, 0.01)
+               if traj.sample(t).v[0] >= 0.99 * PLANNER.line_limits.v_max)
+    at = traj.sample(top)
+    near = [[float(at.x[0]) + 0.01 * math.cos(at.yaw[0]),
+             float(at.y[0]) + 0.01 * math.sin(at.yaw[0])]]
+    with pytest.raises(InfeasibleError, match="cannot stop at the goal") as err:
+        PLANNER.replan(traj, top, near, opts, occupancy=grid)
+    assert err.value.field == "points"
