@@ -532,9 +532,9 @@ def _search(a: np.ndarray, v: float, right: bool) -> int:
 @njit(**_JIT)
 def _leading(s: np.ndarray, q: np.ndarray, so: np.ndarray, qo: np.ndarray,
              q_before: float, q_after: float, above: bool) -> int:
-    """How many of the nodes (s, q), from the first, lie at most on the other ramp (so, qo)
-    there (``above``: strictly above it), the other ramp interpolated linearly (q_before /
-    q_after outside it).  The two ramps of a line cross once, so d_i = q_i - the other ramp
+    """How many of the nodes (s, q), from the first, lie on or below the other ramp (so, qo)
+    (``above``: strictly above it), the other ramp interpolated linearly (q_before / q_after
+    outside it).  The two ramps of a line cross once, so d_i = q_i - the other ramp
     at s_i changes sign once and the nodes on one side are a prefix: the answer is
     np.searchsorted(d, 0, "right") (``above``: np.searchsorted(-d, 0, "left")), found by
     bisection with d evaluated at the probed nodes only (the same probes, so the same
