@@ -145,7 +145,8 @@ class Planner:
                     f"{100 * self.robot.reserve.wheel_speed:g} % reserve)",
                     field=name,
                 )
-        route = self._route(np.asarray(start.position, dtype=float), start, pts, options, hold)
+        route, turn = self._route(np.asarray(start.position, dtype=float), start, pts, options,
+                                  hold)
         space = None
         if occupancy is not None:
             clearance = Clearance.of(occupancy, self.robot.footprint, options.inflation)
@@ -181,6 +182,8 @@ class Planner:
             raise InfeasibleError(beyond, field="points")
         route.setflags(write=False)  # (a new array: kept as it is, not as a list)
         info["route"] = route
+        if turn is not None:
+            info["turn_point"] = [float(turn[0]), float(turn[1])]
         info["mode_used"] = timed.mode_used
         info["fallback"] = timed.fallback
         if space is not None:
@@ -196,9 +199,9 @@ class Planner:
     def _route(
         self, p0: np.ndarray, start: StartState, pts: np.ndarray, options: PlanOptions,
         hold: np.ndarray | None = None,
-    ) -> np.ndarray:
+    ) -> tuple[np.ndarray, np.ndarray | None]:
         """Start + targets: repeats merged, final-heading and moving-start corners inserted,
-        collinear pass-through points dropped."""
+        collinear pass-through points dropped; and the moving start's corner (None: none)."""
         # (pts are validated, repeats merged: only the first may repeat the start)
         first = pts[0]
         same = math.hypot(float(first[0] - p0[0]), float(first[1] - p0[1])) <= MERGE_DISTANCE
@@ -214,10 +217,11 @@ class Planner:
             )
         if options.final_heading is not None:
             route = self._insert_approach(route, options)
+        turn = None
         if start.speed > V_EPS and start.heading is not None:
             # Without a heading the robot faces the first way-point (StartState): no corner.
-            route = self._insert_moving_corner(route, start, options, hold)
-        return _drop_collinear(route)
+            route, turn = self._insert_moving_corner(route, start, options, hold)
+        return _drop_collinear(route), turn
 
     def _insert_approach(self, route: np.ndarray, options: PlanOptions) -> np.ndarray:
         """Fig. 4(b)'s p3: a way-point behind the goal along the final heading."""
@@ -235,21 +239,21 @@ class Planner:
     def _insert_moving_corner(
         self, route: np.ndarray, start: StartState, options: PlanOptions,
         hold: np.ndarray | None = None,
-    ) -> np.ndarray:
+    ) -> tuple[np.ndarray, np.ndarray | None]:
         """A moving robot cannot turn on the spot: unless it already faces the first target,
         the first corner goes on its current line, far enough ahead to slow down for it: at
         least its stopping distance ``b``, at most ``b + r``.  At ``b + r`` unless ``hold``
-        (a replan: where the plan it replaces leaves this line, its corner or its stop) lies
-        ahead on the line at most that far: then there, or at ``b`` if it is nearer (the
-        replaced plan brakes harder than the fold's ramps: optimal mode).  A corner put
-        ``b + r`` ahead anew at each replan would run ahead of a robot replanned more often
-        than it takes to cover r: its line would speed it up again each time, and it would
-        never reach the corner (a goal behind it, resent a few times a second, never turned
-        it round)."""
+        (in a replan: the corner the replaced plan put so, the robot still on the line to
+        it) lies ahead on the line at most that far: then there, or at ``b`` if it is
+        nearer (the replaced plan brakes harder than the fold's ramps: optimal mode).  A
+        corner put ``b + r`` ahead anew at each replan would run ahead of a robot replanned
+        more often than it takes to cover r: its line would speed it up again each time, and
+        it would never reach the corner (a goal behind it, resent a few times a second,
+        never turned it round).  Returns the route and the corner (None: none needed)."""
         h = float(start.heading)
         d = route[1] - route[0]
         if abs(math.remainder(math.atan2(d[1], d[0]) - h, 2 * math.pi)) <= AHEAD_EPS:
-            return route
+            return route, None
         stopping = self.line_limits.stopping_distance(start.speed)
         ahead = stopping + (options.r or DEFAULT_R)
         u = np.array([math.cos(h), math.sin(h)])
@@ -260,7 +264,7 @@ class Planner:
             if off <= HOLD_OFFSET and 0.0 < along <= ahead:
                 # (the point itself: the same route point as the replaced plan's)
                 corner = hold if along >= stopping else route[0] + stopping * u
-        return np.vstack((route[0], corner, route[1:]))
+        return np.vstack((route[0], corner, route[1:])), corner
 
     # ------------------------------------------------------------------ replan
     def replan(
@@ -310,7 +314,7 @@ class Planner:
             # repeat at their junction is left to merge.
             pts = merge_repeated(np.vstack((remaining, pts))) if len(remaining) else pts
         start = StartState((float(pos[0]), float(pos[1])), heading, max(speed, 0.0))
-        hold = _line_end(current, t_branch)
+        hold = _held_turn(current, t_branch)
         try:
             segs, info, pts, record = self._segments(start, pts, options, occupancy=occupancy,
                                                      previous=self.record_of(current),
@@ -351,14 +355,22 @@ class Planner:
         )
 
 
-def _line_end(current: Trajectory, t: float) -> np.ndarray | None:
-    """Where ``current`` leaves the line it follows at its time ``t``: the route point the
-    line heads to (the corner of its curve, its stop or the goal); None off a line."""
-    seg = current.segments[current.segment_index(t)]
+def _held_turn(current: Trajectory, t: float) -> np.ndarray | None:
+    """The corner ``current`` put ahead of its moving start (``info["turn_point"]``) while
+    it is still on the line to it at its time ``t``; None otherwise.  (Only that corner is
+    held: a way-point or the goal ahead is where the replaced route turned or stopped, not
+    a turn toward the new way-points, which a first replan puts at ``b + r``.)"""
+    turn = current.info.get("turn_point")
     route = current.info.get("route")
-    if not isinstance(seg.geometry, Line) or route is None or not 0 <= seg.target + 1 < len(route):
+    if turn is None or route is None:
         return None
-    return np.asarray(route[seg.target + 1], dtype=float)
+    seg = current.segments[current.segment_index(t)]
+    if not isinstance(seg.geometry, Line) or not 0 <= seg.target + 1 < len(route):
+        return None
+    end = route[seg.target + 1]
+    if float(end[0]) != turn[0] or float(end[1]) != turn[1]:
+        return None
+    return np.array(turn, dtype=float)
 
 
 def _chained(prefix: list[TimedSegment], segs: Sequence[TimedSegment]) -> SegmentChain:

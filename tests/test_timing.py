@@ -693,3 +693,27 @@ def test_the_same_goal_resent_during_the_final_braking_is_kept(mode: str, on_map
     with pytest.raises(InfeasibleError, match="cannot stop at the goal") as err:
         PLANNER.replan(traj, top, near, opts, occupancy=grid)
     assert err.value.field == "points"
+
+
+@pytest.mark.parametrize("mode", ["paper", "optimal"])
+def test_a_replan_holds_only_the_turn_point_it_put_ahead_itself(mode: str) -> None:
+    """A robot braking for a way-point of its route turns toward a new goal where a first
+    replan puts the turn (its stopping distance plus r ahead), past that way-point; the
+    next replan on the line to that turn point keeps it, to the bit."""
+    opts = PlanOptions(mode=mode)
+    traj = PLANNER.plan(StartState(), [[1.0, 0.0], [1.0, 1.0]], opts)
+    lim = PLANNER.line_limits
+    t = next(float(t) for t in np.arange(0.0, traj.duration, 0.005)
+             if (smp := traj.sample(t)).segment[0] == 0 and smp.v[0] > 0.05
+             and 1.0 - smp.x[0] < lim.stopping_distance(smp.v[0]) + DEFAULT_R)
+    at = traj.sample(t)
+    goal = [[0.3, -0.8]]
+    first = PLANNER.replan(traj, t, goal, opts)
+    turn = np.asarray(first.info["route"][1])
+    ahead = lim.stopping_distance(float(at.v[0])) + DEFAULT_R
+    assert turn == pytest.approx([float(at.x[0]) + ahead, 0.0], abs=1e-9)
+    assert turn[0] > 1.0  # (past the way-point the replaced route turned at)
+    assert first.info["turn_point"] == turn.tolist()
+    again = PLANNER.replan(first, 0.05, goal, opts)
+    assert np.array_equal(np.asarray(again.info["route"][1]), turn)
+    check_limits(again)
