@@ -133,8 +133,8 @@ class Planner:
         corners and the lines between them) is checked first: every line of the path lies
         on it.  ``previous``: the record of the plan being replaced; it is used only where
         it was made with the same options and map (the result is the same either way).
-        ``hold``: where the plan being replaced leaves the robot's current line
-        (:meth:`_insert_moving_corner`)."""
+        ``hold``: the turn point the plan being replaced put on the robot's current line
+        (:meth:`_insert_moving_corner`, :func:`_held_turn`)."""
         start.validate()
         top = self.line_limits.v_max
         for name, value in (("start.speed", start.speed), ("v_final", options.v_final)):

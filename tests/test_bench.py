@@ -211,15 +211,17 @@ def test_ros2_bench(tmp_path: Path) -> None:
 
 @pytest.mark.system
 def test_load_bench(tmp_path: Path) -> None:
+    # (a bound no hiccup reaches: the smoke run checks the table, and with a few goals per
+    # rate one slow goal is the p99 that would end the ramp)
     out = run_bench(tmp_path, "load_bench", "--robots", "2", "--rates", "5,10", "--seconds",
-                    "1.5")
+                    "1.5", "--bound-ms", "1000")
     one(out, r"\s*goals/s\s+sent\s+accepted\s+refused\s+lost\s+accepted/s\s+recv->acc p50\s+"
              r"p99 \[ms\]\s+moving n\s+recv->1st ref p50\s+p99 \[ms\]\s+answer p99 \[s\]")
     rows = lines(out, rf"\s+(\d+)\s+(\d+)\s+(\d+)\s+0\s+0\s+{NUM}\s+{NUM}\s+{NUM}\s+\d+"
                       rf"\s+{NUM}\s+{NUM}\s+{NUM}")
     assert [m.group(1) for m in rows] == ["5", "10"], out
     assert all(m.group(2) == m.group(3) for m in rows), out  # every goal accepted
-    one(out, rf"sustained with p99 received -> accepted <= 20 ms, every goal answered, p99 "
+    one(out, rf"sustained with p99 received -> accepted <= 1000 ms, every goal answered, p99 "
              rf"within 1 s: {NUM} goals/s .*")
 
 
