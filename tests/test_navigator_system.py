@@ -85,9 +85,12 @@ def test_demo_navigate_writes_a_plot(tmp_path: Path) -> None:
 
     from tests.procs import REPO
 
+    # At 1.5x real time, not the demo's 3x: in a slow spell of a shared 2-core machine (one
+    # CI run: routing and planning 7-15x slower than usual) a 3x world outran the stack, its
+    # plans late by tenths of a simulated second, and the robot hit a box.
     out = subprocess.run([sys.executable, "-m", "twr.services.tools.cli", "demo", "--navigate",
                           "--world", "clutter", "--seed", "1", "--mode", "optimal",
-                          "--out", str(tmp_path)],
+                          "--time-scale", "1.5", "--out", str(tmp_path)],
                          cwd=REPO, capture_output=True, text=True, timeout=240)
     assert out.returncode == 0, (out.stdout[-3000:], out.stderr[-3000:])
     assert "navigation_reached; final distance" in out.stdout and "collisions 0" in out.stdout
