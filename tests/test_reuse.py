@@ -146,6 +146,42 @@ def test_reuse_with_moving_starts_final_headings_and_v_final(mode: str) -> None:
             cur = a
 
 
+@pytest.mark.parametrize("mode", ["paper", "optimal"])
+def test_replans_that_hold_a_moving_robots_turn_point_are_exact(mode: str) -> None:
+    """A detour ahead of the rest of a long route, sent while the robot is moving: the
+    replan puts a turn point on its line; resent, the next replans hold it (planner.api
+    _held_turn).  With and without reuse the same, and each the plan from scratch from the
+    same state through the turn point and the same way-points."""
+    rng = np.random.default_rng(51)
+    options = PlanOptions(mode=mode)
+    held = taken = 0
+    for _ in range(4):
+        pts = random_chain(rng, 20, sharp=False)
+        cur = REUSE.plan(StartState((0.0, 0.0), 0.0, 0.0), pts[1:], options)
+        t = replan_time(rng, cur, "line")
+        pos, heading, _ = cur.state_at(t)
+        k = cur.segments[cur.segment_index(t)].target
+        aside = heading + float(rng.choice([-1.0, 1.0])) * rng.uniform(1.8, 2.8)
+        detour = pos + rng.uniform(0.4, 1.0) * np.array([np.cos(aside), np.sin(aside)])
+        new = np.vstack((detour, np.asarray(cur.info["route"])[max(k, 0) + 1:]))
+        first = REUSE.replan(cur, t, new, options)
+        same(first, SCRATCH.replan(cur, t, new, options))
+        assert "turn_point" in first.info
+        for dt in (0.05, 0.15):
+            if first.segment_index(dt) != 0:
+                break
+            a = REUSE.replan(first, dt, new, options)
+            same(a, SCRATCH.replan(first, dt, new, options))
+            if a.info.get("turn_point") != first.info["turn_point"]:
+                continue  # (the robot within its stopping distance of it: moved to that)
+            held += 1
+            taken += REUSE.record_of(a).fold.taken is not None
+            pos, heading, speed = first.state_at(dt)
+            start = StartState((float(pos[0]), float(pos[1])), heading, speed)
+            same(a, SCRATCH.plan(start, np.vstack((first.info["turn_point"], new)), options))
+    assert held >= 4 and taken >= 4  # (held, and the rest of the route reused)
+
+
 def open_map(pts: np.ndarray, unknown: bool) -> OccupancyGrid:
     """Free space around the chain (0.5 m margin), with an unknown block beside its middle
     (speed caps near it) when ``unknown``."""
