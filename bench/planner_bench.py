@@ -1,5 +1,7 @@
-"""Benchmark of the planner core: one Algorithm 1 replan for Case I (warm, in-process) and
-sampling a 5 s trajectory at 1 kHz.  Prints medians and p99 beside the paper's figure.
+"""Benchmark of the planner core: one Algorithm 1 replan for Case I (warm, in-process),
+sampling a 5 s trajectory at 1 kHz and a streamed window's 80 samples (``sample`` and the
+compiled ``wheel_references``).  Prints medians and p99 beside the paper's figure (the
+window's: the ratio of the two).
 
     python bench/planner_bench.py [--runs 2000]
 """
@@ -73,10 +75,25 @@ def main(argv: list[str] | None = None) -> int:
         long.sample(t)
         times.append(time.perf_counter() - t0)
     rows.append((f"sample {len(t)} points ({long.duration:.1f} s traj.)", *percentiles(times)))
+    # A streamed window (the service's default: 80 samples at 200 Hz) from mid-plan: what a
+    # goal's first reference waits for, by sample() and by the compiled wheel_references().
+    window = 0.4 * long.duration + np.arange(80) * 0.005
+    for name, fn in (("window of 80 samples: sample()", long.sample),
+                     ("  same: wheel_references()", long.wheel_references)):
+        for _ in range(50):
+            fn(window)
+        times = []
+        for _ in range(args.runs):
+            t0 = time.perf_counter()
+            fn(window)
+            times.append(time.perf_counter() - t0)
+        rows.append((name, *percentiles(times)))
 
     print(f"{'what':<42} {'p50 [ms]':>9} {'p99 [ms]':>9} {'paper/p50':>10}")
     for name, p50, p99 in rows:
         ratio = f"{PAPER_MS / p50:9.1f}x" if "Case I" in name or "corner" in name else ""
+        if name.startswith("  same: wheel"):
+            ratio = f"{rows[-2][1] / p50:9.1f}x"  # (against sample() of the same window)
         print(f"{name:<42} {p50:9.3f} {p99:9.3f} {ratio:>10}")
     print(f"paper: Algorithm 1 for Case I {PAPER_MS:.1f} ms (MATLAB R2016a, i7-6700 3.4 GHz)")
     print("goal: replan p50 <= 0.5 ms, p99 <= 2 ms.  'Cached': the corner's constant")

@@ -9,7 +9,7 @@ eq. 25: R_v = max_i |qd_i/qd_max_i|, R_tau = max_i |tau_i/tau_max_i|, R_p = max(
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -46,6 +46,17 @@ class Samples:
 
     def to_dict(self) -> dict[str, Any]:
         return {name: getattr(self, name).tolist() for name in self.__dataclass_fields__}
+
+
+class WheelReferences(NamedTuple):
+    """What a robot is streamed per sample (docs/WIRE.md ``wheels/ref``): wheel speeds,
+    accelerations and torques (N, 2; index 0 the right wheel) and the planned pose (N, 3:
+    x, y, yaw)."""
+
+    qd: np.ndarray
+    qdd: np.ndarray
+    tau: np.ndarray
+    pose: np.ndarray
 
 
 @dataclass(frozen=True, eq=False)
@@ -146,6 +157,26 @@ class Trajectory:
             R_tau=R_tau,
             R_p=R_p,
         )
+
+    def wheel_references(self, t: float | np.ndarray) -> WheelReferences:
+        """``qd``, ``qdd``, ``tau`` and the pose (x, y, yaw) at times ``t`` (clipped to [0,
+        duration]), as :meth:`sample` gives them (to rounding), in one compiled call
+        (:mod:`planner.sample_kernels`): a streamed window's samples, without the numpy
+        calls per segment and the quantities a window does not carry."""
+        from . import sample_kernels  # (numba: loaded when a Planner is made)
+
+        t = np.ascontiguousarray(np.atleast_1d(np.asarray(t, dtype=float)).reshape(-1))
+        if not np.isfinite(t).all():
+            raise ValueError("wheel_references: times must be finite")
+        n = t.shape[0]
+        qd, qdd, tau, pose = np.empty((n, 2)), np.empty((n, 2)), np.empty((n, 2)), np.empty((n, 3))
+        if n:
+            k0, k1 = self.locate(np.array((t.min(), t.max()))).tolist()
+            model = self.model
+            sample_kernels.references(
+                t, self._starts, k0, *sample_kernels.pack(self.segments, k0, k1),
+                model.J_inv, model.M, float(model.k), model.fv, qd, qdd, tau, pose)
+        return WheelReferences(qd, qdd, tau, pose)
 
     def sample_uniform(self, rate: float) -> Samples:
         """Samples at ``rate`` Hz from 0 to the end, the end included."""

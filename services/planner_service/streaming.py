@@ -106,17 +106,16 @@ class ActivePlan:
         pairs of little-endian float64; the planned poses as x, y, yaw triples).
 
         The stream asks for overlapping windows ``--publish-rate`` times a second; one
-        ``sample`` call costs about the same for 50 or 200 samples, so the plan is sampled
-        and packed REF_BLOCK seconds at a time and the windows are byte slices of that
-        block.  The first window of a plan (on the way to the robot, the cache still empty)
-        is sampled alone."""
+        sampling call (``Trajectory.wheel_references``, a compiled loop) costs little more
+        for 200 samples than for 50, so the plan is sampled and packed REF_BLOCK seconds at
+        a time and the windows are byte slices of that block.  The first window of a plan
+        (on the way to the robot, the cache still empty) is sampled alone."""
         c = self.ref_cache
         if c is None or k0 < c[0] or k1 >= c[0] + len(c[1]) // PAIR_BYTES:
             n = s.window if c is None else max(s.window, round(REF_BLOCK * s.ref_rate))
             kb = max(k1, min(k0 + n - 1, self.n_last))
-            smp = self.traj.sample(np.arange(k0, kb + 1, dtype=float) * s.dt)
-            c = (k0, pack_f8(smp.qd), pack_f8(smp.qdd), pack_f8(smp.tau),
-                 pack_f8(np.column_stack((smp.x, smp.y, smp.yaw))))
+            ref = self.traj.wheel_references(np.arange(k0, kb + 1, dtype=float) * s.dt)
+            c = (k0, pack_f8(ref.qd), pack_f8(ref.qdd), pack_f8(ref.tau), pack_f8(ref.pose))
             self.ref_cache = c
         i, j = (k0 - c[0]) * PAIR_BYTES, (k1 - c[0] + 1) * PAIR_BYTES
         pi, pj = (k0 - c[0]) * POSE_BYTES, (k1 - c[0] + 1) * POSE_BYTES
