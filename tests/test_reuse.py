@@ -16,8 +16,8 @@ import numpy as np
 import pytest
 from test_timing import ROBOT, check_limits
 
-from twr.planner import Planner, PlanOptions, StartState, Trajectory
-from twr.planner.errors import PlannerError
+from twr.planner import Planner, PlanOptions, StartState, Trajectory, api
+from twr.planner.errors import InfeasibleError, PlannerError
 from twr.planner.occupancy import OccupancyGrid
 from twr.planner.reuse import (
     MAX_DEPTH,
@@ -180,6 +180,42 @@ def test_replans_that_hold_a_moving_robots_turn_point_are_exact(mode: str) -> No
             start = StartState((float(pos[0]), float(pos[1])), heading, speed)
             same(a, SCRATCH.plan(start, np.vstack((first.info["turn_point"], new)), options))
     assert held >= 4 and taken >= 4  # (held, and the rest of the route reused)
+
+
+def test_a_refused_hold_is_replanned_at_the_default_turn(monkeypatch: pytest.MonkeyPatch
+                                                        ) -> None:
+    """Where no plan fits the held turn point, the replan is made again without it: the
+    replan it would be without a held point.  (No such goal was found in thousands of random
+    ones: every one refused with the hold was refused without it too; the refusal is forced
+    here.)"""
+    rng = np.random.default_rng(51)
+    options = PlanOptions()
+    pts = random_chain(rng, 8, sharp=False)
+    cur = SCRATCH.plan(StartState((0.0, 0.0), 0.0, 0.0), pts[1:], options)
+    t = replan_time(rng, cur, "line")
+    pos, heading, _ = cur.state_at(t)
+    aside = heading + 2.3
+    new = np.vstack((pos + 0.7 * np.array([np.cos(aside), np.sin(aside)]), pts[-3:]))
+    first = SCRATCH.replan(cur, t, new, options)
+    assert api._held_turn(first, 0.05) is not None  # (the next replan would hold it)
+    held = SCRATCH.replan(first, 0.05, new, options)
+    segments = Planner._segments
+    holds = []
+
+    def refuse_held(self, *args, hold=None, **kwargs):
+        holds.append(hold)
+        if hold is not None:
+            raise InfeasibleError("forced: no corner at the held point", field="points")
+        return segments(self, *args, **kwargs)
+
+    monkeypatch.setattr(Planner, "_segments", refuse_held)
+    got = SCRATCH.replan(first, 0.05, new, options)
+    monkeypatch.setattr(api, "_held_turn", lambda *_: None)
+    want = SCRATCH.replan(first, 0.05, new, options)
+    assert [h is not None for h in holds] == [True, False, False]
+    same(got, want)
+    with pytest.raises(AssertionError):
+        same(got, held)  # (the held point made another plan)
 
 
 def open_map(pts: np.ndarray, unknown: bool) -> OccupancyGrid:

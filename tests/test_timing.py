@@ -695,6 +695,35 @@ def test_the_same_goal_resent_during_the_final_braking_is_kept(mode: str, on_map
     assert err.value.field == "points"
 
 
+def test_a_final_braking_line_is_never_left_to_the_paper_timing(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """Where optimal mode's retiming falls back to the paper's timing law (forced here: no
+    such case was found), a replan in the final braking whose line brakes harder than its
+    TVP could (the fold's constant deceleration to the goal) is refused, field ``points``;
+    earlier in the braking the fallback is the paper's plan, within the limits."""
+    from twr.planner import timing_laws
+
+    opts = PlanOptions(mode="optimal")
+    goal = [[1.5, 0.4]]
+    traj = PLANNER.plan(StartState(), goal, opts)
+    monkeypatch.setattr(timing_laws, "retime_traced",
+                        lambda model, segs, *a, **k: (list(segs), "forced", None))
+    refused = fallen = 0
+    for t in np.linspace(traj.duration - 0.6, traj.duration - 1e-3, 30):
+        try:
+            again = PLANNER.replan(traj, float(t), goal, opts)
+        except InfeasibleError as err:
+            assert err.field == "points"
+            refused += 1
+            continue
+        assert again.info["mode_used"] == "paper" and "forced" in again.info["fallback"]
+        end = again.sample(again.duration)
+        assert math.hypot(end.x[0] - 1.5, end.y[0] - 0.4) < 1e-9
+        check_limits(again)
+        fallen += 1
+    assert refused > 0 and fallen > 0
+
+
 @pytest.mark.parametrize("mode", ["paper", "optimal"])
 def test_a_replan_holds_only_the_turn_point_it_put_ahead_itself(mode: str) -> None:
     """A robot braking for a way-point of its route turns toward a new goal where a first
