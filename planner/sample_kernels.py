@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from .optimal_kernels import _JIT, njit
+from .optimal_kernels import _JIT, _zeta_of, njit
 
 LINE, ROTATION, BEZIER = 0, 1, 2
 GEOMETRY = 48  # floats per segment's geometry row (a Bezier curve's 6 x 8 power basis)
@@ -107,16 +107,7 @@ def references(t: np.ndarray, starts: np.ndarray, k0: int, kinds: np.ndarray,
                 x3 += pw * g[row + 6]
                 y3 += pw * g[row + 7]
             yaw = math.atan2(y1, x1)
-            speed2 = x1 * x1 + y1 * y1
-            speed = math.sqrt(speed2)
-            c12 = x1 * y2 - y1 * x2
-            dot12 = x1 * x2 + y1 * y2
-            inv3 = 1.0 / (speed2 * speed)
-            kappa = c12 * inv3
-            dkappa = ((x1 * y3 - y1 * x3) - 3.0 * c12 * dot12 / speed2) * inv3
-            dspeed = dot12 / speed
-            z1x, z1y = speed, speed * kappa
-            z2x, z2y = dspeed, dspeed * kappa + speed * dkappa
+            z1x, z1y, z2x, z2y = _zeta_of(x1, y1, x2, y2, x3, y3)
         vx, vy = z1x * sd, z1y * sd
         ax, ay = z1x * sdd + z2x * (sd * sd), z1y * sdd + z2y * (sd * sd)
         qd1 = vx * j_inv[0, 0] + vy * j_inv[0, 1]
