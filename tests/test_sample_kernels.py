@@ -50,7 +50,7 @@ def test_wheel_references_are_the_samples(planner: Planner, seed: int) -> None:
                           (ref.pose, np.column_stack((smp.x, smp.y, smp.yaw)))):
             assert got.shape == want.shape and got.flags.c_contiguous
             np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
-        # A window of a long plan: only the segments it falls in are read.
+        # A window from mid-plan (the segments packed for the kernel start after the first).
         k = len(traj.segments) // 2
         w = traj.segments[k].t_start + np.arange(40) * 0.005
         np.testing.assert_allclose(traj.wheel_references(w).qd, traj.sample(w).qd,
