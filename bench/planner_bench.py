@@ -90,10 +90,10 @@ def main(argv: list[str] | None = None) -> int:
         rows.append((name, *percentiles(times)))
 
     print(f"{'what':<42} {'p50 [ms]':>9} {'p99 [ms]':>9} {'paper/p50':>10}")
-    for name, p50, p99 in rows:
+    for i, (name, p50, p99) in enumerate(rows):
         ratio = f"{PAPER_MS / p50:9.1f}x" if "Case I" in name or "corner" in name else ""
         if name.startswith("  same: wheel"):
-            ratio = f"{rows[-2][1] / p50:9.1f}x"  # (against sample() of the same window)
+            ratio = f"{rows[i - 1][1] / p50:9.1f}x"  # (against sample() of the same window)
         print(f"{name:<42} {p50:9.3f} {p99:9.3f} {ratio:>10}")
     print(f"paper: Algorithm 1 for Case I {PAPER_MS:.1f} ms (MATLAB R2016a, i7-6700 3.4 GHz)")
     print("goal: replan p50 <= 0.5 ms, p99 <= 2 ms.  'Cached': the corner's constant")

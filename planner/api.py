@@ -63,10 +63,9 @@ class Planner:
         self.curve_cache.warm()
         self.retime_cache = RetimeCache(self.model)
         self.retime_cache.warm(DEFAULT_SETTINGS)
-        from . import route_kernels, sample_kernels  # (loaded now, not at the first use)
+        from . import route_kernels  # (loaded now, not at the first long route)
 
         route_kernels.warm()
-        sample_kernels.warm()  # (a planner service samples every plan it streams)
         self.reuse = reuse
         self._records: weakref.WeakKeyDictionary[Trajectory, PlanRecord] = (
             weakref.WeakKeyDictionary())

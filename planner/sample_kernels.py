@@ -17,7 +17,8 @@ the times does the same floating-point operations as those calls, per sample:
 
 The results agree with ``Trajectory.sample`` to rounding (the products with the 2 x 2 and
 6 x 8 matrices may sum in another order there: a few ulp; tests/test_sample_kernels.py).
-Loaded when a Planner is made (:func:`warm`), as :mod:`planner.route_kernels` is.
+Imported at the first call; the planner service, which samples every plan it streams, loads
+it at start-up (:func:`warm`).
 """
 
 from __future__ import annotations

@@ -163,7 +163,7 @@ class Trajectory:
         duration]), as :meth:`sample` gives them (to rounding), in one compiled call
         (:mod:`planner.sample_kernels`): a streamed window's samples, without the numpy
         calls per segment and the quantities a window does not carry."""
-        from . import sample_kernels  # (numba: loaded when a Planner is made)
+        from . import sample_kernels  # (numba: imported at the first call)
 
         t = np.ascontiguousarray(np.atleast_1d(np.asarray(t, dtype=float)).reshape(-1))
         if not np.isfinite(t).all():

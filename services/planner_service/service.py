@@ -50,6 +50,7 @@ from typing import Any
 import zenoh
 
 from twr import planner
+from twr.planner import sample_kernels
 from twr.planner.errors import PlannerError
 from twr.services.runtime.daemon import Daemon
 from twr.services.runtime.flags import EVENTS_CONGESTION, config_from_args
@@ -136,6 +137,7 @@ class PlannerService:
         self.robot = robot
         # One core planner per service: it keeps the robot's constants and its corner cache.
         self.core = planner.Planner(robot)
+        sample_kernels.warm()  # (every plan's windows are sampled by it: loaded now)
         self._state_sub: Any = None  # ring channel of measured states (see _drain_states)
         self._state_lock = threading.Lock()  # one drain at a time
         self._state_thread: threading.Thread | None = None
