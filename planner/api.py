@@ -32,7 +32,13 @@ from .speed_cap import FreeSpace
 from .timed_segment import SegmentChain, TimedSegment
 from .timing_laws import TIMING_LAWS
 from .trajectory import Trajectory
-from .waypoints import MERGE_DISTANCE, merge_repeated, turn_angle, validate_points
+from .waypoints import (
+    MAX_COORDINATE,
+    MERGE_DISTANCE,
+    merge_repeated,
+    turn_angle,
+    validate_points,
+)
 
 COLLINEAR_EPS = 1e-9  # [rad] turns smaller than this need no curve
 AHEAD_EPS = 1e-6  # [rad] a moving robot "faces" a point within this angle
@@ -234,6 +240,8 @@ class Planner:
         ramp = options.v_final**2 / (2.0 * self.line_limits.accel)
         dist = options.approach_distance or 2.0 * (options.r or DEFAULT_R) + 2.0 * ramp
         p3 = goal - dist * np.array([math.cos(h), math.sin(h)])
+        field = "approach_distance" if options.approach_distance else "r"
+        _inside_workspace(p3, field, getattr(options, field), "the final heading's approach")
         return merge_repeated(np.vstack((route[:-1], p3, goal)))
 
     def _insert_moving_corner(
@@ -258,6 +266,7 @@ class Planner:
         ahead = stopping + (options.r or DEFAULT_R)
         u = np.array([math.cos(h), math.sin(h)])
         corner = route[0] + ahead * u
+        _inside_workspace(corner, "r", options.r, "the moving start's first corner")
         if hold is not None:
             dx, dy = float(hold[0] - route[0][0]), float(hold[1] - route[0][1])
             along, off = dx * u[0] + dy * u[1], abs(dx * u[1] - dy * u[0])
@@ -352,6 +361,19 @@ class Planner:
             time.perf_counter() - t0,
             out.info,
             self.full_model,
+        )
+
+
+def _inside_workspace(point: np.ndarray, field: str, value: float | None, what: str) -> None:
+    """A point the planner puts on the route from an option (``field`` = ``value``) is held
+    to the workspace limit of the way-points themselves (planner.waypoints.validate_points):
+    beyond it the option is garbage, and the plan would run off the workspace (or, on a
+    curve ~1e84 m across, divide by a speed that underflowed to zero)."""
+    if not (abs(float(point[0])) <= MAX_COORDINATE and abs(float(point[1])) <= MAX_COORDINATE):
+        raise PathParameterError(
+            f"{field} = {value:.6g} m puts {what} at ({float(point[0]):.6g}, "
+            f"{float(point[1]):.6g}), beyond the workspace limit of {MAX_COORDINATE:g} m",
+            field=field,
         )
 
 

@@ -448,6 +448,28 @@ def test_start_beyond_the_workspace_is_refused(position: tuple[float, float]) ->
         assert traj.duration > 0.0  # reached only if nothing was raised
 
 
+@pytest.mark.parametrize("speed, options, field, what", [
+    # (found by the fuzz test above: a curve 1e84 m across, a ZeroDivisionError in its speed)
+    (0.125, {"r": 8.590402500818958e83, "final_heading": 1.0}, "r", "approach"),
+    (0.0, {"r": 1e6, "final_heading": 1.0}, "r", "approach"),
+    (0.0, {"approach_distance": 3e6, "final_heading": 1.0}, "approach_distance", "approach"),
+    (0.125, {"r": 1e7}, "r", "first corner"),
+])
+def test_a_point_an_option_puts_beyond_the_workspace_is_refused(
+        speed: float, options: dict[str, float], field: str, what: str) -> None:
+    """The points the planner inserts (the final heading's approach 2 r or approach_distance
+    behind the goal, a moving start's corner b + r ahead) are held to the way-points'
+    workspace limit, the option named."""
+    start = planner.StartState(position=(0.0, 1.0), heading=0.0, speed=speed)
+    with pytest.raises(planner.PathParameterError, match=f"{field} = .* puts .*{what}.* beyond "
+                       "the workspace limit") as err:
+        PLANNER.plan(start, [[0.0, 0.0]] * 4, planner.PlanOptions(**options))
+    assert err.value.field == field
+    # Within it, the same options plan (a corner r = 10 m, its approach 20 m behind the goal).
+    small = {k: 10.0 if k in ("r", "approach_distance") else v for k, v in options.items()}
+    assert PLANNER.plan(start, [[0.0, 0.0]] * 4, planner.PlanOptions(**small)).duration > 0.0
+
+
 @settings(max_examples=300, deadline=None, database=None, report_multiple_bugs=False,
           phases=[Phase.explicit, Phase.generate],
           suppress_health_check=list(HealthCheck))
