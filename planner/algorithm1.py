@@ -165,10 +165,13 @@ def _line_profile(
     return plan_tvp(1.0, v0 / length, v1 / length, acc)
 
 
-def _lazy_line_profile(lim: LineLimits, line: Line, v0: float, v1: float) -> PhaseProfile:
+def _lazy_line_profile(lim: LineLimits, line: Line, v0: float, v1: float,
+                       length: float | None = None) -> PhaseProfile:
     """:func:`_line_profile` (no jerk limit) with its phases made at their first use; its
-    feasibility (TVPInfeasibleError) and duration now, from the same TVP phases."""
-    length = line.length
+    feasibility (TVPInfeasibleError) and duration now, from the same TVP phases
+    (``length``: the line's, when known)."""
+    if length is None:
+        length = line.length
     if length <= MIN_LINE:
         return _line_profile(lim, line, v0, v1)
     a, d, top = lim.accel / length, lim.decel(v1) / length, lim.v_max / length
@@ -461,20 +464,24 @@ def _fold_corner(
         # timed up to the next way-point.
         pivot_state = FoldState(state.a.copy(), state.v_a)
         if ctx.by_durations and seg_line is not None:
-            # Durations only; the stop and the rotation are made if they win.  The rotation
-            # alone bounds the stop-and-turn's time from below (the other terms are >= 0, and
-            # so is a float sum's growth): where it is already no faster, the decision is made
-            # without timing the stop and the line after it.
+            # Durations only; the stop and the rotation are made if they win.  The
+            # stop-and-turn takes after + (stop + rotation): the line after the way-point,
+            # the stop before it and the rotation.  The rotation alone, then the rotation and
+            # the line after, bound it from below (the other terms are >= 0, and so is a
+            # float sum's growth): where a bound is already no faster, the decision is made
+            # without timing the rest.
             by_curve = (_time_to(ctx, curve_state, q, corner.v_end)
                         + sum(s.duration for s in seg_line)
                         + seg_curve.duration)
-            wins = _rotation_time(ctx, corner) < by_curve
+            rotation = _rotation_time(ctx, corner)
+            wins = rotation < by_curve
             if wins:
-                pivot_time = _pivot_time(ctx, corner, state)
-                wins = pivot_time is not None and (
-                    _time_to(ctx, FoldState(np.asarray(p, dtype=float), 0.0), q, corner.v_end)
-                    + pivot_time
-                    < by_curve)
+                after = _time_to(ctx, FoldState(np.asarray(p, dtype=float), 0.0), q,
+                                 corner.v_end)
+                wins = after + rotation < by_curve
+                if wins:
+                    stop = _time_to(ctx, state, p, 0.0)  # (inf where it cannot stop)
+                    wins = stop != math.inf and after + (stop + rotation) < by_curve
             pivot = _pivot(ctx, corner, pivot_state) if wins else None
         else:
             try:
@@ -501,7 +508,9 @@ def _fold_corner(
             )
     state.a, state.v_a = curve_state.a, curve_state.v_a
     # Curves may meet back to back (kappa = 0): no line between them.
-    segs.extend(s for s in seg_line if s.geometry.length > MIN_LINE)
+    for s in seg_line:
+        if s.geometry.length > MIN_LINE:
+            segs.append(s)
     segs.append(seg_curve)
     corners.append(info)
 
@@ -520,15 +529,6 @@ def _time_to(ctx: FoldContext, state: FoldState, q: np.ndarray, v_end: float) ->
                         lim.decel(v_end) / length, lim.v_max / length)  # = _line_profile's
     except TVPInfeasibleError:
         return math.inf
-
-
-def _pivot_time(ctx: FoldContext, corner: Corner, state: FoldState) -> float | None:
-    """Duration of :func:`_pivot`'s stop and rotation (None where it cannot stop), from the
-    TVP durations, the rotation as the unit rotation of its sign over |turn| rad."""
-    stop = _time_to(ctx, state, corner.p, 0.0)
-    if stop == math.inf:
-        return None
-    return stop + _rotation_time(ctx, corner)
 
 
 def _rotation_time(ctx: FoldContext, corner: Corner) -> float:
@@ -604,11 +604,12 @@ def _corner(
         v_i = tvp_speed_at(lim, state.v_a, 0.0, l_in, l_in - r)  # step 4
         v_j = tvp_speed_at(lim, 0.0, v_next_end, l_out, r)
         line = Line((ax, ay), ji)
+        length = line.length
         try:
             # Step 9 in advance: the curve's speed is at most min(v_i, v_j); if even that
             # cannot be braked to, no curve needs computing before r is decreased.
             v_top = min(v_i, v_j)
-            if state.v_a**2 - v_top**2 > 2.0 * lim.decel(v_top) * line.length + 1e-12:
+            if state.v_a**2 - v_top**2 > 2.0 * lim.decel(v_top) * length + 1e-12:
                 raise TVPInfeasibleError("cannot brake for the curve", needs_decel=True)
             curve = Bezier5.corner(ji, (px, py), jj, options.m)  # step 3
             if space is not None:
@@ -638,7 +639,7 @@ def _corner(
             if v_c <= V_EPS:
                 raise TVPInfeasibleError("no speed left for the curve", needs_decel=True)
             if space is None:
-                prof = (_lazy_line_profile(lim, line, state.v_a, v_c) if ctx.lazy
+                prof = (_lazy_line_profile(lim, line, state.v_a, v_c, length) if ctx.lazy
                         else _line_profile(lim, line, state.v_a, v_c, jerk))
                 line_segs = [TimedSegment(line, prof, 0.0, k)]  # step 9
             else:
@@ -691,12 +692,14 @@ def _corner(
 
 
 def _limiter(sd_c: float, sd_i: float, sd_j: float, cs: Any) -> str:
+    """Which bound sets sd_c: the first within 1e-12 relative of it (math.isclose's test
+    written out, no infinity close to a number: one per corner)."""
     for name, value in (
         ("incoming line", sd_i),
         ("outgoing line", sd_j),
         ("kinematic", cs.sd_kin),
         ("dynamic", min(cs.sd_boundary, cs.sd_dyn)),
     ):
-        if math.isclose(sd_c, value, rel_tol=1e-12):
+        if sd_c == value or abs(sd_c - value) <= 1e-12 * max(abs(sd_c), abs(value)) < math.inf:
             return name
     return "spline check"

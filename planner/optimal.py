@@ -96,7 +96,6 @@ import threading
 from collections import OrderedDict
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import NamedTuple
 
 import numpy as np
 
@@ -354,12 +353,22 @@ def _const_profile(seg: _ConstSeg, v0: float, v_b: float) -> tuple[PhaseProfile,
     return _phases(status, buf), sd_end
 
 
-class _Grid(NamedTuple):
-    """A curve's node values from a forward pass and their torque check."""
+class _Grid:
+    """A curve's node values from a forward pass and their torque check (views of the
+    kernel's array; the ratios made when read: most curves pass by ``worst``)."""
 
-    q: np.ndarray  # (N,) q = sd^2 at the nodes
-    ratio: np.ndarray  # (N-1, 2) max |tau_i| / tau_i over each interval's sub-samples
-    worst: float  # its largest value (NaN if any is)
+    __slots__ = ("q", "worst", "_buf")
+
+    def __init__(self, buf: np.ndarray, n: int, worst: float) -> None:
+        self.q = buf[:n]  # (N,) q = sd^2 at the nodes
+        self.worst = worst  # the largest ratio (NaN if any is)
+        self._buf = buf
+
+    @property
+    def ratio(self) -> np.ndarray:
+        """(N-1, 2) max |tau_i| / tau_i over each interval's sub-samples."""
+        n = self.q.shape[0]
+        return self._buf[n:3 * n - 2].reshape(n - 1, 2)
 
 
 def _curve_forward(cs: _CurveState, q0: float, qb: np.ndarray, tau: np.ndarray
@@ -367,12 +376,11 @@ def _curve_forward(cs: _CurveState, q0: float, qb: np.ndarray, tau: np.ndarray
     """:func:`_forward` from q0 under the braking limit qb, its profile and its torque check
     (per interval and wheel, max |tau_i| / tau_i over its sub-samples, both ends included:
     :func:`planner.optimal_kernels.torque_ratio`), in one compiled call."""
-    cv, tb = cs.cv, cs.tables
-    status, worst, buf = kernels.curve_forward(cv.m, cv.b, cv.c, cv.sing, cv.h, tb.tau, q0,
-                                               qb, cs.cap, tb.fcap, cv.s, cv.sub_m, cv.sub_b,
-                                               cv.sub_c, tau)
-    n = cv.s.size  # (the kernel's layout: q, the ratios, the profile)
-    grid = _Grid(buf[:n], buf[n:3 * n - 2].reshape(n - 1, 2), worst)
+    cv = cs.cv
+    status, worst, buf = kernels.curve_forward(cv.buf, cv.n, cv.f, cv.sing, cs.tables.block,
+                                               q0, qb, cs.cap, tau)
+    n = cv.n  # (the kernel's layout: q, the ratios, the profile)
+    grid = _Grid(buf, n, worst)
     return grid, _phases(status, buf[3 * n - 2:])
 
 
@@ -390,30 +398,43 @@ def _phases(status: int, buf: np.ndarray) -> PhaseProfile:
 
 
 # ---------------------------------------------------------------------- curves
-@dataclass(eq=False, slots=True)  # (not frozen: one per new corner, made fast; never changed)
+@dataclass(eq=False, slots=True)  # (not frozen: one per new corner, made fast)
 class _Curve:
     """A Bezier curve on its grid: node coefficients, sub-sample coefficients (for the
-    interior check) and the speed/torque caps."""
+    interior check) and the speed/torque caps, in the one array ``buf`` that
+    :func:`planner.optimal_kernels.curve_entry` makes (the compiled passes read it as it
+    is; the arrays below are its views, made at their first read)."""
 
-    s: np.ndarray  # (N,) nodes
-    h: np.ndarray  # (N-1,)
-    m: np.ndarray  # (N, 2) node coefficients
-    b: np.ndarray
-    c: np.ndarray
+    buf: np.ndarray  # the entry (kernels.entry_views' layout)
+    n: int  # N nodes
+    f: int  # sub-samples per interval
     sing: np.ndarray  # (N, 2) zero effective inertia
     cap: np.ndarray  # (N,) q caps at the nodes (speed and torque MVC)
     scale0: float  # |f'(0)|
     scale1: float  # |f'(1)|
+    speed: CurveSpeed  # the largest constant sd on the sub-samples (the fold's step 5-7)
+    _views: tuple | None = None  # (entry_views of buf, at the first read of one; two threads
+    #                              may make them twice: the same views)
+
+    def _view(self, i: int) -> np.ndarray:
+        views = self._views
+        if views is None:
+            views = self._views = kernels.entry_views(self.buf, self.n, self.f)
+        return views[i]
+
+    s = property(lambda self: self._view(0))  # (N,) nodes
+    h = property(lambda self: self._view(1))  # (N-1,)
+    m = property(lambda self: self._view(3))  # (N, 2) node coefficients
+    b = property(lambda self: self._view(4))
+    c = property(lambda self: self._view(5))
     # ((N-1) f + 1, 2) coefficients at the sub-samples, in s order: sub-sample j of interval
     # k is row k f + j (node k is row k f)
-    sub_m: np.ndarray
-    sub_b: np.ndarray
-    sub_c: np.ndarray
-    speed: CurveSpeed  # the largest constant sd on the sub-samples (the fold's step 5-7)
+    sub_m = property(lambda self: self._view(6))
+    sub_b = property(lambda self: self._view(7))
+    sub_c = property(lambda self: self._view(8))
 
     def _fine(self, sub: np.ndarray) -> np.ndarray:
-        n1 = self.h.size
-        f = (sub.shape[0] - 1) // n1
+        n1, f = self.n - 1, self.f
         step, wheel = sub.strides
         return np.lib.stride_tricks.as_strided(sub, (f + 1, n1, 2), (step, f * step, wheel),
                                                writeable=False)
@@ -427,9 +448,10 @@ class _Curve:
 @dataclass(eq=False, slots=True)
 class _Tables:
     """What the sequential passes (:mod:`planner.optimal_kernels`) keep of a curve besides
-    its coefficients: per interval k its own torque limits ``tau[k]`` = (t0, t1) (lowered
-    where a repair found an interior excess), from which a step over interval k makes its
-    row of 14 floats (``kernels.table_rows`` gives them as tables):
+    its coefficients, in one array ``block`` (the passes read it as it is): per interval k
+    its own torque limits ``tau[k]`` = (t0, t1) (lowered where a repair found an interior
+    excess), from which a step over interval k makes its row of 14 floats
+    (``kernels.table_rows`` gives them as tables):
 
     fwd[k] = (T0, B0, C0, T1, B1, C1,  A0, A1, Bq0, Bq1, K0, K1,  t0, t1):
              explicit bounds at node k (sgn(m) sdd <= T - B q - C sd) and the forward
@@ -445,9 +467,16 @@ class _Tables:
     the same value.
     """
 
-    tau: np.ndarray  # (N-1, 2)
-    fcap: np.ndarray  # (N-1,)
-    bcap: np.ndarray  # (N-1,)
+    block: np.ndarray  # [tau (N-1, 2) row by row | fcap (N-1) | bcap (N-1)]
+
+    # (views of block, kernels.block_views: where a repair, a speed limit or a test reads
+    # them; the passes read the block itself)
+    tau = property(lambda self: self._views()[0])  # (N-1, 2)
+    fcap = property(lambda self: self._views()[1])  # (N-1,)
+    bcap = property(lambda self: self._views()[2])  # (N-1,)
+
+    def _views(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return kernels.block_views(self.block, self.block.shape[0] // 4)
 
 
 _GRID_U = np.linspace(0.0, 1.0, 49)  # samples of the curvature for the node density
@@ -456,14 +485,7 @@ _GRID_U = np.linspace(0.0, 1.0, 49)  # samples of the curvature for the node den
 _SHAPE_QUANTUM = 1e-12
 _EMPTY = np.zeros(0)
 _EMPTY.setflags(write=False)
-_NANS = np.full(1024, np.nan)
-_NANS.setflags(write=False)
 _amin, _amax = np.minimum.reduce, np.maximum.reduce  # (the array methods cost more)
-
-
-def _nans(n: int) -> np.ndarray:
-    """A new array of n NaNs."""
-    return _NANS[:n].copy() if n <= _NANS.size else np.full(n, np.nan)
 
 
 def _curve_grid(curve: Bezier5, st: RetimeSettings) -> np.ndarray:
@@ -489,14 +511,14 @@ def _new_curve(cp: np.ndarray, tau: np.ndarray, st: RetimeSettings, consts: np.n
                ) -> tuple[_Curve, _Tables]:
     """:func:`_curve` of the control points ``cp`` (6, 2) and its pass data with every
     interval at ``tau``, in one compiled call (:func:`planner.optimal_kernels.curve_entry`)."""
-    (buf, sing, lo_cap, hi_cap, scale0, scale1, sd_kin, sd_boundary, sd_dyn,
+    (buf, sing, cap, block, lo_cap, hi_cap, scale0, scale1, sd_kin, sd_boundary, sd_dyn,
      any_singular) = kernels.curve_entry(
         cp, _D5, _GRID_U, st.curve_nodes, st.curvature_weight, st.end_splits, st.fine, consts,
         tau, st.mvc_margin, SINGULAR_RTOL)
-    s, h, cap, m, b, c, sub_m, sub_b, sub_c, tau_int, fcap, bcap = _entry_views(
-        buf, sing.shape[0], st.fine)
+    cv = _Curve(buf, sing.shape[0], st.fine, sing, cap, scale0, scale1, _NO_SPEED)
     if any_singular:  # a wheel with m_i ~ 0 at a node: the exact MVC criterion there
-        np.minimum(cap, ((1.0 - st.mvc_margin) * torque_mvc(m, b, c, tau)) ** 2, out=cap)
+        np.minimum(cap, ((1.0 - st.mvc_margin) * torque_mvc(cv.m, cv.b, cv.c, tau)) ** 2,
+                   out=cap)
         lo_cap, hi_cap = float(_amin(cap)), float(_amax(cap))
     if not (lo_cap > 0.0 and hi_cap < math.inf):
         raise RetimeInfeasibleError("maximum velocity curve not positive on a curve")
@@ -505,26 +527,8 @@ def _new_curve(cp: np.ndarray, tau: np.ndarray, st: RetimeSettings, consts: np.n
     # Eq. 24 on the true coefficients at every sub-sample (no splines): optimal mode's fold
     # takes its corner decisions (step 9's back-off of r, curve or stop) with this constant
     # speed; the retiming then replaces it by a variable one.
-    speed = CurveSpeed(sd, sd_kin, sd_boundary, sd_dyn, sd_table, sd / sd_table, _EMPTY, ())
-    cv = _Curve(s=s, h=h, m=m, b=b, c=c, sing=sing, cap=cap, scale0=scale0, scale1=scale1,
-                sub_m=sub_m, sub_b=sub_b, sub_c=sub_c, speed=speed)
-    return cv, _Tables(tau_int, fcap, bcap)
-
-
-def _entry_views(buf: np.ndarray, n: int, f: int) -> tuple[np.ndarray, ...]:
-    """The pieces of a curve entry's array (kernels.curve_entry lays them end to end) for N
-    = ``n`` nodes and ``f`` sub-samples per interval: s, h, cap (N, N-1, N), m, b, c (N, 2),
-    sub_m, sub_b, sub_c ((N-1) f + 1, 2), tau_int (N-1, 2), fcap, bcap (N-1)."""
-    n1, p = n - 1, (n - 1) * f + 1
-    out = []
-    i = 0
-    for size, shape in ((n, None), (n1, None), (n, None), (2 * n, n), (2 * n, n), (2 * n, n),
-                        (2 * p, p), (2 * p, p), (2 * p, p), (2 * n1, n1), (n1, None),
-                        (n1, None)):
-        piece = buf[i:i + size]
-        out.append(piece if shape is None else piece.reshape(shape, 2))
-        i += size
-    return tuple(out)
+    cv.speed = CurveSpeed(sd, sd_kin, sd_boundary, sd_dyn, sd_table, sd / sd_table, _EMPTY, ())
+    return cv, _Tables(block)
 
 
 def _model_constants(model: DiffDriveModel) -> np.ndarray:
@@ -555,10 +559,12 @@ class RetimeCache:
         self.model = model
         self.max_curves = max_curves
         self._consts = _model_constants(model)
-        self._tau = model.tau_max * (1.0 - DEFAULT_SETTINGS.torque_margin)  # (get's limits)
+        self._lock = threading.Lock()
+        self._torques: dict[float, np.ndarray] = {}
+        self._tau_keys: dict[int, bytes] = {}  # id -> bytes of the arrays torques() made
+        self._tau = self.torques(DEFAULT_SETTINGS)  # (get's limits)
         self._lines: dict[tuple, _ConstSeg] = {}
         self._curves: OrderedDict[tuple, tuple[_Curve, _Tables]] = OrderedDict()
-        self._lock = threading.Lock()
         # What a curve's stashed entry names its cache by (not the cache itself: a
         # trajectory that outlives its Planner must not keep every cached curve alive).
         self._token = object()
@@ -574,10 +580,21 @@ class RetimeCache:
         with self._lock:
             self._curves.clear()
 
+    def torques(self, st: RetimeSettings) -> np.ndarray:
+        """tau_max (1 - torque_margin), the torque limits the retiming works with: one array
+        per margin, kept (its bytes, part of a curve entry's key, are then known)."""
+        tau = self._torques.get(st.torque_margin)
+        if tau is None:
+            tau = self.model.tau_max * (1.0 - st.torque_margin)
+            with self._lock:
+                self._torques[st.torque_margin] = tau
+                self._tau_keys[id(tau)] = tau.tobytes()
+        return tau
+
     def warm(self, st: RetimeSettings) -> None:
         """Compute the line and rotation staircases now (the robot's constants), not at the
         first plan."""
-        tau = self.model.tau_max * (1.0 - st.torque_margin)
+        tau = self.torques(st)
         self.line(Line((0.0, 0.0), (1.0, 0.0)), tau, st)
         for sign in (1.0, -1.0):
             self.rotation(Rotation((0.0, 0.0), 0.0, sign), tau, st)
@@ -587,18 +604,28 @@ class RetimeCache:
         kernels.curve_shape(curve.control_points, _SHAPE_QUANTUM)
         cv, tb = _new_curve(np.array(curve.control_points), tau, st, self._consts)
         qb = _backward(cv, tb, 0.0, cv.cap)
-        _curve_forward(_CurveState(cv, cv.cap, cv.h, tb), 0.0, qb, tau)
+        _curve_forward(_CurveState(cv, cv.cap, tb), 0.0, qb, tau)
+        _node_excess(cv, qb, 0, tau)  # (a repair's first reads of the curve's views)
+        _patched(tb, cv, tb.tau.copy(), np.zeros(0, dtype=np.int64))
         line = self.line(Line((0.0, 0.0), (1.0, 0.0)), tau, st)
         _const_profile(line, 0.5, _const_brake(line, 0.3))
 
     def line(self, geo: Line, tau: np.ndarray, st: RetimeSettings) -> _ConstSeg:
-        key = (tau.tobytes(), st.ramp_step, st.max_phases)
+        return self.unit_line(tau, st).of_length(geo.length)
+
+    def unit_line(self, tau: np.ndarray, st: RetimeSettings) -> _ConstSeg:
+        """The unit line (every line is it over its length, :meth:`_ConstSeg.of_length`)."""
+        key = (self._tau_key(tau), st.ramp_step, st.max_phases)
         u = self._lines.get(key)
         if u is None:
             u = _const_segment(self.model, Line((0.0, 0.0), (1.0, 0.0)), tau, st)
             with self._lock:
                 self._lines[key] = u
-        return u.of_length(geo.length)
+        return u
+
+    def _tau_key(self, tau: np.ndarray) -> bytes:
+        key = self._tau_keys.get(id(tau))
+        return tau.tobytes() if key is None else key
 
     def rotation(self, geo: Rotation, tau: np.ndarray, st: RetimeSettings) -> _ConstSeg:
         """A rotation by ``angle`` in angular units: zeta' = [0, angle] makes w, m, c
@@ -606,7 +633,7 @@ class RetimeCache:
         the unit rotation of its sign (+-1 rad) over a "length" of |angle| rad; the two unit
         rotations' staircases are computed once."""
         sign = 1.0 if geo.angle >= 0.0 else -1.0
-        key = ("rotation", sign, tau.tobytes(), st.ramp_step, st.max_phases)
+        key = ("rotation", sign, self._tau_key(tau), st.ramp_step, st.max_phases)
         u = self._lines.get(key)
         if u is None:
             u = _const_segment(self.model, Rotation((0.0, 0.0), 0.0, sign), tau, st)
@@ -628,7 +655,7 @@ class RetimeCache:
 
     def curve(self, curve: Bezier5, tau: np.ndarray, st: RetimeSettings
               ) -> tuple[_Curve, _Tables]:
-        tau_key = tau.tobytes()
+        tau_key = self._tau_key(tau)
         seen = curve.__dict__.get("_entry")  # (the fold's lookup of the same curve left it)
         if (seen is not None and seen[0] is self._token and seen[1] == tau_key
                 and (seen[2] is st or seen[2] == st)):
@@ -660,20 +687,22 @@ def _patched(tb: _Tables, cv: _Curve, tau_int: np.ndarray, rows: np.ndarray) -> 
     """``tb`` with the new torque limits ``tau_int`` (lowered on the intervals ``rows``) and
     no cap steps kept next to those intervals (a repair lowers their limits and maybe the
     caps of their nodes; ``tb`` itself may be a cached entry's: not modified)."""
-    fcap, bcap = tb.fcap.copy(), tb.bcap.copy()
+    out = _Tables(tb.block.copy())
+    out.tau[:] = tau_int
+    fcap, bcap = out.fcap, out.bcap
     n = fcap.shape[0]
     for j in rows.tolist():
         lo, hi = max(j - 1, 0), min(j + 2, n)  # the steps from the caps of nodes j and j + 1
         fcap[lo:hi] = np.nan
         bcap[lo:hi] = np.nan
-    return _Tables(tau_int, fcap, bcap)
+    return out
 
 
 def _backward(cv: _Curve, tb: _Tables, q_end: float, cap: np.ndarray) -> np.ndarray:
     """Largest q at every node (at most ``cap``) from which q_end at the end is reachable:
     per interval, q_k <= q_{k+1} + 2h D_{k+1}(sd_{k+1}) and the quadratic bound at node k.
     A step from the cap is kept in ``tb.bcap`` for the next pass with the same limits."""
-    return kernels.backward_pass(cv.m, cv.b, cv.c, cv.sing, cv.h, tb.tau, q_end, cap, tb.bcap)
+    return kernels.curve_backward(cv.buf, cv.n, cv.f, cv.sing, tb.block, q_end, cap)
 
 
 def _forward(cv: _Curve, tb: _Tables, q0: float, qb: np.ndarray, cap: np.ndarray
@@ -751,14 +780,14 @@ class _CurveState:
 
     cv: _Curve
     cap: np.ndarray  # (N,) (not written to: the curve's own caps where nothing lowers them)
-    h: np.ndarray  # (N-1,)
     tables: _Tables
     version: int = 0
 
 
-def _item(cache: RetimeCache, seg: TimedSegment, tau: np.ndarray, st: RetimeSettings
-          ) -> _ConstSeg | _CurveState | None:
-    """What the passes need of one segment (None: a zero-length line, kept as it is)."""
+def _item(cache: RetimeCache, seg: TimedSegment, tau: np.ndarray, st: RetimeSettings,
+          unit: _ConstSeg | None = None) -> _ConstSeg | _CurveState | None:
+    """What the passes need of one segment (None: a zero-length line, kept as it is);
+    ``unit``: the cache's unit line for these limits (:meth:`RetimeCache.unit_line`)."""
     g = seg.geometry
     if isinstance(g, Bezier5):
         cv, tables = cache.curve(g, tau, st)
@@ -766,13 +795,15 @@ def _item(cache: RetimeCache, seg: TimedSegment, tau: np.ndarray, st: RetimeSett
         if seg.limit is not None:
             cap = np.minimum(cap, (seg.limit.top / speed_bound(g)) ** 2)
             # The entry's kept steps start from the curve's own caps: none apply now.
-            n = cv.h.size
-            tables = _Tables(tables.tau, _nans(n), _nans(n))
-        return _CurveState(cv, cap, cv.h, tables)
-    if isinstance(g, Line) and g.length <= 1e-12:
-        return None
+            tables = _Tables(tables.block.copy())
+            tables.fcap[:] = np.nan
+            tables.bcap[:] = np.nan
+        return _CurveState(cv, cap, tables)
     if isinstance(g, Line):
-        line = cache.line(g, tau, st)
+        length = g.length
+        if length <= 1e-12:
+            return None
+        line = (cache.unit_line(tau, st) if unit is None else unit).of_length(length)
         return line if seg.limit is None else _limited(line, seg.limit)
     if isinstance(g, Rotation):
         return cache.rotation(g, tau, st)
@@ -798,8 +829,8 @@ def _retime(
     speed at a junction is the previous one to the end of that backward splice, and the
     repairs that round made there.  A state computed here that can differ from the
     previous plan's (a repair on one side only) leaves ``same`` for the later rounds."""
-    model = cache.model
-    tau = model.tau_max * (1.0 - st.torque_margin)
+    tau = cache.torques(st)
+    unit = cache.unit_line(tau, st)
     if previous is None and hasattr(segments, "tolist"):
         # A Spliced read at once, not item by item; a replan reads only the segments it
         # computes (the shifted ones it takes over are not made).
@@ -808,14 +839,14 @@ def _retime(
     if previous is not None and aligned is not None:
         delta = aligned.delta
         lo0, hi0 = aligned.lo, aligned.hi
-        items: Sequence = overlay(n, [_item(cache, segments[k], tau, st) for k in range(lo0)],
-                                  lo0, previous.rounds[0].items, hi0, delta,
-                                  [_item(cache, segments[k], tau, st) for k in range(hi0, n)],
-                                  -hi0)
+        items: Sequence = overlay(
+            n, [_item(cache, segments[k], tau, st, unit) for k in range(lo0)],
+            lo0, previous.rounds[0].items, hi0, delta,
+            [_item(cache, segments[k], tau, st, unit) for k in range(hi0, n)], -hi0)
         same = (lo0, hi0)
     else:
         delta = 0
-        items = [_item(cache, seg, tau, st) for seg in segments]
+        items = [_item(cache, seg, tau, st, unit) for seg in segments]
         same = (0, 0)
     # A repair is due where an interval's torque exceeds tau_max (1 - margin / 2): the other
     # half of the margin is left for what the sub-samples do not see.
@@ -860,7 +891,7 @@ def _retime(
                     shrink = 1.0 - max(0.02, 2.0 * (float(worst[j]) - 1.0))
                     for node in (j, j + 1):
                         cap_k[node] = min(cap_k[node], float(q[node]) * shrink)
-            own[k] = _CurveState(cs.cv, cap_k, cs.h, _patched(cs.tables, cs.cv, tau_k, bad),
+            own[k] = _CurveState(cs.cv, cap_k, _patched(cs.tables, cs.cv, tau_k, bad),
                                  cs.version + 1)
         # Where the forward pass was taken over, this round's profiles, and so its repairs,
         # are the previous plan's: the next round's states there are that plan's next ones

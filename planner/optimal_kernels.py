@@ -701,17 +701,18 @@ def const_profile(uv: np.ndarray, ug: np.ndarray, uq: np.ndarray, udist: np.ndar
 
 # ---------------------------------------------------------------------- curves in one call
 @njit(**_JIT)
-def curve_forward(m: np.ndarray, b: np.ndarray, c: np.ndarray, sing: np.ndarray,
-                  h: np.ndarray, tau_int: np.ndarray, q0: float, qb: np.ndarray,
-                  cap: np.ndarray, fcap: np.ndarray, s: np.ndarray, sub_m: np.ndarray,
-                  sub_b: np.ndarray, sub_c: np.ndarray, tau: np.ndarray):
-    """:func:`forward_pass`, :func:`grid_profile` of its node values and
-    :func:`torque_ratio` of them (against ``tau``), in one call: (status, the largest ratio,
-    buf), ``buf`` = [q (N) | ratio (N-1, 2) row by row | grid_profile's array]."""
+def curve_forward(buf: np.ndarray, n: int, f: int, sing: np.ndarray, block: np.ndarray,
+                  q0: float, qb: np.ndarray, cap: np.ndarray, tau: np.ndarray):
+    """:func:`forward_pass` of the curve entry ``buf`` (N = ``n`` nodes, ``f`` sub-samples
+    per interval: :func:`entry_views`) with the pass data ``block`` and caps ``cap``,
+    :func:`grid_profile` of its node values and :func:`torque_ratio` of them (against
+    ``tau``), in one call: (status, the largest ratio, out), ``out`` = [q (N) | ratio (N-1,
+    2) row by row | grid_profile's array]."""
+    s, h, _, m, b, c, sub_m, sub_b, sub_c, _ = entry_views(buf, n, f)
+    tau_int, fcap, _ = block_views(block, n - 1)
     q = forward_pass(m, b, c, sing, h, tau_int, q0, qb, cap, fcap)
     status, prof = grid_profile(s, q)
     ratio = torque_ratio(q, h, sub_m, sub_b, sub_c, tau)
-    n = q.shape[0]
     out = np.empty(3 * n - 2 + prof.shape[0])
     out[:n] = q
     worst = -math.inf
@@ -723,6 +724,54 @@ def curve_forward(m: np.ndarray, b: np.ndarray, c: np.ndarray, sing: np.ndarray,
                 worst = r
     out[3 * n - 2:] = prof
     return status, worst, out
+
+
+@njit(**_JIT)
+def curve_backward(buf: np.ndarray, n: int, f: int, sing: np.ndarray, block: np.ndarray,
+                   q_end: float, cap: np.ndarray) -> np.ndarray:
+    """:func:`backward_pass` of the curve entry ``buf`` (as :func:`curve_forward`)."""
+    _, h, _, m, b, c, _, _, _, _ = entry_views(buf, n, f)
+    tau_int, _, bcap = block_views(block, n - 1)
+    return backward_pass(m, b, c, sing, h, tau_int, q_end, cap, bcap)
+
+
+@njit(**_JIT)
+def _entry_size(n: int, f: int) -> int:
+    """Length of a curve entry's array (:func:`entry_views`)."""
+    n1 = n - 1
+    return 2 * n + n1 + 6 * n + 6 * (n1 * f + 1) + 4 * n1
+
+
+@njit(**_JIT)
+def entry_views(buf: np.ndarray, n: int, f: int):
+    """The pieces of a curve entry's array (:func:`curve_entry` lays them end to end) for N
+    = ``n`` nodes and ``f`` sub-samples per interval: s, h, cap (N, N-1, N), m, b, c (N, 2),
+    sub_m, sub_b, sub_c ((N-1) f + 1, 2) and the pass data ``block`` (4 (N-1),:
+    :func:`block_views`), all views of ``buf``."""
+    n1 = n - 1
+    p = n1 * f + 1
+    s = buf[0:n]
+    h = buf[n:n + n1]
+    cap = buf[n + n1:2 * n + n1]
+    i = 2 * n + n1
+    m, b, c = _rows(buf, i, n), _rows(buf, i + 2 * n, n), _rows(buf, i + 4 * n, n)
+    i += 6 * n
+    sub_m, sub_b, sub_c = _rows(buf, i, p), _rows(buf, i + 2 * p, p), _rows(buf, i + 4 * p, p)
+    i += 6 * p
+    return s, h, cap, m, b, c, sub_m, sub_b, sub_c, buf[i:i + 4 * n1]
+
+
+@njit(**_JIT)
+def _rows(buf: np.ndarray, i: int, rows: int) -> np.ndarray:
+    """(rows, 2) from index i of ``buf``, a view."""
+    return buf[i:i + 2 * rows].reshape((rows, 2))
+
+
+@njit(**_JIT)
+def block_views(block: np.ndarray, n1: int):
+    """A curve's pass data ``block`` = [tau_int (N-1, 2) row by row | fcap (N-1) | bcap
+    (N-1)] as those three views (planner.optimal._Tables)."""
+    return block[:2 * n1].reshape((n1, 2)), block[2 * n1:3 * n1], block[3 * n1:4 * n1]
 
 
 # ---------------------------------------------------------------------- curve grid
@@ -809,43 +858,40 @@ def curve_entry(cp: np.ndarray, d5: np.ndarray, u: np.ndarray, nodes: int, weigh
                 end_splits: int, f: int, consts: np.ndarray, tau: np.ndarray,
                 mvc_margin: float, singular_rtol: float):
     """A new curve in one call (its power basis, :func:`curve_grid`, :func:`curve_terms`):
-    a new corner of optimal mode pays one call and two arrays handed back.  Returns (buf,
-    sing, the least and largest cap, scale0, scale1, sd_kin, sd_boundary, sd_dyn,
-    any_singular) with curve_terms' arrays, the intervals' torque limits (every one at
-    ``tau``: the passes' tau_int) and their kept steps (NaN: none yet) laid end to end in
-    ``buf`` (planner.optimal._entry_views takes the pieces)."""
+    a new corner of optimal mode pays one call and a few arrays handed back.  Returns (buf,
+    sing, cap, block, the least and largest cap, scale0, scale1, sd_kin, sd_boundary, sd_dyn,
+    any_singular): curve_terms' arrays, the intervals' torque limits (every one at ``tau``:
+    the passes' tau_int) and their kept steps (NaN: none yet) laid end to end in ``buf``
+    (:func:`entry_views`), and its views ``cap`` and ``block`` (the pass data)."""
     power = power_basis(cp, d5)
     s = curve_grid(power, u, nodes, weight, end_splits)
     (h, m, b, c, sing, cap, sub_m, sub_b, sub_c, scale0, scale1, sd_kin, sd_boundary,
      sd_dyn, any_singular) = curve_terms(power, s, f, consts, tau, mvc_margin, singular_rtol)
     n = s.shape[0]
     n1 = n - 1
-    p = sub_m.shape[0]
-    buf = np.empty(n + n1 + 6 * n + n + 6 * p + 2 * n1 + 2 * n1)
-    i = 0
-    for piece in (s, h, cap):
-        i = _put(buf, i, piece)
-    for piece in (m, b, c, sub_m, sub_b, sub_c):
-        i = _put(buf, i, piece.ravel())
+    buf = np.empty(_entry_size(n, f))
+    (s_v, h_v, cap_v, m_v, b_v, c_v, sub_m_v, sub_b_v, sub_c_v,
+     block) = entry_views(buf, n, f)
+    s_v[:] = s
+    h_v[:] = h
+    cap_v[:] = cap
+    m_v[:, :] = m
+    b_v[:, :] = b
+    c_v[:, :] = c
+    sub_m_v[:, :] = sub_m
+    sub_b_v[:, :] = sub_b
+    sub_c_v[:, :] = sub_c
     for k in range(n1):
-        buf[i + 2 * k] = tau[0]
-        buf[i + 2 * k + 1] = tau[1]
-    i += 2 * n1
-    buf[i:] = np.nan
+        block[2 * k] = tau[0]
+        block[2 * k + 1] = tau[1]
+    block[2 * n1:] = np.nan
     lo = math.inf
     hi = -math.inf
     for k in range(cap.shape[0]):
         lo = min(lo, cap[k])
         hi = max(hi, cap[k])
-    return (buf, sing, lo, hi, scale0, scale1, sd_kin, sd_boundary, sd_dyn, any_singular)
-
-
-@njit(**_JIT)
-def _put(buf: np.ndarray, i: int, piece: np.ndarray) -> int:
-    """``piece`` (1-d) into ``buf`` from index i; the index after it."""
-    k = piece.shape[0]
-    buf[i:i + k] = piece
-    return i + k
+    return (buf, sing, cap_v, block, lo, hi, scale0, scale1, sd_kin, sd_boundary, sd_dyn,
+            any_singular)
 
 
 # ---------------------------------------------------------------------- paper mode's curve speed

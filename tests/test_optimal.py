@@ -520,11 +520,13 @@ def test_kernels_are_compiled_once() -> None:
         planner.replan(traj, 0.4 * traj.duration, [[1.0, 1.0]], OPT, append=True)
         planner.plan(StartState(), pts)  # (paper mode: its curve speeds' limits)
     # (curve_terms, curve_grid and power_basis are compiled inside curve_entry, a new curve's
-    # one call; forward_pass, grid_profile and torque_ratio inside curve_forward; the line
-    # staircases and line_profile inside line_brake and const_profile; paper mode's knots,
-    # splines and check inside curve_speed.)
-    names = ("backward_pass", "curve_entry", "curve_forward", "curve_shape", "line_brake",
-             "const_profile", "curve_speed")
+    # one call; forward_pass, grid_profile and torque_ratio inside curve_forward,
+    # backward_pass inside curve_backward; the line staircases and line_profile inside
+    # line_brake and const_profile; paper mode's knots, splines and check inside curve_speed;
+    # entry_views and block_views where a repair or a singular curve reads a curve's
+    # coefficients or limits.)
+    names = ("curve_backward", "curve_entry", "curve_forward", "curve_shape", "line_brake",
+             "const_profile", "curve_speed", "entry_views", "block_views")
     kernel = [getattr(kernels, name) for name in names]
     if not hasattr(kernel[0], "signatures"):
         pytest.skip("numba is not installed: the kernels run as plain Python")
