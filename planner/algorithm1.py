@@ -470,17 +470,16 @@ def _fold_corner(
             # the line after, bound it from below (the other terms are >= 0, and so is a
             # float sum's growth): where a bound is already no faster, the decision is made
             # without timing the rest.
-            by_curve = (_time_to(ctx, curve_state, q, corner.v_end)
+            by_curve = (_time_to(ctx, curve_state.a, curve_state.v_a, q, corner.v_end)
                         + sum(s.duration for s in seg_line)
                         + seg_curve.duration)
             rotation = _rotation_time(ctx, corner)
             wins = rotation < by_curve
             if wins:
-                after = _time_to(ctx, FoldState(np.asarray(p, dtype=float), 0.0), q,
-                                 corner.v_end)
+                after = _time_to(ctx, p, 0.0, q, corner.v_end)
                 wins = after + rotation < by_curve
                 if wins:
-                    stop = _time_to(ctx, state, p, 0.0)  # (inf where it cannot stop)
+                    stop = _time_to(ctx, state.a, state.v_a, p, 0.0)  # (inf: no stop fits)
                     wins = stop != math.inf and after + (stop + rotation) < by_curve
             pivot = _pivot(ctx, corner, pivot_state) if wins else None
         else:
@@ -491,9 +490,9 @@ def _fold_corner(
         if pivot is not None and (
             seg_line is None
             or ctx.by_durations  # (it won above)
-            or _time_to(ctx, pivot_state, q, corner.v_end)
+            or _time_to(ctx, pivot_state.a, pivot_state.v_a, q, corner.v_end)
             + sum(s.duration for s in pivot)
-            < _time_to(ctx, curve_state, q, corner.v_end)
+            < _time_to(ctx, curve_state.a, curve_state.v_a, q, corner.v_end)
             + sum(s.duration for s in seg_line)
             + seg_curve.duration
         ):
@@ -515,17 +514,18 @@ def _fold_corner(
     corners.append(info)
 
 
-def _time_to(ctx: FoldContext, state: FoldState, q: np.ndarray, v_end: float) -> float:
-    """Duration of the line from the fold state to q (ending at v_end), inf if none fits."""
+def _time_to(ctx: FoldContext, a: np.ndarray, v_a: float, q: np.ndarray, v_end: float
+             ) -> float:
+    """Duration of the line from a (speed v_a) to q (ending at v_end), inf if none fits."""
     lim, jerk = ctx.lim, ctx.jerk
     try:
-        ax, ay = float(state.a[0]), float(state.a[1])
+        ax, ay = float(a[0]), float(a[1])
         qx, qy = float(q[0]), float(q[1])
         length = math.hypot(qx - ax, qy - ay)  # (= Line.length, without the Line)
         if jerk is not None or length <= MIN_LINE:
             line = Line((ax, ay), (qx, qy))
-            return _line_profile(lim, line, state.v_a, v_end, jerk).duration
-        return tvp_time(1.0, state.v_a / length, v_end / length, lim.accel / length,
+            return _line_profile(lim, line, v_a, v_end, jerk).duration
+        return tvp_time(1.0, v_a / length, v_end / length, lim.accel / length,
                         lim.decel(v_end) / length, lim.v_max / length)  # = _line_profile's
     except TVPInfeasibleError:
         return math.inf
