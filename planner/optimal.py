@@ -585,9 +585,9 @@ class RetimeCache:
         per margin, kept (its bytes, part of a curve entry's key, are then known)."""
         tau = self._torques.get(st.torque_margin)
         if tau is None:
-            tau = self.model.tau_max * (1.0 - st.torque_margin)
-            with self._lock:
-                self._torques[st.torque_margin] = tau
+            with self._lock:  # (the first one made is kept: its id stays its own)
+                tau = self._torques.setdefault(st.torque_margin,
+                                               self.model.tau_max * (1.0 - st.torque_margin))
                 self._tau_keys[id(tau)] = tau.tobytes()
         return tau
 
