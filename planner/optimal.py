@@ -595,7 +595,7 @@ class RetimeCache:
         """Compute the line and rotation staircases now (the robot's constants), not at the
         first plan."""
         tau = self.torques(st)
-        self.line(Line((0.0, 0.0), (1.0, 0.0)), tau, st)
+        line = self.line(Line((0.0, 0.0), (1.0, 0.0)), tau, st)
         for sign in (1.0, -1.0):
             self.rotation(Rotation((0.0, 0.0), 0.0, sign), tau, st)
         # Load the compiled kernels now (compile them, the first time on a machine): one
@@ -607,7 +607,6 @@ class RetimeCache:
         _curve_forward(_CurveState(cv, cv.cap, tb), 0.0, qb, tau)
         _node_excess(cv, qb, 0, tau)  # (a repair's first reads of the curve's views)
         _patched(tb, cv, tb.tau.copy(), np.zeros(0, dtype=np.int64))
-        line = self.line(Line((0.0, 0.0), (1.0, 0.0)), tau, st)
         _const_profile(line, 0.5, _const_brake(line, 0.3))
 
     def line(self, geo: Line, tau: np.ndarray, st: RetimeSettings) -> _ConstSeg:
@@ -785,7 +784,7 @@ class _CurveState:
 
 
 def _item(cache: RetimeCache, seg: TimedSegment, tau: np.ndarray, st: RetimeSettings,
-          unit: _ConstSeg | None = None) -> _ConstSeg | _CurveState | None:
+          unit: _ConstSeg) -> _ConstSeg | _CurveState | None:
     """What the passes need of one segment (None: a zero-length line, kept as it is);
     ``unit``: the cache's unit line for these limits (:meth:`RetimeCache.unit_line`)."""
     g = seg.geometry
@@ -803,7 +802,7 @@ def _item(cache: RetimeCache, seg: TimedSegment, tau: np.ndarray, st: RetimeSett
         length = g.length
         if length <= 1e-12:
             return None
-        line = (cache.unit_line(tau, st) if unit is None else unit).of_length(length)
+        line = unit.of_length(length)
         return line if seg.limit is None else _limited(line, seg.limit)
     if isinstance(g, Rotation):
         return cache.rotation(g, tau, st)

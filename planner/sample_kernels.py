@@ -137,7 +137,7 @@ def pack(segments: Any, k0: int, k1: int) -> tuple[np.ndarray, ...]:
         kind = _KINDS[g.kind]
         kinds[j] = kind
         if kind == LINE:
-            geo[j, :6] = (g.p0[0], g.p0[1], g.delta[0], g.delta[1], g.yaw, g.length)
+            geo[j, :6] = (*g.p0, *g.delta, g.yaw, g.length)
         elif kind == ROTATION:
             geo[j, :4] = (g.position_xy[0], g.position_xy[1], g.yaw0, g.angle)
         else:
