@@ -106,6 +106,10 @@ class FoldContext:
     # every rotation is timed and made.
     lazy: bool = False
     rotations: tuple[AccelLimits, AccelLimits] | None = None
+    # Steps 2-4 of a corner at one r, compiled (planner.fold_kernels.corner_at), and the
+    # line limits as it reads them.
+    corner_at: Any = None
+    lim_array: np.ndarray | None = None
 
     @property
     def by_durations(self) -> bool:
@@ -118,7 +122,10 @@ class FoldContext:
         jerk = (None if options.wheel_jerk_max is None
                 else options.wheel_jerk_max * model.robot.wheel_radius)
         lazy = options.mode == "optimal" and jerk is None
-        return cls(model, lim, options, curves, jerk, space, lazy, rotations)
+        from . import fold_kernels  # (numba: loaded by the first Planner, fold_kernels.warm)
+
+        return cls(model, lim, options, curves, jerk, space, lazy, rotations,
+                   fold_kernels.corner_at, fold_kernels.limits_array(lim))
 
 
 def rotation_units(model: DiffDriveModel) -> tuple[AccelLimits, AccelLimits]:
@@ -220,13 +227,6 @@ class _NoClearCurveError(Exception):
 
 class _BlockedError(Exception):
     """This r's curve does not keep the clearance."""
-
-
-def tvp_speed_at(lim: LineLimits, v0: float, v1: float, length: float, x: float) -> float:
-    """Speed of the TVP from v0 to v1 over ``length`` at distance x from its start."""
-    up = math.sqrt(max(v0 * v0 + 2.0 * lim.accel * x, 0.0))
-    down = math.sqrt(max(v1 * v1 + 2.0 * lim.decel(v1) * (length - x), 0.0))
-    return min(up, down, lim.v_max)
 
 
 def rotation_segment(
@@ -570,8 +570,8 @@ def _corner(
     qx, qy = float(q[0]), float(q[1])
     l_in = math.hypot(px - ax, py - ay)
     l_out = math.hypot(qx - px, qy - py)
-    u_in = ((px - ax) / l_in, (py - ay) / l_in)
-    u_out = ((qx - px) / l_out, (qy - py) / l_out)
+    u_in_x, u_in_y = (px - ax) / l_in, (py - ay) / l_in
+    u_out_x, u_out_y = (qx - px) / l_out, (qy - py) / l_out
     # Half of the outgoing line stays for the next corner or for stopping at the goal; from
     # rest half of the incoming line stays for speeding up.
     room = min(l_in if state.v_a > V_EPS else 0.5 * l_in, 0.5 * l_out)
@@ -598,20 +598,19 @@ def _corner(
             field="v_final",
         )
     while True:
-        ji = (px - r * u_in[0], py - r * u_in[1])  # step 2
-        jj = (px + r * u_out[0], py + r * u_out[1])
-        d0 = 5.0 / options.m * r  # |f_c'(0)| = |f_c'(1)| = (5/m) r, eq. 9
-        v_i = tvp_speed_at(lim, state.v_a, 0.0, l_in, l_in - r)  # step 4
-        v_j = tvp_speed_at(lim, 0.0, v_next_end, l_out, r)
-        line = Line((ax, ay), ji)
+        # Steps 2-4: the junctions, d0 = |f_c'(0)| = |f_c'(1)| = (5/m) r (eq. 9), the
+        # junction speeds v_i, v_j and step 3's control points (planner.fold_kernels).
+        ji_x, ji_y, jj_x, jj_y, d0, v_i, v_j, v_top, decel_top, cp, shape = ctx.corner_at(
+            ax, ay, state.v_a, px, py, u_in_x, u_in_y, u_out_x, u_out_y, l_in, l_out, r,
+            options.m, v_next_end, ctx.lim_array)
+        line = Line((ax, ay), (ji_x, ji_y))
         length = line.length
         try:
-            # Step 9 in advance: the curve's speed is at most min(v_i, v_j); if even that
-            # cannot be braked to, no curve needs computing before r is decreased.
-            v_top = min(v_i, v_j)
-            if state.v_a**2 - v_top**2 > 2.0 * lim.decel(v_top) * length + 1e-12:
+            # Step 9 in advance: the curve's speed is at most v_top = min(v_i, v_j); if even
+            # that cannot be braked to, no curve needs computing before r is decreased.
+            if state.v_a**2 - v_top**2 > 2.0 * decel_top * length + 1e-12:
                 raise TVPInfeasibleError("cannot brake for the curve", needs_decel=True)
-            curve = Bezier5.corner(ji, (px, py), jj, options.m)  # step 3
+            curve = Bezier5.adopt(cp, shape)  # step 3
             if space is not None:
                 cap = space.curve(curve)
                 if cap is None:
@@ -668,7 +667,7 @@ def _corner(
              else constant_speed(1.0, sd_c))
     curve_seg = TimedSegment(curve, speed, 0.0, k + 1, corner_r=r,
                              limit=cap.limit if cap is not None else None)
-    state.a = np.array(jj)
+    state.a = np.array((jj_x, jj_y))
     state.v_a = v_c
     info = {
         "index": k,

@@ -69,9 +69,10 @@ class Planner:
         self.curve_cache.warm()
         self.retime_cache = RetimeCache(self.model)
         self.retime_cache.warm(DEFAULT_SETTINGS)
-        from . import route_kernels  # (loaded now, not at the first long route)
+        from . import fold_kernels, route_kernels  # (loaded now, not at the first plan)
 
         route_kernels.warm()
+        fold_kernels.warm()
         self.reuse = reuse
         self._records: weakref.WeakKeyDictionary[Trajectory, PlanRecord] = (
             weakref.WeakKeyDictionary())

@@ -95,7 +95,7 @@ import math
 import threading
 from collections import OrderedDict
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 
@@ -174,6 +174,14 @@ class RetimeSettings:
     max_phases: int = 600
     torque_margin: float = 5e-4
     mvc_margin: float = 2e-3
+
+    def __hash__(self) -> int:
+        # (part of every new curve's cache key: the fields' hash made once)
+        h = self.__dict__.get("_hash")
+        if h is None:
+            h = hash(tuple(getattr(self, f.name) for f in fields(self)))
+            object.__setattr__(self, "_hash", h)
+        return h
 
 
 DEFAULT_SETTINGS = RetimeSettings()
@@ -480,9 +488,6 @@ class _Tables:
 
 
 _GRID_U = np.linspace(0.0, 1.0, 49)  # samples of the curvature for the node density
-# [m] a curve's cache key is its shape on this grid: the same corner met again by a replan
-# (from a start a little further along the same line) has the same key despite rounding
-_SHAPE_QUANTUM = 1e-12
 _EMPTY = np.zeros(0)
 _EMPTY.setflags(write=False)
 _amin, _amax = np.minimum.reduce, np.maximum.reduce  # (the array methods cost more)
@@ -601,7 +606,7 @@ class RetimeCache:
         # Load the compiled kernels now (compile them, the first time on a machine): one
         # curve through every step of a retiming, not kept.
         curve = Bezier5.corner((-0.1, 0.0), (0.0, 0.0), (0.0, 0.1), 3)
-        kernels.curve_shape(curve.control_points, _SHAPE_QUANTUM)
+        kernels.curve_shape(curve.control_points)
         cv, tb = _new_curve(np.array(curve.control_points), tau, st, self._consts)
         qb = _backward(cv, tb, 0.0, cv.cap)
         _curve_forward(_CurveState(cv, cv.cap, tb), 0.0, qb, tau)
@@ -661,7 +666,7 @@ class RetimeCache:
             return seen[3]
         shape = curve.__dict__.get("_shape")
         if shape is None:
-            shape = kernels.curve_shape(curve.control_points, _SHAPE_QUANTUM)
+            shape = kernels.curve_shape(curve.control_points)
             object.__setattr__(curve, "_shape", shape)  # a rigid-motion invariant of it
         key = (tau_key, st, shape.tobytes())
         hit = self._curves.get(key)
@@ -858,21 +863,27 @@ def _retime(
         if previous is not None and same[0] < same[1]:
             old = previous.rounds[min(r, len(previous.rounds) - 1)]
             old_final = r >= len(previous.rounds) - 1
-        brakes, vb, spliced_b = _backward_chain(items, v_end, memo, old, same, delta)
+        again = None
+        if previous is None and rounds:  # (a plan from scratch: what its last round changed)
+            last = rounds[-1]
+            again = (last.brakes, last.vb, last.repairs.own)
+        brakes, vb, spliced_b, computed = _backward_chain(items, v_end, memo, old, same, delta,
+                                                          again)
         outs, vf, grids, spliced_f = _forward_chain(
             items, segments, brakes, vb, v_start, v_end, memo, tau, old, spliced_b, delta,
-            aligned.d if aligned is not None else 0)
+            aligned.d if aligned is not None else 0,
+            None if again is None else (rounds[-1].outs, rounds[-1].vf, computed[::-1]))
         own: dict[int, _CurveState] = {}  # the repairs of the curves computed here
         for k, grid in grids.items():
             q = grid.q
             if passed.get(k) is q:
                 continue
-            cs = items[k]
-            assert isinstance(cs, _CurveState)
-            ratio = grid.ratio  # (N-1, 2), against tau (1 - margin)
             if grid.worst <= 1.0 + tol:  # (the usual case)
                 passed[k] = q
                 continue
+            cs = items[k]
+            assert isinstance(cs, _CurveState)
+            ratio = grid.ratio  # (N-1, 2), against tau (1 - margin)
             worst = np.maximum(ratio[:, 0], ratio[:, 1])
             bad = np.nonzero(worst > 1.0 + tol)[0]
             if not bad.size:  # (NaN ratios: no excess, as before)
@@ -957,7 +968,8 @@ def _backward_chain(
     old: RoundTrace | None = None,
     same: tuple[int, int] = (0, 0),
     delta: int = 0,
-) -> tuple[Sequence, Sequence[float], tuple[int, int]]:
+    again: tuple[Sequence, Sequence[float], Sequence[int]] | None = None,
+) -> tuple[Sequence, Sequence[float], tuple[int, int], list[int]]:
     """Braking limits of every segment, from the end: the limit speed at its end (line,
     rotation: its braking ramp is the staircase cut there, :func:`_const_brake`) or the
     node values q_back (curve), and ``vb``, the limit speed at each segment's start
@@ -966,7 +978,13 @@ def _backward_chain(
 
     ``old``: the previous plan's round; inside ``same``, from the first junction (from the
     end) where the limit equals its limit there, its limits are taken over down to the
-    start of ``same`` (the range returned; (0, 0): none)."""
+    start of ``same`` (the range returned; (0, 0): none).
+
+    ``again``: (brakes, vb) of this plan's round before and the sorted indices of the
+    segments it changed (a plan from scratch): where the limit at a junction is that round's
+    and no changed segment lies below it down to the next changed one, the memo would give
+    that round's results for all of them; they are taken over as they are.  Returns also the
+    segments computed here (from the end; with ``again`` only)."""
     n = len(items)
     # Computed from the end: brakes[k], vb[k] for k = n - 1, n - 2, ... (then, after a
     # splice, those below it in new lists).
@@ -975,8 +993,23 @@ def _backward_chain(
     v_b = v_end
     spliced = (0, 0)
     above: tuple = ()
+    computed: list[int] = []
+    if again is not None:
+        prior_b, prior_vb, changed = again
+        todo = list(changed)  # (the changed ones below k: the last is the next one down)
     k = n - 1
     while k >= 0:
+        if again is not None:
+            while todo and todo[-1] > k:
+                todo.pop()
+            nxt = todo[-1] if todo else -1
+            if k > nxt and v_b == prior_vb[k + 1]:  # (the memo's key test)
+                brakes.extend(prior_b[nxt + 1:k + 1][::-1])
+                vb.extend(prior_vb[nxt + 1:k + 1][::-1])
+                v_b = prior_vb[nxt + 1]
+                k = nxt
+                continue
+            computed.append(k)
         if old is not None and same[0] <= k < same[1] and same_float(v_b, old.vb[k + 1 + delta]):
             lo = same[0]
             spliced = (lo, k + 1)
@@ -1010,7 +1043,7 @@ def _backward_chain(
     brakes.reverse()
     vb.reverse()
     if not above:
-        return brakes, vb, spliced
+        return brakes, vb, spliced, computed
     # Segments lo:hi are the previous plan's (its lo + delta : hi + delta), those from hi on
     # were computed first.
     lo, hi = spliced
@@ -1018,7 +1051,7 @@ def _backward_chain(
     hi_b.reverse()
     hi_v.reverse()
     return (overlay(n, brakes, lo, prev.brakes, hi, delta, hi_b, -hi),
-            overlay(n + 1, vb, lo, prev.vb, hi, delta, hi_v, -hi), spliced)
+            overlay(n + 1, vb, lo, prev.vb, hi, delta, hi_v, -hi), spliced, computed)
 
 
 def _forward_chain(
@@ -1034,13 +1067,19 @@ def _forward_chain(
     spliced_b: tuple[int, int] = (0, 0),
     delta: int = 0,
     d: int = 0,
+    again: tuple[Spliced, Sequence[float], list[int]] | None = None,
 ) -> tuple[Spliced, Sequence[float], dict[int, _Grid], list[tuple[int, int]]]:
     """Profiles of every segment from v_start, capped by the braking limits (``memo`` as in
     :func:`_backward_chain`); also the speed at every segment's start (``vf[n]``: the end),
     the curves' node values computed here and the ranges taken over from ``old``: inside the
     range ``spliced_b`` whose braking limits are the previous plan's, from a junction where
     the speed equals the one it had there to the end of that range (its way-point indices
-    shifted by ``d``)."""
+    shifted by ``d``).
+
+    ``again``: (profiles, vf) of this plan's round before and the sorted segments whose
+    braking limits :func:`_backward_chain` computed in this round: from a junction where
+    the speed is that round's up to the next of them, that round's profiles are taken over
+    (the memo would give them; its curves passed their check)."""
     v_b = vb[0]
     if v_start > v_b * (1.0 + _TOL) + 1e-12:
         raise RetimeInfeasibleError("start speed above the braking limit")
@@ -1051,8 +1090,21 @@ def _forward_chain(
     grids: dict[int, _Grid] = {}
     spliced: list[tuple[int, int]] = []
     below: tuple = ()
+    if again is not None:
+        prior_outs, prior_vf, computed = again
+        ci = 0
     k = 0
     while k < n:
+        if again is not None:
+            while ci < len(computed) and computed[ci] < k:
+                ci += 1
+            nxt = computed[ci] if ci < len(computed) else n
+            if k < nxt and v == prior_vf[k]:  # (the memo's key test)
+                out.add(prior_outs, k, nxt, 0)
+                vf.extend(prior_vf[k + 1:nxt + 1])
+                v = prior_vf[nxt]
+                k = nxt
+                continue
         if (old is not None and spliced_b[0] <= k < spliced_b[1]
                 and same_float(v, old.vf[k + delta])):
             e = spliced_b[1]

@@ -263,28 +263,29 @@ def _derivative_table(power: np.ndarray, u: np.ndarray) -> np.ndarray:
 
 @njit(**_JIT)
 def curve_terms(power: np.ndarray, s: np.ndarray, f: int, consts: np.ndarray,
-                tau: np.ndarray, mvc_margin: float, singular_rtol: float):
+                tau: np.ndarray, mvc_margin: float, singular_rtol: float, buf: np.ndarray):
     """Everything :class:`planner.optimal._Curve` holds for the nodes ``s`` of a Bezier curve
     with power-basis matrix ``power`` (6, 8) (f, f', f'', f''' side by side), ``f``
     sub-samples per interval; ``consts`` = J^-1 (4, row-major), M (4), k, fv (2),
-    qd_max^2 (2).
+    qd_max^2 (2); written into the curve entry ``buf`` (:func:`entry_views`, all but its
+    pass data): s, h, the caps (N,) (speed chords, the non-singular torque MVC, the sdd = 0
+    limit where m_i changes sign; the caller adds the singular MVC when ``any_singular``),
+    the node coefficients (N, 2) and the coefficients at the (N-1) f + 1 sub-samples
+    ((N-1) f + 1, 2: sub-sample j of interval k is row k f + j, node k row k f).
 
-    Returns (h, m, b, c, sing, cap, sub_m, sub_b, sub_c, scale0, scale1, sd_kin,
-    sd_boundary, sd_dyn, any_singular): node coefficients (N, 2), caps (N,) (speed chords,
-    the non-singular torque MVC, the sdd = 0 limit where m_i changes sign; the caller adds
-    the singular MVC when ``any_singular``), the coefficients at the (N-1) f + 1
-    sub-samples ((N-1) f + 1, 2: sub-sample j of interval k is row k f + j, node k row
-    k f), and the pieces of the constant curve speed.
+    Returns (sing, scale0, scale1, sd_kin, sd_boundary, sd_dyn, any_singular): the (N, 2)
+    mask of zero effective inertia and the pieces of the constant curve speed.
     """
     n = s.shape[0]
     n1 = n - 1
     P = n1 * f + 1
+    s_v, h, cap, m, b, c, mf, bf, cf, _ = entry_views(buf, n, f)
+    s_v[:] = s
     j00, j01, j10, j11 = consts[0], consts[1], consts[2], consts[3]
     m00, m01, m10, m11 = consts[4], consts[5], consts[6], consts[7]
     kc = consts[8]
     fv0, fv1 = consts[9], consts[10]
     qd20, qd21 = consts[11], consts[12]
-    h = np.empty(n1)
     for k in range(n1):
         h[k] = s[k + 1] - s[k]
     at = np.empty(P)  # the sub-samples
@@ -293,9 +294,6 @@ def curve_terms(power: np.ndarray, s: np.ndarray, f: int, consts: np.ndarray,
         at[p] = s[k] + h[k] * ((p - k * f) / f)
     at[P - 1] = 1.0
     der = _derivative_table(power, at)
-    mf = np.empty((P, 2))
-    bf = np.empty((P, 2))
-    cf = np.empty((P, 2))
     qs = np.empty(P)
     scale0 = 0.0
     scale1 = 0.0
@@ -359,9 +357,6 @@ def curve_terms(power: np.ndarray, s: np.ndarray, f: int, consts: np.ndarray,
     for k in range(1, n - 1):
         cap_speed[k] = min(cap_speed[k], c1[k - 1])
     # Node coefficients, the singular mask and the torque MVC (non-singular criterion).
-    m = np.empty((n, 2))
-    b = np.empty((n, 2))
-    c = np.empty((n, 2))
     am_max = 0.0
     for k in range(n):
         for w in range(2):
@@ -375,7 +370,6 @@ def curve_terms(power: np.ndarray, s: np.ndarray, f: int, consts: np.ndarray,
         for w in range(2):
             sing[k, w] = abs(m[k, w]) <= singular_rtol * am_max
             any_singular = any_singular or sing[k, w]
-    cap = np.empty(n)
     for k in range(n):
         A = b[k, 0] * m[k, 1] - b[k, 1] * m[k, 0]
         Bq = c[k, 0] * m[k, 1] - c[k, 1] * m[k, 0]
@@ -413,8 +407,7 @@ def curve_terms(power: np.ndarray, s: np.ndarray, f: int, consts: np.ndarray,
         sd_kin = min(sd_kin, cap_speed[k])
     sd_kin = math.sqrt(sd_kin)
     sd_boundary = min(fv_first, fv_last)
-    return (h, m, b, c, sing, cap, mf, bf, cf, scale0, scale1, sd_kin,
-            sd_boundary, sd_dyn, any_singular)
+    return sing, scale0, scale1, sd_kin, sd_boundary, sd_dyn, any_singular
 
 
 # ---------------------------------------------------------------------- the check
@@ -820,20 +813,32 @@ def curve_grid(power: np.ndarray, u: np.ndarray, n: int, weight: float,
 
 
 # ---------------------------------------------------------------------- a curve's shape
+# [m] a curve's cache key is its shape on this grid: the same corner met again by a replan
+# (from a start a little further along the same line) has the same key despite rounding
+SHAPE_QUANTUM = 1e-12
+
+
 @njit(**_JIT)
-def curve_shape(cp: np.ndarray, quantum: float) -> np.ndarray:
+def shape_key(cp: np.ndarray) -> np.ndarray:
     """The control polygon ``cp`` (6, 2) moved to start at the origin along +x (x, y per
-    point, (12,)), on a grid of ``quantum`` (1e-12 m): a rigid-motion invariant of the curve
-    whose bytes are its cache key (planner.optimal.RetimeCache.curve; no -0.0)."""
+    point, (12,)), on the grid of SHAPE_QUANTUM: a rigid-motion invariant of the curve whose
+    bytes are its cache key (planner.optimal.RetimeCache.curve; no -0.0).  Compiled inside
+    its callers: :func:`curve_shape` and the fold's planner.fold_kernels.corner_at."""
     x0, y0 = cp[0, 0], cp[0, 1]
     ang = math.atan2(cp[1, 1] - y0, cp[1, 0] - x0)
     ca, sa = math.cos(ang), math.sin(ang)
     out = np.empty(12)
     for i in range(6):
         dx, dy = cp[i, 0] - x0, cp[i, 1] - y0
-        out[2 * i] = (np.rint((ca * dx + sa * dy) / quantum) + 0.0) * quantum
-        out[2 * i + 1] = (np.rint((ca * dy - sa * dx) / quantum) + 0.0) * quantum
+        out[2 * i] = (np.rint((ca * dx + sa * dy) / SHAPE_QUANTUM) + 0.0) * SHAPE_QUANTUM
+        out[2 * i + 1] = (np.rint((ca * dy - sa * dx) / SHAPE_QUANTUM) + 0.0) * SHAPE_QUANTUM
     return out
+
+
+@njit(**_JIT)
+def curve_shape(cp: np.ndarray) -> np.ndarray:
+    """:func:`shape_key` of a curve's (read-only) control points, from Python."""
+    return shape_key(cp)
 
 
 # ---------------------------------------------------------------------- a new curve at once
@@ -865,22 +870,12 @@ def curve_entry(cp: np.ndarray, d5: np.ndarray, u: np.ndarray, nodes: int, weigh
     (:func:`entry_views`), and its views ``cap`` and ``block`` (the pass data)."""
     power = power_basis(cp, d5)
     s = curve_grid(power, u, nodes, weight, end_splits)
-    (h, m, b, c, sing, cap, sub_m, sub_b, sub_c, scale0, scale1, sd_kin, sd_boundary,
-     sd_dyn, any_singular) = curve_terms(power, s, f, consts, tau, mvc_margin, singular_rtol)
     n = s.shape[0]
     n1 = n - 1
     buf = np.empty(_entry_size(n, f))
-    (s_v, h_v, cap_v, m_v, b_v, c_v, sub_m_v, sub_b_v, sub_c_v,
-     block) = entry_views(buf, n, f)
-    s_v[:] = s
-    h_v[:] = h
-    cap_v[:] = cap
-    m_v[:, :] = m
-    b_v[:, :] = b
-    c_v[:, :] = c
-    sub_m_v[:, :] = sub_m
-    sub_b_v[:, :] = sub_b
-    sub_c_v[:, :] = sub_c
+    sing, scale0, scale1, sd_kin, sd_boundary, sd_dyn, any_singular = curve_terms(
+        power, s, f, consts, tau, mvc_margin, singular_rtol, buf)
+    _, _, cap, _, _, _, _, _, _, block = entry_views(buf, n, f)
     for k in range(n1):
         block[2 * k] = tau[0]
         block[2 * k + 1] = tau[1]
@@ -890,8 +885,9 @@ def curve_entry(cp: np.ndarray, d5: np.ndarray, u: np.ndarray, nodes: int, weigh
     for k in range(cap.shape[0]):
         lo = min(lo, cap[k])
         hi = max(hi, cap[k])
-    return (buf, sing, cap_v, block, lo, hi, scale0, scale1, sd_kin, sd_boundary, sd_dyn,
+    return (buf, sing, cap, block, lo, hi, scale0, scale1, sd_kin, sd_boundary, sd_dyn,
             any_singular)
+
 
 
 # ---------------------------------------------------------------------- paper mode's curve speed

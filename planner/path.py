@@ -194,13 +194,23 @@ class Bezier5:
         # one curve per corner)
         w0, w1, w2 = 0 / m, 1 / m, 2 / m
         dsx, dsy, dex, dey = cx - sx, cy - sy, cx - ex, cy - ey
-        cp = np.array((sx + w0 * dsx, sy + w0 * dsy, sx + w1 * dsx, sy + w1 * dsy,
-                       sx + w2 * dsx, sy + w2 * dsy, ex + w2 * dex, ey + w2 * dey,
-                       ex + w1 * dex, ey + w1 * dey, ex + w0 * dex, ey + w0 * dey)).reshape(6, 2)
-        cp.setflags(write=False)  # (a new float array: adopted, not copied again)
+        return cls.adopt(np.array((sx + w0 * dsx, sy + w0 * dsy, sx + w1 * dsx, sy + w1 * dsy,
+                                   sx + w2 * dsx, sy + w2 * dsy, ex + w2 * dex, ey + w2 * dey,
+                                   ex + w1 * dex, ey + w1 * dey, ex + w0 * dex,
+                                   ey + w0 * dey)).reshape(6, 2))
+
+    @classmethod
+    def adopt(cls, cp: np.ndarray, shape: np.ndarray | None = None) -> Bezier5:
+        """The curve of the new (6, 2) float array ``cp``, taken as it is (made read-only,
+        not copied or checked); ``shape``: its key in a retiming cache when already known
+        (:func:`planner.optimal_kernels.shape_key`, read by
+        :meth:`planner.optimal.RetimeCache.curve`)."""
+        cp.setflags(write=False)
         out = object.__new__(cls)
         object.__setattr__(out, "control_points", cp)
         object.__setattr__(out, "kind", "bezier5")
+        if shape is not None:
+            object.__setattr__(out, "_shape", shape)
         return out
 
     @property

@@ -511,6 +511,7 @@ def test_compiled_curve_terms_match_the_vectorised_model(turn_deg: float, r: flo
 def test_kernels_are_compiled_once() -> None:
     """Every call site passes the kernels the same argument types: a second signature would
     be compiled in the middle of a plan (seconds, the first time)."""
+    from twr.planner import fold_kernels
     from twr.planner import optimal_kernels as kernels
 
     planner = Planner(ROBOT)
@@ -524,10 +525,11 @@ def test_kernels_are_compiled_once() -> None:
     # backward_pass inside curve_backward; the line staircases and line_profile inside
     # line_brake and const_profile; paper mode's knots, splines and check inside curve_speed;
     # entry_views and block_views where a repair or a singular curve reads a curve's
-    # coefficients or limits.)
+    # coefficients or limits; the fold's corner_at in every mode.)
     names = ("curve_backward", "curve_entry", "curve_forward", "curve_shape", "line_brake",
-             "const_profile", "curve_speed", "entry_views", "block_views")
-    kernel = [getattr(kernels, name) for name in names]
+             "const_profile", "curve_speed", "entry_views", "block_views", "corner_at")
+    kernel = [getattr(kernels if hasattr(kernels, name) else fold_kernels, name)
+              for name in names]
     if not hasattr(kernel[0], "signatures"):
         pytest.skip("numba is not installed: the kernels run as plain Python")
     assert {n: len(k.signatures) for n, k in zip(names, kernel, strict=True)} == dict.fromkeys(
