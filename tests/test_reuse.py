@@ -412,3 +412,86 @@ def test_a_replans_retiming_rounds_are_those_of_a_plan_from_scratch() -> None:
             rounds_seen += len(ra.rounds) - 1
             cur = a
     assert rounds_seen > 0  # (repairs were taken over or made)
+
+
+def test_a_plans_later_rounds_take_over_only_what_its_repairs_cannot_reach(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """A plan from scratch computes, after its first round, only the segments a repair can
+    reach (planner.optimal._backward_chain, _forward_chain: ``again``) and takes the rest
+    over from the round before: every round the same, value for value, as the same round with
+    every segment computed (through the memo) again."""
+    from twr.planner import optimal
+
+    rng = np.random.default_rng(11)
+    options = PlanOptions(mode="optimal")
+    backward, forward = optimal._backward_chain, optimal._forward_chain
+    counts: list[tuple[int, int]] = []
+
+    def counted(*args):
+        out = backward(*args)
+        if args[6] is not None:  # (a later round: how many segments it computed)
+            counts.append((len(out[3]), len(args[0])))
+        return out
+
+    rounds_seen = 0
+    for n in (60, 150):
+        pts = random_chain(rng, n, sharp=False)[1:]
+        monkeypatch.setattr(optimal, "_backward_chain", counted)
+        taking = Planner(ROBOT)
+        a = taking.plan(StartState((0.0, 0.0), 0.0, 0.0), pts, options)
+        monkeypatch.setattr(optimal, "_backward_chain", lambda *args: backward(*args[:6]))
+        monkeypatch.setattr(optimal, "_forward_chain", lambda *args: forward(*args[:12]))
+        whole = Planner(ROBOT)
+        b = whole.plan(StartState((0.0, 0.0), 0.0, 0.0), pts, options)
+        monkeypatch.setattr(optimal, "_forward_chain", forward)
+        same(a, b)
+        assert a.duration == b.duration
+        ra, rb = taking.record_of(a).retime, whole.record_of(b).retime
+        assert len(ra.rounds) == len(rb.rounds)
+        for x, y in zip(ra.rounds, rb.rounds, strict=True):
+            m = len(y.items)
+            assert all(_same_state(x.items[k], y.items[k]) for k in range(m))
+            assert all(_same_value(x.brakes[k], y.brakes[k]) for k in range(m))
+            assert list(x.vb) == list(y.vb) and list(x.vf) == list(y.vf)
+            assert x.repairs.within(0, m) == y.repairs.within(0, m)
+        rounds_seen += len(ra.rounds) - 1
+    assert rounds_seen > 0
+    assert counts and all(done < total // 4 for done, total in counts), counts
+
+
+def test_a_later_round_computes_on_where_a_changed_curve_moves_the_limits() -> None:
+    """Where a changed curve moves the braking limit at its start (here: its caps cut to a
+    quarter), the segments below it are computed again until the limit meets the round
+    before's, and the forward pass through them follows: the same values as every segment
+    computed anew (no memo)."""
+    from twr.planner import optimal
+
+    pts = random_chain(np.random.default_rng(12), 40, sharp=False)[1:]
+    planner = Planner(ROBOT)
+    plan = planner.plan(StartState((0.0, 0.0), 0.0, 0.0), pts, PlanOptions(mode="optimal"))
+    first = planner.record_of(plan).retime.rounds[0]
+    segments = plan.segments
+    tau = planner.retime_cache.torques(optimal.DEFAULT_SETTINGS)
+    curves = [k for k, it in enumerate(first.items) if isinstance(it, optimal._CurveState)]
+    moved = 0
+    for k in curves[len(curves) // 2:]:
+        cs = first.items[k]
+        items = list(first.items)
+        items[k] = optimal._CurveState(cs.cv, cs.cap * 0.25, cs.tables, cs.version + 1)
+        v0, v1 = first.vf[0], first.vf[-1]
+        brakes, vb, _, computed = optimal._backward_chain(
+            items, v1, {}, again=(first.brakes, first.vb, (k,)))
+        ref_b, ref_vb, _, _ = optimal._backward_chain(items, v1, {})
+        assert all(_same_value(x, y) for x, y in zip(brakes, ref_b, strict=True))
+        assert list(vb) == list(ref_vb)
+        if vb[k] != first.vb[k]:
+            moved += 1
+            assert k - 1 in computed  # (the segment below it: computed, not taken over)
+        outs, vf, _, _ = optimal._forward_chain(
+            items, segments, brakes, vb, v0, v1, {}, tau,
+            again=(first.outs, first.vf, computed[::-1]))
+        ref_outs, ref_vf, _, _ = optimal._forward_chain(items, segments, ref_b, ref_vb, v0, v1,
+                                                        {}, tau)
+        assert list(vf) == list(ref_vf)
+        assert [s.duration for s in outs] == [s.duration for s in ref_outs]
+    assert moved > 0
