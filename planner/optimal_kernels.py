@@ -203,34 +203,11 @@ def _first_root(A: float, B: float, C: float) -> float:
 
 
 @njit(**_JIT)
-def _derivatives(power: np.ndarray, u: float) -> tuple[float, float, float, float, float, float]:
-    """The first three derivatives (x, y each) at u from the power basis (row q multiplies
-    u**q)."""
-    x1 = y1 = x2 = y2 = x3 = y3 = 0.0
-    uq = 1.0
-    for q in range(6):
-        x1 += uq * power[q, 2]
-        y1 += uq * power[q, 3]
-        x2 += uq * power[q, 4]
-        y2 += uq * power[q, 5]
-        x3 += uq * power[q, 6]
-        y3 += uq * power[q, 7]
-        uq *= u
-    return x1, y1, x2, y2, x3, y3
-
-
-@njit(**_JIT)
-def _zeta(power: np.ndarray, u: float) -> tuple[float, float, float, float]:
-    """zeta'(u) = |f'| [1, kappa], zeta''(u) = (f'.f''/|f'|) [1, kappa] + |f'| [0, kappa']
-    (planner.path.Bezier5.zeta at one point)."""
-    x1, y1, x2, y2, x3, y3 = _derivatives(power, u)
-    return _zeta_of(x1, y1, x2, y2, x3, y3)
-
-
-@njit(**_JIT)
 def _zeta_of(x1: float, y1: float, x2: float, y2: float, x3: float, y3: float
              ) -> tuple[float, float, float, float]:
-    """:func:`_zeta` from the first three derivatives (x, y each) at the point."""
+    """zeta' = |f'| [1, kappa], zeta'' = (f'.f''/|f'|) [1, kappa] + |f'| [0, kappa']
+    (planner.path.Bezier5.zeta at one point) from the first three derivatives (x, y each)
+    there."""
     speed2 = x1 * x1 + y1 * y1
     speed = math.sqrt(speed2)
     c12 = x1 * y2 - y1 * x2
@@ -244,20 +221,25 @@ def _zeta_of(x1: float, y1: float, x2: float, y2: float, x3: float, y3: float
 
 @njit(**_JIT)
 def _derivative_table(power: np.ndarray, u: np.ndarray) -> np.ndarray:
-    """(n, 6): :func:`_derivatives` at the points ``u``, one row each.  The loops that then
-    take square roots and divide read this table: one point's chain of them is long, and the
-    processor overlaps the chains of consecutive points only when an iteration holds little
-    else (the same operations as one loop doing both, about twice as fast)."""
+    """(6, n): the first three derivatives at the points ``u`` from the power basis (row q
+    multiplies u**q; columns 2-7: x, y of f', f'', f'''), one column per point, each the sum
+    over q = 0..5 in that order.  The loops that then take square roots and divide read this
+    table: one point's chain of them is long, and the processor overlaps the chains of
+    consecutive points only when an iteration holds little else (the same operations as one
+    loop doing both, about twice as fast); and the sums are made for all points at once, in
+    loops over the points that the compiler runs several points at a time."""
+
     n = u.shape[0]
-    der = np.empty((n, 6))
-    for i in range(n):
-        x1, y1, x2, y2, x3, y3 = _derivatives(power, u[i])
-        der[i, 0] = x1
-        der[i, 1] = y1
-        der[i, 2] = x2
-        der[i, 3] = y2
-        der[i, 4] = x3
-        der[i, 5] = y3
+    der = np.zeros((6, n))
+    uq = np.ones(n)
+    for q in range(6):
+        for d in range(6):
+            coef = power[q, d + 2]
+            row = der[d]
+            for i in range(n):
+                row[i] += uq[i] * coef
+        for i in range(n):
+            uq[i] *= u[i]
     return der
 
 
@@ -298,8 +280,8 @@ def curve_terms(power: np.ndarray, s: np.ndarray, f: int, consts: np.ndarray,
     scale0 = 0.0
     scale1 = 0.0
     for p in range(P):
-        z10, z11, z20, z21 = _zeta_of(der[p, 0], der[p, 1], der[p, 2], der[p, 3],
-                                      der[p, 4], der[p, 5])
+        z10, z11, z20, z21 = _zeta_of(der[0, p], der[1, p], der[2, p], der[3, p],
+                                      der[4, p], der[5, p])
         if p == 0:
             scale0 = z10
         if p == P - 1:
@@ -468,7 +450,35 @@ def _interp(x: float, xp: np.ndarray, fp: np.ndarray, left: float, right: float)
 
 
 @njit(**_JIT)
+def _interp_steps(step: float, xp: np.ndarray, fp: np.ndarray, out: np.ndarray) -> None:
+    """out[j] = :func:`_interp` (j step, xp, fp, fp[0], fp[-1]) for every j, ``xp``
+    strictly increasing: the points rise, so one walk along xp finds each one's interval
+    (the one _interp's bisection finds, and its formula)."""
+    m = xp.shape[0]
+    lo = 0
+    for j in range(out.shape[0]):
+        x = j * step
+        if x >= xp[m - 1]:
+            out[j] = fp[m - 1]
+            continue
+        if x < xp[0]:
+            out[j] = fp[0]
+            continue
+        while xp[lo + 1] <= x:
+            lo += 1
+        hi = lo + 1
+        slope = (fp[hi] - fp[lo]) / (xp[hi] - xp[lo])
+        v = slope * (x - xp[lo]) + fp[lo]
+        if math.isnan(v):
+            v = slope * (x - xp[hi]) + fp[hi]
+            if math.isnan(v) and fp[lo] == fp[hi]:
+                v = fp[lo]
+        out[j] = v
+
+
+@njit(**_JIT)
 def grid_profile(s: np.ndarray, q: np.ndarray):
+
     """Phases of a profile with q = sd^2 linear in s between the nodes: (status, buf), the P
     phases in one array (one array to hand back to Python, not four: planner.optimal._phases
     takes the views) ``buf`` = [t (P+1) | s (P) | sd (P) | sdd (P)], t the phase boundaries
@@ -779,7 +789,7 @@ def curve_grid(power: np.ndarray, u: np.ndarray, n: int, weight: float,
     dkap = np.empty(nu)
     der = _derivative_table(power, u)
     for i in range(nu):
-        x1, y1, x2, y2, x3, y3 = der[i, 0], der[i, 1], der[i, 2], der[i, 3], der[i, 4], der[i, 5]
+        x1, y1, x2, y2, x3, y3 = der[0, i], der[1, i], der[2, i], der[3, i], der[4, i], der[5, i]
         speed2 = x1 * x1 + y1 * y1
         inv3 = 1.0 / (speed2 * math.sqrt(speed2))
         c12 = x1 * y2 - y1 * x2
@@ -793,9 +803,7 @@ def curve_grid(power: np.ndarray, u: np.ndarray, n: int, weight: float,
     for i in range(nu - 1):
         cum[i + 1] = cum[i] + (dens[i + 1] + dens[i])
     s = np.empty(n)
-    step = cum[nu - 1] / (n - 1)
-    for j in range(n):
-        s[j] = _interp(j * step, cum, u, u[0], u[nu - 1])
+    _interp_steps(cum[nu - 1] / (n - 1), cum, u, s)
     s[0] = 0.0
     s[n - 1] = 1.0
     k = min(end_splits, (n - 1) // 2)
@@ -904,8 +912,8 @@ def _limits_at(power: np.ndarray, u: np.ndarray, consts: np.ndarray, out: np.nda
     qd_max_2, tau_max_1, tau_max_2)."""
     der = _derivative_table(power, u)
     for i in range(u.shape[0]):
-        _point_limits(_zeta_of(der[i, 0], der[i, 1], der[i, 2], der[i, 3], der[i, 4],
-                               der[i, 5]), consts, out, i)
+        _point_limits(_zeta_of(der[0, i], der[1, i], der[2, i], der[3, i], der[4, i],
+                               der[5, i]), consts, out, i)
 
 
 @njit(**_JIT)
