@@ -855,8 +855,12 @@ def _retime(
     # A repair is due where an interval's torque exceeds tau_max (1 - margin / 2): the other
     # half of the margin is left for what the sub-samples do not see.
     tol = 0.5 * st.torque_margin / (1.0 - st.torque_margin)
-    memo: dict = {}
+    # A replan's later rounds meet most segments again with the same inputs (the memo keeps
+    # their results); a plan from scratch takes those over from its round before instead
+    # (``again`` below: only what a repair can reach is computed again), and keeps none.
+    memo: dict | None = {} if previous is not None else None
     passed: dict[int, np.ndarray] = {}  # curves whose profile (the memo's array) was checked
+
     rounds: list[RoundTrace] = []
     for r in range(_REPAIRS):
         old = None
@@ -964,7 +968,7 @@ def _node_excess(cv: _Curve, q: np.ndarray, j: int, tau: np.ndarray) -> float:
 def _backward_chain(
     items: Sequence[_ConstSeg | _CurveState | None],
     v_end: float,
-    memo: dict,
+    memo: dict | None,
     old: RoundTrace | None = None,
     same: tuple[int, int] = (0, 0),
     delta: int = 0,
@@ -974,17 +978,19 @@ def _backward_chain(
     rotation: its braking ramp is the staircase cut there, :func:`_const_brake`) or the
     node values q_back (curve), and ``vb``, the limit speed at each segment's start
     (``vb[n]`` = v_end).  Linear speeds carry the limit across the junctions.  ``memo``
-    keeps the results of segments whose inputs did not change (repair rounds).
+    keeps the results of segments whose inputs did not change (a replan's repair rounds;
+    None: none kept).
 
     ``old``: the previous plan's round; inside ``same``, from the first junction (from the
     end) where the limit equals its limit there, its limits are taken over down to the
     start of ``same`` (the range returned; (0, 0): none).
 
     ``again``: (brakes, vb) of this plan's round before and the sorted indices of the
-    segments it changed (a plan from scratch): where the limit at a junction is that round's
-    and no changed segment lies below it down to the next changed one, the memo would give
-    that round's results for all of them; they are taken over as they are.  Returns also the
-    segments computed here (from the end; with ``again`` only)."""
+    segments its repairs changed (a plan from scratch): where the limit at a junction is
+    that round's (as a memo's key compares it) and no changed segment lies below it down to
+    the next changed one, the segments down to there have that round's inputs, and so its
+    results: they are taken over as they are.  Returns also the segments computed here
+    (from the end; with ``again`` only)."""
     n = len(items)
     # Computed from the end: brakes[k], vb[k] for k = n - 1, n - 2, ... (then, after a
     # splice, those below it in new lists).
@@ -1003,7 +1009,7 @@ def _backward_chain(
             while todo and todo[-1] > k:
                 todo.pop()
             nxt = todo[-1] if todo else -1
-            if k > nxt and v_b == prior_vb[k + 1]:  # (the memo's key test)
+            if k > nxt and v_b == prior_vb[k + 1]:
                 brakes.extend(prior_b[nxt + 1:k + 1][::-1])
                 vb.extend(prior_vb[nxt + 1:k + 1][::-1])
                 v_b = prior_vb[nxt + 1]
@@ -1022,8 +1028,10 @@ def _backward_chain(
         it = items[k]
         brake = None
         if it is not None:
-            key = ("b", k, v_b, it.version if isinstance(it, _CurveState) else 0)
-            hit = memo.get(key)
+            hit = None
+            if memo is not None:
+                key = ("b", k, v_b, it.version if isinstance(it, _CurveState) else 0)
+                hit = memo.get(key)
             if hit is not None:
                 brake, v_b = hit
             else:
@@ -1036,7 +1044,8 @@ def _backward_chain(
                 else:
                     brake = v_b  # (its braking ramp: from min(v_b, top), _const_brake)
                     v_b = _const_brake(it, v_b)
-                memo[key] = (brake, v_b)
+                if memo is not None:
+                    memo[key] = (brake, v_b)
         brakes.append(brake)
         vb.append(v_b)
         k -= 1
@@ -1061,7 +1070,7 @@ def _forward_chain(
     vb: Sequence[float],
     v_start: float,
     v_end: float,
-    memo: dict,
+    memo: dict | None,
     tau: np.ndarray,
     old: RoundTrace | None = None,
     spliced_b: tuple[int, int] = (0, 0),
@@ -1078,8 +1087,8 @@ def _forward_chain(
 
     ``again``: (profiles, vf) of this plan's round before and the sorted segments whose
     braking limits :func:`_backward_chain` computed in this round: from a junction where
-    the speed is that round's up to the next of them, that round's profiles are taken over
-    (the memo would give them; its curves passed their check)."""
+    the speed is that round's up to the next of them, the inputs are that round's and so
+    are the profiles, taken over as they are (its curves there passed their check)."""
     v_b = vb[0]
     if v_start > v_b * (1.0 + _TOL) + 1e-12:
         raise RetimeInfeasibleError("start speed above the braking limit")
@@ -1099,7 +1108,8 @@ def _forward_chain(
             while ci < len(computed) and computed[ci] < k:
                 ci += 1
             nxt = computed[ci] if ci < len(computed) else n
-            if k < nxt and v == prior_vf[k]:  # (the memo's key test)
+            if k < nxt and v == prior_vf[k]:
+
                 out.add(prior_outs, k, nxt, 0)
                 vf.extend(prior_vf[k + 1:nxt + 1])
                 v = prior_vf[nxt]
@@ -1124,16 +1134,17 @@ def _forward_chain(
             k += 1
             continue
         brake = brakes[k]
-        key = ("f", k, v, id(brake) if isinstance(brake, np.ndarray) else brake)
-        hit = memo.get(key)
-        if hit is not None:
-            new, v, q = hit
-            out.append(new)
-            if q is not None:
-                grids[k] = q
-            vf.append(v)
-            k += 1
-            continue
+        if memo is not None:
+            key = ("f", k, v, id(brake) if isinstance(brake, np.ndarray) else brake)
+            hit = memo.get(key)
+            if hit is not None:
+                new, v, q = hit
+                out.append(new)
+                if q is not None:
+                    grids[k] = q
+                vf.append(v)
+                k += 1
+                continue
         q = None
         if isinstance(it, _CurveState):
             qb = brake
@@ -1155,7 +1166,8 @@ def _forward_chain(
                 prof, sd_end = _const_profile(it, v, v_b)
                 v = sd_end * it.length
         new = TimedSegment(seg.geometry, prof, 0.0, seg.target, seg.corner_r)
-        memo[key] = (new, v, q)
+        if memo is not None:
+            memo[key] = (new, v, q)
         out.append(new)
         vf.append(v)
         k += 1
