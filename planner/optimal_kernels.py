@@ -270,10 +270,11 @@ def curve_terms(power: np.ndarray, s: np.ndarray, f: int, consts: np.ndarray,
     qd20, qd21 = consts[11], consts[12]
     for k in range(n1):
         h[k] = s[k + 1] - s[k]
+    frac = _fractions(f)
     at = np.empty(P)  # the sub-samples
     for p in range(P - 1):
         k = p // f
-        at[p] = s[k] + h[k] * ((p - k * f) / f)
+        at[p] = s[k] + h[k] * frac[p - k * f]
     at[P - 1] = 1.0
     der = _derivative_table(power, at)
     qs = np.empty(P)
@@ -320,7 +321,7 @@ def curve_terms(power: np.ndarray, s: np.ndarray, f: int, consts: np.ndarray,
         for j in range(f + 1):
             win = qs[k * f + j]
             allow = 0.25 * d2[k * f + j]
-            chord = lo + (hi - lo) * (j / f)
+            chord = lo + (hi - lo) * frac[j]
             viol = max(viol, chord - win + allow)
             flat = min(flat, win - allow)
         viol += 1e-9 * lo
@@ -394,7 +395,18 @@ def curve_terms(power: np.ndarray, s: np.ndarray, f: int, consts: np.ndarray,
 
 # ---------------------------------------------------------------------- the check
 @njit(**_JIT)
-def torque_ratio(q: np.ndarray, h: np.ndarray, sub_m: np.ndarray, sub_b: np.ndarray,
+def _fractions(f: int) -> np.ndarray:
+    """j / f for j = 0..f (the sub-samples' places in their interval: divided once, not at
+    every sub-sample)."""
+    out = np.empty(f + 1)
+    for j in range(f + 1):
+        out[j] = j / f
+    return out
+
+
+@njit(**_JIT)
+def torque_ratio(
+q: np.ndarray, h: np.ndarray, sub_m: np.ndarray, sub_b: np.ndarray,
                  sub_c: np.ndarray, tau: np.ndarray) -> np.ndarray:
     """Per interval and wheel, max |tau_i| / tau_i over its sub-samples (both ends included;
     q linear in s, sdd constant; the coefficients as curve_terms gives them), shape
@@ -403,11 +415,12 @@ def torque_ratio(q: np.ndarray, h: np.ndarray, sub_m: np.ndarray, sub_b: np.ndar
     f = (sub_m.shape[0] - 1) // n1
     f1 = f + 1
     out = np.zeros((n1, 2))
+    frac = _fractions(f)
     for k in range(n1):
         dq = q[k + 1] - q[k]
         a = dq / (h[k] + h[k])
         for j in range(f1):
-            qq = (j / f) * dq + q[k]
+            qq = frac[j] * dq + q[k]
             if qq < 0.0:
                 qq = 0.0
             sq = math.sqrt(qq)
