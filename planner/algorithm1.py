@@ -629,7 +629,11 @@ def _corner(
                 else curve_speed(model, canonical, options.knots)
             )
             if space is None:
-                sd_c = min(v_i / d0, v_j / d0, cs.sd)  # step 5-7
+                sd_c = v_i / d0  # steps 5-7: min(v_i / d0, v_j / d0, cs.sd), written out
+                if v_j / d0 < sd_c:
+                    sd_c = v_j / d0
+                if cs.sd < sd_c:
+                    sd_c = cs.sd
             else:  # and the caps near unknown space: the curve's, the line's reach
                 capped = space.line(line, cap.after)
                 v_i = min(v_i, capped.reach(state.v_a, lim, jerk))
@@ -699,6 +703,9 @@ def _limiter(sd_c: float, sd_i: float, sd_j: float, cs: Any) -> str:
         ("kinematic", cs.sd_kin),
         ("dynamic", min(cs.sd_boundary, cs.sd_dyn)),
     ):
-        if sd_c == value or abs(sd_c - value) <= 1e-12 * max(abs(sd_c), abs(value)) < math.inf:
+        big = abs(value)  # max(abs(sd_c), abs(value)), written out
+        if not big > abs(sd_c):
+            big = abs(sd_c)
+        if sd_c == value or abs(sd_c - value) <= 1e-12 * big < math.inf:
             return name
     return "spline check"

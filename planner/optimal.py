@@ -527,8 +527,14 @@ def _new_curve(cp: np.ndarray, tau: np.ndarray, st: RetimeSettings, consts: np.n
         lo_cap, hi_cap = float(_amin(cap)), float(_amax(cap))
     if not (lo_cap > 0.0 and hi_cap < math.inf):
         raise RetimeInfeasibleError("maximum velocity curve not positive on a curve")
-    sd_table = min(sd_kin, sd_boundary, sd_dyn)
-    sd = min(sd_table, math.sqrt(lo_cap))
+    sd_table = sd_kin  # min(sd_kin, sd_boundary, sd_dyn), written out (one per new corner)
+    if sd_boundary < sd_table:
+        sd_table = sd_boundary
+    if sd_dyn < sd_table:
+        sd_table = sd_dyn
+    sd = math.sqrt(lo_cap)
+    if not sd < sd_table:
+        sd = sd_table
     # Eq. 24 on the true coefficients at every sub-sample (no splines): optimal mode's fold
     # takes its corner decisions (step 9's back-off of r, curve or stop) with this constant
     # speed; the retiming then replaces it by a variable one.
@@ -1109,7 +1115,6 @@ def _forward_chain(
                 ci += 1
             nxt = computed[ci] if ci < len(computed) else n
             if k < nxt and v == prior_vf[k]:
-
                 out.add(prior_outs, k, nxt, 0)
                 vf.extend(prior_vf[k + 1:nxt + 1])
                 v = prior_vf[nxt]

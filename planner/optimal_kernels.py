@@ -405,8 +405,7 @@ def _fractions(f: int) -> np.ndarray:
 
 
 @njit(**_JIT)
-def torque_ratio(
-q: np.ndarray, h: np.ndarray, sub_m: np.ndarray, sub_b: np.ndarray,
+def torque_ratio(q: np.ndarray, h: np.ndarray, sub_m: np.ndarray, sub_b: np.ndarray,
                  sub_c: np.ndarray, tau: np.ndarray) -> np.ndarray:
     """Per interval and wheel, max |tau_i| / tau_i over its sub-samples (both ends included;
     q linear in s, sdd constant; the coefficients as curve_terms gives them), shape
@@ -491,7 +490,6 @@ def _interp_steps(step: float, xp: np.ndarray, fp: np.ndarray, out: np.ndarray) 
 
 @njit(**_JIT)
 def grid_profile(s: np.ndarray, q: np.ndarray):
-
     """Phases of a profile with q = sd^2 linear in s between the nodes: (status, buf), the P
     phases in one array (one array to hand back to Python, not four: planner.optimal._phases
     takes the views) ``buf`` = [t (P+1) | s (P) | sd (P) | sdd (P)], t the phase boundaries
@@ -908,7 +906,6 @@ def curve_entry(cp: np.ndarray, d5: np.ndarray, u: np.ndarray, nodes: int, weigh
         hi = max(hi, cap[k])
     return (buf, sing, cap, block, lo, hi, scale0, scale1, sd_kin, sd_boundary, sd_dyn,
             any_singular)
-
 
 
 # ---------------------------------------------------------------------- paper mode's curve speed

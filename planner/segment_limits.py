@@ -43,7 +43,8 @@ class LineLimits:
     def decel(self, v_final: float) -> float:
         """eq. 23-2: deceleration magnitude [m/s^2] of a ramp-down ending at v_final."""
         (t0, t1), (c0, c1), (m0, m1) = self.tau_max, self.c, self.m  # (two wheels)
-        return min((t0 + c0 * v_final) / m0, (t1 + c1 * v_final) / m1)
+        a, b = (t0 + c0 * v_final) / m0, (t1 + c1 * v_final) / m1
+        return b if b < a else a  # (min(a, b): the fold asks a few times per corner)
 
     def stopping_distance(self, v: float) -> float:
         return v * v / (2.0 * self.decel(0.0))

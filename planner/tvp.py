@@ -129,27 +129,35 @@ def _tvp_times(
 ) -> tuple[float, float, float | None, float]:
     """(start speed, ramp-up time, cruise time (None: a triangle, no cruise), ramp-down
     time) of the TVP."""
-    tol = 1e-9 * max(1.0, sd0 * sd0, sdf * sdf)
-    if sd0 * sd0 - sdf * sdf > 2.0 * d * length + tol:
+    # (min and max written out, as the builtins decide: a few TVPs per corner of a fold)
+    q0, q1 = sd0 * sd0, sdf * sdf
+    big = q0 if q0 > 1.0 else 1.0
+    tol = 1e-9 * (q1 if q1 > big else big)  # max(1.0, q0, q1)
+    if q0 - q1 > 2.0 * d * length + tol:
         raise TVPInfeasibleError(
             f"cannot decelerate from {sd0:.6g} to {sdf:.6g} within {length:.6g}", needs_decel=True
         )
-    if sdf * sdf - sd0 * sd0 > 2.0 * a * length + tol:
+    if q1 - q0 > 2.0 * a * length + tol:
         raise TVPInfeasibleError(
             f"cannot accelerate from {sd0:.6g} to {sdf:.6g} within {length:.6g}",
             needs_decel=False,
         )
-    sd0 = min(sd0, top)
-    sdf = min(sdf, top)
+    if top < sd0:
+        sd0 = top
+    if top < sdf:
+        sdf = top
     peak2 = (2.0 * a * d * length + d * sd0 * sd0 + a * sdf * sdf) / (a + d)
-    peak = math.sqrt(max(peak2, max(sd0, sdf) ** 2))
+    low2 = (sdf if sdf > sd0 else sd0) ** 2
+    peak = math.sqrt(low2 if low2 > peak2 else peak2)  # max(peak2, max(sd0, sdf) ** 2)
     if peak >= top:
         t_up = (top - sd0) / a
         t_down = (top - sdf) / d
         dist_up = (top * top - sd0 * sd0) / (2.0 * a)
         dist_down = (top * top - sdf * sdf) / (2.0 * d)
-        return sd0, t_up, max(length - dist_up - dist_down, 0.0) / top, t_down
-    return sd0, max(peak - sd0, 0.0) / a, None, max(peak - sdf, 0.0) / d
+        cruise = length - dist_up - dist_down
+        return sd0, t_up, (0.0 if cruise < 0.0 else cruise) / top, t_down
+    up, down = peak - sd0, peak - sdf
+    return sd0, (0.0 if up < 0.0 else up) / a, None, (0.0 if down < 0.0 else down) / d
 
 
 def constant_speed(length: float, sd: float, s0: float = 0.0) -> PhaseProfile:
