@@ -81,7 +81,7 @@ class CurveSpeeds(Protocol):
 class FoldState:
     """The open line of the fold: from A (speed v_a along the line) towards the next target."""
 
-    a: np.ndarray
+    a: tuple[float, float]
     v_a: float
 
 
@@ -140,14 +140,14 @@ class Corner:
     """The corner at way-point ``p`` (index ``k`` of the targets) on the way to ``q``."""
 
     k: int
-    p: np.ndarray
-    q: np.ndarray
+    p: Sequence[float]  # (x, y)
+    q: Sequence[float]
     turn: float  # [rad] signed turn angle at p
     v_end: float  # [m/s] speed at the end of the outgoing line (v_final on the last one)
     moving_first: bool  # the first corner of a moving start (its r is clipped, not refused)
     r: float | None = None  # this corner's r instead of the options' one (clipped to fit)
 
-    def __init__(self, k: int, p: np.ndarray, q: np.ndarray, turn: float, v_end: float,
+    def __init__(self, k: int, p: Sequence[float], q: Sequence[float], turn: float, v_end: float,
                  moving_first: bool, r: float | None = None) -> None:
         # (the fields at once: one per corner of every fold)
         self.__dict__.update(k=k, p=p, q=q, turn=turn, v_end=v_end, moving_first=moving_first,
@@ -231,7 +231,7 @@ class _BlockedError(Exception):
 
 def rotation_segment(
     model: DiffDriveModel,
-    position: np.ndarray,
+    position: Sequence[float],
     yaw0: float,
     angle: float,
     target: int,
@@ -292,7 +292,7 @@ def fold(
     segs: Runs[TimedSegment] = Runs(shift_segment)
     corners: Runs[dict[str, Any]] = Runs(shift_corner)
     trace = _TraceBuilder()
-    state = FoldState(np.asarray(start, dtype=float), float(speed))
+    state = FoldState((float(start[0]), float(start[1])), float(speed))
     moving = speed > V_EPS
     first_yaw = math.atan2(float(targets[0][1]) - float(state.a[1]),
                            float(targets[0][0]) - float(state.a[0]))
@@ -304,6 +304,7 @@ def fold(
                 segs.append(rotation_segment(model, state.a, heading, turn, 0,
                                              options.wheel_jerk_max, ctx.rotations))
     n = len(targets)
+    rows = targets.tolist()  # (the way-points as plain floats: each corner reads three)
     k = 0
     while k < n - 1:
         if previous is not None:
@@ -317,16 +318,15 @@ def fold(
                 trace.take(previous, j, c, segs.n - lo)
                 segs.add(previous.segments, lo, hi, k - j)
                 corners.add(previous.corners, j, j + c, k - j)
-                state = FoldState(np.array((float(previous.x[j + c]),
-                                            float(previous.y[j + c]))),
+                state = FoldState((float(previous.x[j + c]), float(previous.y[j + c])),
                                   float(previous.v[j + c]))
                 k += c
                 continue
         trace.state(state, segs.n)
-        _fold_corner(ctx, k, n, targets, radii, moving, state, segs, corners)
+        _fold_corner(ctx, k, n, rows, radii, moving, state, segs, corners)
         k += 1
     trace.state(state, segs.n)
-    final = Line(tuple(state.a), tuple(targets[-1]))
+    final = Line(state.a, targets[-1])
     after = None
     if space is not None and options.v_final > 0.0:  # the robot goes on: room past the goal
         after = space.clearance.room(targets[-1])
@@ -381,8 +381,8 @@ class _TraceBuilder:
         self.taken: Aligned | None = None
 
     def state(self, state: FoldState, seg_at: int) -> None:
-        self.x.append(float(state.a[0]))
-        self.y.append(float(state.a[1]))
+        self.x.append(state.a[0])
+        self.y.append(state.a[1])
         self.v.append(float(state.v_a))
         self.at.append(seg_at)
 
@@ -412,7 +412,7 @@ def _fold_corner(
     ctx: FoldContext,
     k: int,
     n: int,
-    targets: np.ndarray,
+    targets: Sequence[Sequence[float]],
     radii: Sequence[float | None] | None,
     moving: bool,
     state: FoldState,
@@ -424,7 +424,7 @@ def _fold_corner(
     it is a moving start's first corner, the state) only: :class:`planner.reuse.FoldTrace`
     relies on it."""
     options = ctx.options
-    p, q = targets[k], targets[k + 1]
+    p, q = targets[k], targets[k + 1]  # (x, y)
     turn = turn_angle(state.a, p, q)
     corner = Corner(
         k, p, q, turn,
@@ -436,7 +436,7 @@ def _fold_corner(
         segs.extend(_pivot(ctx, corner, state))
         corners.append({"index": k, "type": "pivot", "turn": turn})
         return
-    curve_state = FoldState(state.a.copy(), state.v_a)
+    curve_state = FoldState(state.a, state.v_a)
     try:
         seg_line, seg_curve, info = _corner(ctx, corner, curve_state)
     except _NoClearCurveError:  # stop at the way-point and turn in place (clear: checked)
@@ -448,7 +448,7 @@ def _fold_corner(
             # No r >= r_min gives a curve (a corner a millimetre from a robot at rest, whose
             # curve would have no speed left): stop at the way-point and turn in place when
             # that fits, else the curve's own error.
-            pivot_state = FoldState(state.a.copy(), state.v_a)
+            pivot_state = FoldState(state.a, state.v_a)
             try:
                 pivot = _pivot(ctx, corner, pivot_state)
             except InfeasibleError:
@@ -462,7 +462,7 @@ def _fold_corner(
         # A sharp turn: a curve whose constant speed collapses can be slower than
         # stopping at the way-point and turning in place; keep the faster of the two,
         # timed up to the next way-point.
-        pivot_state = FoldState(state.a.copy(), state.v_a)
+        pivot_state = FoldState(state.a, state.v_a)
         if ctx.by_durations and seg_line is not None:
             # Durations only; the stop and the rotation are made if they win.  The
             # stop-and-turn takes after + (stop + rotation): the line after the way-point,
@@ -514,7 +514,7 @@ def _fold_corner(
     corners.append(info)
 
 
-def _time_to(ctx: FoldContext, a: np.ndarray, v_a: float, q: np.ndarray, v_end: float
+def _time_to(ctx: FoldContext, a: Sequence[float], v_a: float, q: Sequence[float], v_end: float
              ) -> float:
     """Duration of the line from a (speed v_a) to q (ending at v_end), inf if none fits."""
     lim, jerk = ctx.lim, ctx.jerk
@@ -542,7 +542,7 @@ def _rotation_time(ctx: FoldContext, corner: Corner) -> float:
 def _pivot(ctx: FoldContext, corner: Corner, state: FoldState) -> list[TimedSegment]:
     """Stop at the corner's way-point and rotate in place towards the next one."""
     p, k = corner.p, corner.k
-    line = Line(tuple(state.a), tuple(p))
+    line = Line(state.a, p)
     try:
         out = _line_segments(ctx, line, state.v_a, 0.0, k)
     except TVPInfeasibleError as exc:
@@ -552,7 +552,7 @@ def _pivot(ctx: FoldContext, corner: Corner, state: FoldState) -> list[TimedSegm
         ) from exc
     out.append(rotation_segment(ctx.model, p, line.yaw, corner.turn, k + 1,
                                 ctx.options.wheel_jerk_max, ctx.rotations))
-    state.a = np.asarray(p, dtype=float)
+    state.a = (float(p[0]), float(p[1]))
     state.v_a = 0.0
     return out
 
@@ -565,7 +565,7 @@ def _corner(
     model, lim, options, curves, jerk = ctx.model, ctx.lim, ctx.options, ctx.curves, ctx.jerk
     space = ctx.space
     p, q, k, turn, v_next_end = corner.p, corner.q, corner.k, corner.turn, corner.v_end
-    ax, ay = float(state.a[0]), float(state.a[1])
+    ax, ay = state.a
     px, py = float(p[0]), float(p[1])
     qx, qy = float(q[0]), float(q[1])
     l_in = math.hypot(px - ax, py - ay)
@@ -671,7 +671,7 @@ def _corner(
              else constant_speed(1.0, sd_c))
     curve_seg = TimedSegment(curve, speed, 0.0, k + 1, corner_r=r,
                              limit=cap.limit if cap is not None else None)
-    state.a = np.array((jj_x, jj_y))
+    state.a = (jj_x, jj_y)
     state.v_a = v_c
     info = {
         "index": k,

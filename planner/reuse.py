@@ -250,7 +250,7 @@ class FoldTrace:
     def r_of(self, k: int) -> float | None:
         return self.radii[k] if self.radii is not None and k < len(self.radii) else None
 
-    def splice(self, targets: np.ndarray, k: int, a: np.ndarray, v_a: float, moving: bool,
+    def splice(self, targets: np.ndarray, k: int, a: Sequence[float], v_a: float, moving: bool,
                radii: Sequence[float | None] | None, v_final: float
                ) -> tuple[int, int] | None:
         """(j, c): the new fold's corners k .. k + c - 1 are this fold's corners j .. j + c - 1,

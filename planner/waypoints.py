@@ -133,7 +133,7 @@ def simplify(points: np.ndarray, tolerance: float) -> np.ndarray:
     return np.asarray(line.coords, dtype=float)
 
 
-def turn_angle(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> float:
+def turn_angle(a: Sequence[float], b: Sequence[float], c: Sequence[float]) -> float:
     """Signed heading change at b going a -> b -> c, in (-pi, pi]."""
     ux, uy = float(b[0]) - float(a[0]), float(b[1]) - float(a[1])
     vx, vy = float(c[0]) - float(b[0]), float(c[1]) - float(b[1])
