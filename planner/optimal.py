@@ -203,13 +203,22 @@ _NO_SPEED = CurveSpeed(0.0, 0.0, 0.0, 0.0, 0.0, 1.0, np.zeros(0), ())  # a curve
 class _Stairs:
     """Staircase from rest to the top speed: nodes v, rates g(v) at the nodes, per phase
     the least rate over it (the constant pseudo-acceleration of that phase), and the
-    staircase from rest itself (q = v^2, distance from rest at every node)."""
+    staircase from rest itself (q = v^2, distance from rest at every node).  ``rows``:
+    v, g, q and dist as the rows of one array (what the compiled passes read: one array
+    handed over, not four), the four fields its views."""
 
     v: np.ndarray
     g: np.ndarray
     rate: np.ndarray
     q: np.ndarray
     dist: np.ndarray
+    rows: np.ndarray = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        rows = np.array((self.v, self.g, self.q, self.dist), dtype=float)
+        for i, name in enumerate(("v", "g", "q", "dist")):
+            object.__setattr__(self, name, rows[i])
+        object.__setattr__(self, "rows", rows)
 
 
 @dataclass(frozen=True, eq=False)
@@ -345,8 +354,7 @@ def _const_brake(seg: _ConstSeg, v_b: float) -> float:
     """The braking limit at the start of a line whose end is limited to v_b: the braking
     staircase from min(v_b, top) (cut from the one from rest; the cut phase at the least
     rate over [v_b, v_j], the rates being monotone in v on lines), read at its length."""
-    d = seg.down
-    return kernels.line_brake(d.v, d.g, d.q, d.dist, seg.k, seg.top, seg.length, v_b)
+    return kernels.line_brake(seg.down.rows, seg.k, seg.top, seg.length, v_b)
 
 
 def _const_profile(seg: _ConstSeg, v0: float, v_b: float) -> tuple[PhaseProfile, float]:
@@ -355,9 +363,8 @@ def _const_profile(seg: _ConstSeg, v0: float, v_b: float) -> tuple[PhaseProfile,
     own s in [0, 1] (s = x / length, sd^2 = q / length^2), and sd at its end.  Both ramps are
     monotone and piecewise linear in q(s): their one crossing is found by binary search and
     inserted exactly (:func:`planner.optimal_kernels.line_profile`)."""
-    u, d = seg.up, seg.down
-    status, buf, sd_end = kernels.const_profile(u.v, u.g, u.q, u.dist, d.v, d.g, d.q, d.dist,
-                                                seg.k, seg.top, seg.length, v0, v_b, _TOL)
+    status, buf, sd_end = kernels.const_profile(seg.up.rows, seg.down.rows, seg.k, seg.top,
+                                                seg.length, v0, v_b, _TOL)
     return _phases(status, buf), sd_end
 
 

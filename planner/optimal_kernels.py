@@ -682,25 +682,26 @@ def _ramp(v: np.ndarray, g: np.ndarray, q: np.ndarray, dist: np.ndarray, k: np.n
 
 
 @njit(**_JIT)
-def line_brake(v: np.ndarray, g: np.ndarray, q: np.ndarray, dist: np.ndarray, k: np.ndarray,
-               top: float, length: float, v_b: float) -> float:
+def line_brake(down: np.ndarray, k: np.ndarray, top: float, length: float, v_b: float
+               ) -> float:
     """The braking limit at a line's start when its end is limited to v_b: the braking
-    staircase from min(v_b, top) read at the line's length (the top speed beyond it)."""
-    bd, bq = _ramp(v, g, q, dist, k, top, min(v_b, top), False)
+    staircase ``down`` (rows v, g, q, dist: planner.optimal._Stairs.rows) from
+    min(v_b, top) read at the line's length (the top speed beyond it)."""
+    bd, bq = _ramp(down[0], down[1], down[2], down[3], k, top, min(v_b, top), False)
     return math.sqrt(_interp(length, bd, bq, bq[0], top * top))
 
 
 @njit(**_JIT)
-def const_profile(uv: np.ndarray, ug: np.ndarray, uq: np.ndarray, udist: np.ndarray,
-                  dv: np.ndarray, dg: np.ndarray, dq: np.ndarray, ddist: np.ndarray,
-                  k: np.ndarray, top: float, length: float, v0: float, v_b: float, tol: float):
+def const_profile(up: np.ndarray, down: np.ndarray, k: np.ndarray, top: float, length: float,
+                  v0: float, v_b: float, tol: float):
     """A line's or rotation's profile from v0 with its end limited to v_b
-    (planner.optimal._const_profile with the braking ramp from min(v_b, top)): line_profile's
-    result and sd at its end (the profile's last phase run to its end)."""
+    (planner.optimal._const_profile with the braking ramp from min(v_b, top); the
+    staircases ``up``, ``down`` as in :func:`line_brake`): line_profile's result and sd at
+    its end (the profile's last phase run to its end)."""
     qtop = top * top
-    bd, bq = _ramp(dv, dg, dq, ddist, k, top, min(v_b, top), False)
+    bd, bq = _ramp(down[0], down[1], down[2], down[3], k, top, min(v_b, top), False)
     q0 = min(v0 * v0, qtop)
-    ad, aq = _ramp(uv, ug, uq, udist, k, top, math.sqrt(q0), True)
+    ad, aq = _ramp(up[0], up[1], up[2], up[3], k, top, math.sqrt(q0), True)
     status, buf = line_profile(ad, aq, bd, bq, length, qtop, q0, tol)
     if status == 0:
         p = (buf.shape[0] - 1) // 4  # (grid_profile's layout: the last phase's t, sd, sdd)
