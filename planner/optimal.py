@@ -872,8 +872,7 @@ def _retime(
     # their results); a plan from scratch takes those over from its round before instead
     # (``again`` below: only what a repair can reach is computed again), and keeps none.
     memo: dict | None = {} if previous is not None else None
-    passed: dict[int, np.ndarray] = {}  # curves whose profile (the memo's array) was checked
-
+    passed: dict[int, np.ndarray] = {}  # curves whose node values (that array) were checked
     rounds: list[RoundTrace] = []
     for r in range(_REPAIRS):
         old = None

@@ -452,6 +452,12 @@ def _interp(x: float, xp: np.ndarray, fp: np.ndarray, left: float, right: float)
             lo = mid
         else:
             hi = mid
+    return _between(x, xp, fp, lo, hi)
+
+
+@njit(**_JIT)
+def _between(x: float, xp: np.ndarray, fp: np.ndarray, lo: int, hi: int) -> float:
+    """np.interp's value at x in the interval xp[lo] <= x < xp[hi]."""
     slope = (fp[hi] - fp[lo]) / (xp[hi] - xp[lo])
     out = slope * (x - xp[lo]) + fp[lo]
     if math.isnan(out):
@@ -465,7 +471,7 @@ def _interp(x: float, xp: np.ndarray, fp: np.ndarray, left: float, right: float)
 def _interp_steps(step: float, xp: np.ndarray, fp: np.ndarray, out: np.ndarray) -> None:
     """out[j] = :func:`_interp` (j step, xp, fp, fp[0], fp[-1]) for every j, ``xp``
     strictly increasing: the points rise, so one walk along xp finds each one's interval
-    (the one _interp's bisection finds, and its formula)."""
+    (the one _interp's bisection finds, and its value there: :func:`_between`)."""
     m = xp.shape[0]
     lo = 0
     for j in range(out.shape[0]):
@@ -478,14 +484,7 @@ def _interp_steps(step: float, xp: np.ndarray, fp: np.ndarray, out: np.ndarray) 
             continue
         while xp[lo + 1] <= x:
             lo += 1
-        hi = lo + 1
-        slope = (fp[hi] - fp[lo]) / (xp[hi] - xp[lo])
-        v = slope * (x - xp[lo]) + fp[lo]
-        if math.isnan(v):
-            v = slope * (x - xp[hi]) + fp[hi]
-            if math.isnan(v) and fp[lo] == fp[hi]:
-                v = fp[lo]
-        out[j] = v
+        out[j] = _between(x, xp, fp, lo, lo + 1)
 
 
 @njit(**_JIT)
