@@ -10,9 +10,11 @@ For a corner distance r, Algorithm 1's
 and the ingredients of step 9's test made in advance (the curve's speed is at most
 min(v_i, v_j), and braking to it takes decel(min(v_i, v_j)), eq. 23-2), in one call: in
 Python these are some forty small operations and a numpy array per corner, repeated at each
-back-off of r.  The floating-point operations are Python's, in the same order, so a plan is
-the same to the bit (tests/test_algorithm1.py compares them).  Loaded at a fold's first
-corner (numba is imported then), as :mod:`planner.optimal_kernels` is.
+back-off of r.  The floating-point operations are those of the Python they replace
+(:meth:`planner.path.Bezier5.corner`, :meth:`planner.segment_limits.LineLimits.decel`), in
+the same order, so a plan is the same to the bit (tests/test_fold_kernels.py compares them,
+and the junction speeds with the TVP profiles themselves).  Loaded when a Planner is made
+(:func:`warm`; numba is imported then), as :mod:`planner.optimal_kernels` is.
 """
 
 from __future__ import annotations

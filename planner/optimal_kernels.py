@@ -228,7 +228,6 @@ def _derivative_table(power: np.ndarray, u: np.ndarray) -> np.ndarray:
     consecutive points only when an iteration holds little else (the same operations as one
     loop doing both, about twice as fast); and the sums are made for all points at once, in
     loops over the points that the compiler runs several points at a time."""
-
     n = u.shape[0]
     der = np.zeros((6, n))
     uq = np.ones(n)
@@ -470,8 +469,8 @@ def _between(x: float, xp: np.ndarray, fp: np.ndarray, lo: int, hi: int) -> floa
 @njit(**_JIT)
 def _interp_steps(step: float, xp: np.ndarray, fp: np.ndarray, out: np.ndarray) -> None:
     """out[j] = :func:`_interp` (j step, xp, fp, fp[0], fp[-1]) for every j, ``xp``
-    strictly increasing: the points rise, so one walk along xp finds each one's interval
-    (the one _interp's bisection finds, and its value there: :func:`_between`)."""
+    non-decreasing: the points rise, so one walk along xp finds each one's interval (the
+    last xp[lo] <= x, as _interp's bisection does, and its value there: :func:`_between`)."""
     m = xp.shape[0]
     lo = 0
     for j in range(out.shape[0]):
