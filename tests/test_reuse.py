@@ -419,7 +419,7 @@ def test_a_plans_later_rounds_take_over_only_what_its_repairs_cannot_reach(
     """A plan from scratch computes, after its first round, only the segments a repair can
     reach (planner.optimal._backward_chain, _forward_chain: ``again``) and takes the rest
     over from the round before: every round the same, value for value, as the same round with
-    every segment computed (through the memo) again."""
+    every segment computed again."""
     from twr.planner import optimal
 
     rng = np.random.default_rng(11)
