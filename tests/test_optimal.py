@@ -527,9 +527,9 @@ def test_kernels_are_compiled_once() -> None:
     # entry_views and block_views where a repair or a singular curve reads a curve's
     # coefficients or limits; the fold's corner_at in every mode.)
     names = ("curve_backward", "curve_entry", "curve_forward", "curve_shape", "line_brake",
-             "const_profile", "curve_speed", "entry_views", "block_views", "corner_at")
-    kernel = [getattr(kernels if hasattr(kernels, name) else fold_kernels, name)
-              for name in names]
+             "const_profile", "curve_speed", "entry_views", "block_views")
+    kernel = [getattr(kernels, name) for name in names] + [fold_kernels.corner_at]
+    names += ("corner_at",)
     if not hasattr(kernel[0], "signatures"):
         pytest.skip("numba is not installed: the kernels run as plain Python")
     assert {n: len(k.signatures) for n, k in zip(names, kernel, strict=True)} == dict.fromkeys(
