@@ -17,6 +17,7 @@ from hypothesis import strategies as st
 from test_timing import MODEL, PLANNER, ROBOT, chain_points, check_limits, integrate_unicycle
 
 from twr.planner import Planner, PlanOptions, StartState, Trajectory
+from twr.planner.algorithm1 import COMPARE_PIVOT
 from twr.planner.optimal import RetimeCache, reference_time, retime
 from twr.planner.path import Bezier5, Line
 from twr.planner.profile import PhaseProfile
@@ -37,6 +38,25 @@ def t_ref(traj: Trajectory) -> float:
 
 def geometry(segments) -> list[dict]:
     return [s.geometry.to_dict() for s in segments]
+
+
+def same_path(traj: Trajectory, paper: Trajectory) -> None:
+    """The optimal plan's path is the paper fold's: the same corners, the same geometry.
+    One exception, by design: a turn sharper than 90 degrees takes the faster of its curve
+    and a stop-and-turn, each mode timing the curve at its own constant speed (eq. 24 on the
+    paper's splines, or on the retiming's sub-samples: they differ in the fourth digit), so
+    at a near tie the two modes can choose differently; the paths agree up to that corner."""
+    ours, theirs = traj.info["corners"], paper.info["corners"]
+    kinds = [(c["index"], c["type"]) for c in ours]
+    if kinds == [(c["index"], c["type"]) for c in theirs]:
+        assert geometry(traj.segments) == geometry(paper.segments)
+        return
+    a, b = next((a, b) for a, b in zip(ours, theirs, strict=True) if a["type"] != b["type"])
+    k = a["index"]
+    assert b["index"] == k
+    assert abs(a["turn"] if a["type"] == "pivot" else b["turn"]) > COMPARE_PIVOT
+    before = [s for s in traj.segments if s.target < k]
+    assert geometry(before) == geometry([s for s in paper.segments if s.target < k])
 
 
 def seeded_chain(seed: int) -> np.ndarray:
@@ -83,8 +103,26 @@ def test_random_chains_obey_limits_reach_the_goal_and_beat_paper(
     assert abs(last.v[0]) < 1e-9 and abs(last.omega[0]) < 1e-9
     assert traj.sample(0.0).v[0] == pytest.approx(start.speed, abs=1e-9)
     assert traj.duration <= paper.duration * (1 + 1e-9)
-    # same path: the geometry is the paper fold's
-    assert geometry(traj.segments) == geometry(paper.segments)
+    same_path(traj, paper)
+
+
+def test_a_sharp_turn_at_a_near_tie_goes_each_modes_faster_way() -> None:
+    """A 148-degree corner between two 1 m lines, from rest (found by the test above): the
+    curve and the stop-and-turn take 12.85 s to the goal either way, within 1 ms.  Paper
+    mode times the curve at its spline speed and keeps the curve; optimal mode's fold, at its
+    own (0.03 % lower) speed, stops and turns.  Both plans hold the limits and reach the goal,
+    and the optimal one is the faster."""
+    pts = chain_points([-147.71875], [1.0, 1.0])
+    start = StartState((0.0, 0.0), 0.0, 0.0)
+    paper = PLANNER.plan(start, pts[1:])
+    traj = PLANNER.plan(start, pts[1:], OPT)
+    assert [c["type"] for c in paper.info["corners"]] == ["curve"]
+    assert [c["type"] for c in traj.info["corners"]] == ["pivot"]
+    same_path(traj, paper)
+    check_limits(traj)
+    end, _, _ = integrate_unicycle(traj)
+    assert np.hypot(*(end - pts[-1])) <= 1e-3
+    assert traj.duration < paper.duration
 
 
 @pytest.mark.parametrize("name", ["I", "II", "III"])
